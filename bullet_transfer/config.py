@@ -1,0 +1,373 @@
+"""Experiment configuration: frozen dataclasses loaded from YAML and validated on load.
+
+Every value is checked when the file is read, so a bad config fails before any simulation
+starts. A failure raises :class:`ConfigError`, whose message names the file, the key (as a
+dotted path such as ``hardware[2].sensor.covariance``) and what is allowed; the CLI turns it
+into exit status 2 without a traceback.
+
+Each field declares its own constraint through ``field(metadata=...)``:
+``range=(lo, hi)`` (inclusive, ``None`` for unbounded), ``choices=(...)``. The generic
+:func:`_build` walks the type hints, so adding a field needs no loader code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+DRIVES = ("holonomic", "differential")
+
+
+def _config_dir() -> Path:
+    """configs/ of a checkout, or the copy installed as the package bullet_transfer.configs."""
+    repo = Path(__file__).resolve().parents[1] / "configs"
+    if repo.is_dir():
+        return repo
+    from importlib.resources import files
+
+    return Path(str(files("bullet_transfer.configs")))
+
+
+class ConfigError(ValueError):
+    """A config file (or a value in it) is invalid. The message is meant for the user."""
+
+
+def _rng(lo: float | None, hi: float | None) -> dict[str, Any]:
+    return {"range": (lo, hi)}
+
+
+# ----------------------------------------------------------------------------- schema
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    # One control step lasts control_dt seconds for every drive, so max_speed means the same
+    # thing for both; each drive gets its own number of physics substeps (contacts of the
+    # differential robot need a finer timestep than the contact-free holonomic joints).
+    control_dt: float = field(default=0.1, metadata=_rng(1e-3, 1.0))
+    holonomic_substeps: int = field(default=2, metadata=_rng(1, 100))
+    differential_substeps: int = field(default=8, metadata=_rng(1, 100))
+    solver_iterations: int = field(default=10, metadata=_rng(1, 200))
+    bodies_per_client: int = field(default=16, metadata=_rng(1, 1024))
+
+    def substeps(self, drive: str) -> int:
+        return self.holonomic_substeps if drive == "holonomic" else self.differential_substeps
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    bias: tuple[float, float] = field(default=(0.0, 0.0), metadata=_rng(-100.0, 100.0))
+    covariance: tuple[tuple[float, float], tuple[float, float]] = field(
+        default=((0.5, 0.0), (0.0, 0.5)), metadata=_rng(-100.0, 100.0)
+    )
+    heading_bias: float = field(default=0.0, metadata=_rng(-math.pi, math.pi))
+    heading_std: float = field(default=0.0, metadata=_rng(0.0, math.pi))
+    # Optional faults (all off by default).
+    scale_error: float = field(default=0.0, metadata=_rng(-0.5, 0.5))
+    drift_std: float = field(default=0.0, metadata=_rng(0.0, 1.0))
+    dropout: float = field(default=0.0, metadata=_rng(0.0, 0.95))
+    latency: int = field(default=0, metadata=_rng(0, 20))
+
+
+@dataclass(frozen=True)
+class ActuatorConfig:
+    max_speed: float = field(default=5.0, metadata=_rng(0.01, 20.0))  # m/s at |action| = 1
+    max_turn_rate: float = field(default=4.0, metadata=_rng(0.01, 20.0))  # rad/s, differential
+    gain: float = field(default=1.0, metadata=_rng(0.05, 5.0))
+
+
+@dataclass(frozen=True)
+class HardwareProfile:
+    name: str
+    drive: str = field(default="holonomic", metadata={"choices": DRIVES})
+    sensor: SensorConfig = SensorConfig()
+    actuator: ActuatorConfig = ActuatorConfig()
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    name: str
+    goal: tuple[float, float] = field(metadata=_rng(-50.0, 50.0))
+    success_radius: float = field(default=0.5, metadata=_rng(0.01, 10.0))
+    episode_length: int = field(default=40, metadata=_rng(1, 10000))
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """Which tasks (by index) and hardware profiles (by name) form a grid."""
+
+    tasks: tuple[int, ...]
+    hardware: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class TransferConfig:
+    hardware: str
+    task: int = field(default=0, metadata=_rng(0, None))
+    zero_shot_tasks: tuple[int, ...] = ()
+    max_env_steps: int = field(default=50_000, metadata=_rng(1, None))
+    episodes_per_iter: int = field(default=256, metadata=_rng(1, 100_000))
+    embedding_lr: float = field(default=0.05, metadata=_rng(1e-6, 10.0))
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    z_task_dim: int = field(default=2, metadata=_rng(1, 64))
+    z_hw_dim: int = field(default=2, metadata=_rng(1, 64))
+    hidden: tuple[int, ...] = field(default=(64, 64), metadata=_rng(1, 4096))
+    inference_window: int = field(default=5, metadata=_rng(1, 100))
+    episodes_per_iter: int = field(default=1024, metadata=_rng(1, 100_000))
+    lr: float = field(default=1e-3, metadata=_rng(1e-7, 1.0))
+    embedding_lr: float = field(default=1e-2, metadata=_rng(1e-7, 10.0))
+    inference_lr: float = field(default=1e-3, metadata=_rng(1e-7, 1.0))
+    epochs: int = field(default=4, metadata=_rng(1, 100))
+    inference_epochs: int = field(default=2, metadata=_rng(1, 100))
+    minibatch: int = field(default=8192, metadata=_rng(1, 10_000_000))
+    clip: float = field(default=0.2, metadata=_rng(0.01, 1.0))
+    gamma: float = field(default=0.99, metadata=_rng(0.0, 1.0))
+    gae_lambda: float = field(default=0.95, metadata=_rng(0.0, 1.0))
+    alpha1: float = field(default=1e-2, metadata=_rng(0.0, 10.0))
+    alpha2: float = field(default=1e-2, metadata=_rng(0.0, 10.0))
+    alpha3: float = field(default=1e-3, metadata=_rng(0.0, 10.0))
+    log_q_clip: tuple[float, float] = field(default=(-10.0, 5.0), metadata=_rng(-1e3, 1e3))
+    init_log_std: float = field(default=-0.7, metadata=_rng(-5.0, 2.0))
+    max_grad_norm: float = field(default=0.5, metadata=_rng(1e-3, 1e3))
+    torch_threads: int = field(default=1, metadata=_rng(1, 64))
+    max_env_steps: int = field(default=3_000_000, metadata=_rng(1, None))
+    success_target: float = field(default=0.95, metadata=_rng(0.0, 1.0))
+    eval_every: int = field(default=5, metadata=_rng(1, 10_000))
+    eval_episodes: int = field(default=64, metadata=_rng(1, 100_000))
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    episodes_per_cell: int = field(default=500, metadata=_rng(1, 1_000_000))
+    bootstrap_reps: int = field(default=2000, metadata=_rng(10, 1_000_000))
+    confidence: float = field(default=0.95, metadata=_rng(0.5, 0.999))
+    saved_trajectories: int = field(default=8, metadata=_rng(0, 10_000))
+
+
+@dataclass(frozen=True)
+class Config:
+    name: str
+    tasks: tuple[TaskConfig, ...]
+    hardware: tuple[HardwareProfile, ...]
+    pretrain: GridConfig
+    transfer: TransferConfig
+    seeds: tuple[int, ...] = (0,)
+    observation_window: int = field(default=5, metadata=_rng(1, 100))
+    reward_distance_scale: float = field(default=0.2, metadata=_rng(0.0, 100.0))
+    physics: PhysicsConfig = PhysicsConfig()
+    learner: LearnerConfig = LearnerConfig()
+    evaluation: EvaluationConfig = EvaluationConfig()
+    source: str = field(default="<memory>", compare=False)
+
+    # -- lookups used everywhere else
+    def profile(self, name: str) -> HardwareProfile:
+        for hw in self.hardware:
+            if hw.name == name:
+                return hw
+        raise KeyError(name)
+
+    @property
+    def pretrain_profiles(self) -> tuple[HardwareProfile, ...]:
+        return tuple(self.profile(n) for n in self.pretrain.hardware)
+
+    @property
+    def pretrain_tasks(self) -> tuple[TaskConfig, ...]:
+        return tuple(self.tasks[i] for i in self.pretrain.tasks)
+
+    @property
+    def episode_length(self) -> int:
+        return self.tasks[0].episode_length
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        return d
+
+    def hash(self) -> str:
+        """Stable hash of the experiment (the file path is not part of it)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------- loader
+
+
+def _fail(src: str, key: str, msg: str) -> typing.NoReturn:
+    raise ConfigError(f"{src}: key '{key or '<root>'}': {msg}")
+
+
+def _check_range(src: str, key: str, value: float, meta: dict[str, Any]) -> None:
+    lo, hi = meta.get("range", (None, None))
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        lo_s = "-inf" if lo is None else f"{lo:g}"
+        hi_s = "inf" if hi is None else f"{hi:g}"
+        _fail(src, key, f"{value!r} is out of range; allowed [{lo_s}, {hi_s}]")
+    choices = meta.get("choices")
+    if choices is not None and value not in choices:
+        _fail(src, key, f"{value!r} is not allowed; choose one of {list(choices)}")
+
+
+def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any:
+    """Convert plain YAML data into ``tp``, checking types and per-field constraints."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            _fail(src, key, f"expected a mapping, got {type(value).__name__}")
+        hints = typing.get_type_hints(tp)
+        fields = {f.name: f for f in dataclasses.fields(tp) if f.name != "source"}
+        unknown = sorted(set(map(str, value)) - set(fields))
+        if unknown:
+            _fail(src, f"{key}.{unknown[0]}" if key else unknown[0],
+                  f"unknown key; allowed keys: {sorted(fields)}")
+        kwargs = {}
+        for name, f in fields.items():
+            sub = f"{key}.{name}" if key else name
+            if name in value:
+                kwargs[name] = _build(hints[name], value[name], src, sub, dict(f.metadata))
+            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                _fail(src, sub, "required key is missing")
+        return tp(**kwargs)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            _fail(src, key, f"expected a list, got {type(value).__name__}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_build(args[0], v, src, f"{key}[{i}]", meta) for i, v in enumerate(value))
+        if len(value) != len(args):
+            _fail(src, key, f"expected a list of {len(args)} items, got {len(value)}")
+        return tuple(_build(a, v, src, f"{key}[{i}]", meta) for i, (a, v) in enumerate(zip(args, value)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            _fail(src, key, f"expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            _fail(src, key, f"expected an integer, got {value!r}")
+        _check_range(src, key, value, meta)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            _fail(src, key, f"expected a number, got {value!r}")
+        if not math.isfinite(value):
+            _fail(src, key, f"expected a finite number, got {value!r}")
+        _check_range(src, key, float(value), meta)
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str) or not value.strip():
+            _fail(src, key, f"expected a non-empty string, got {value!r}")
+        _check_range(src, key, value, meta)
+        return value
+    raise TypeError(f"unsupported config type {tp!r} at {key}")  # a schema bug, not user input
+
+
+def _check_semantics(cfg: Config) -> None:
+    """Cross-field rules that a single field's range cannot express."""
+    src = cfg.source
+    if not cfg.tasks:
+        _fail(src, "tasks", "at least one task is required")
+    lengths = {t.episode_length for t in cfg.tasks}
+    if len(lengths) != 1:
+        # Rollouts are episode-synchronous: every slot of a batch ends at the same step.
+        _fail(src, "tasks", f"all tasks must share one episode_length, got {sorted(lengths)}")
+    names = [h.name for h in cfg.hardware]
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        _fail(src, "hardware", f"duplicate hardware name {dup!r}")
+    for i, hw in enumerate(cfg.hardware):
+        cov = np.asarray(hw.sensor.covariance, dtype=float)
+        k = f"hardware[{i}].sensor.covariance"
+        if not np.allclose(cov, cov.T, atol=1e-12):
+            _fail(src, k, f"must be symmetric, got {cov.tolist()}")
+        if np.linalg.eigvalsh(cov).min() < -1e-12:
+            _fail(src, k, f"must be positive semi-definite, got eigenvalues "
+                          f"{np.linalg.eigvalsh(cov).round(4).tolist()}")
+        if hw.drive == "holonomic" and (hw.sensor.heading_bias or hw.sensor.heading_std):
+            _fail(src, f"hardware[{i}].sensor.heading_bias",
+                  "a holonomic robot keeps a constant heading; heading bias/noise must be 0")
+    for gk, grid_tasks, grid_hw in (("pretrain", cfg.pretrain.tasks, cfg.pretrain.hardware),):
+        if not grid_tasks or not grid_hw:
+            _fail(src, gk, "needs at least one task and one hardware profile")
+        for j, t in enumerate(grid_tasks):
+            if not 0 <= t < len(cfg.tasks):
+                _fail(src, f"{gk}.tasks[{j}]", f"task index {t} out of range [0, {len(cfg.tasks) - 1}]")
+        if len(set(grid_tasks)) != len(grid_tasks) or len(set(grid_hw)) != len(grid_hw):
+            _fail(src, gk, "tasks and hardware in the grid must be unique")
+        for j, h in enumerate(grid_hw):
+            if h not in names:
+                _fail(src, f"{gk}.hardware[{j}]", f"unknown hardware {h!r}; defined: {names}")
+    if cfg.transfer.hardware not in names:
+        _fail(src, "transfer.hardware", f"unknown hardware {cfg.transfer.hardware!r}; defined: {names}")
+    if cfg.transfer.hardware in cfg.pretrain.hardware:
+        _fail(src, "transfer.hardware", "the transfer profile must not be in the pretraining grid")
+    for k, t in [("transfer.task", cfg.transfer.task)] + [
+        (f"transfer.zero_shot_tasks[{j}]", t) for j, t in enumerate(cfg.transfer.zero_shot_tasks)
+    ]:
+        if t not in cfg.pretrain.tasks:
+            _fail(src, k, f"task {t} must be one of the pretrained tasks {list(cfg.pretrain.tasks)}")
+    lo, hi = cfg.learner.log_q_clip
+    if lo >= hi:
+        _fail(src, "learner.log_q_clip", f"lower bound {lo} must be below upper bound {hi}")
+    if not cfg.seeds:
+        _fail(src, "seeds", "at least one seed is required")
+
+
+def config_from_dict(data: Any, source: str = "<memory>") -> Config:
+    cfg = _build(Config, data, source, "", {})
+    cfg = dataclasses.replace(cfg, source=source)
+    _check_semantics(cfg)
+    return cfg
+
+
+def resolve_config_path(name_or_path: str | Path) -> Path:
+    """Accept a path, or the bare name of a shipped config ('paper' -> configs/paper.yaml)."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    return _config_dir() / f"{name_or_path}.yaml"
+
+
+def load_config(name_or_path: str | Path) -> Config:
+    path = resolve_config_path(name_or_path)
+    src = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{src}: file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{src}: cannot read file ({exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{src}: not valid YAML ({exc})") from None
+    try:
+        return config_from_dict(data, src)
+    except RecursionError:
+        raise ConfigError(f"{src}: structure nested too deeply") from None
+
+
+def with_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
+    """Return a copy with dotted keys replaced (``learner.lr=3e-4``), re-validated."""
+    data = cfg.to_dict()
+    for dotted, value in overrides.items():
+        node = data
+        parts = dotted.split(".")
+        for p in parts[:-1]:
+            if not isinstance(node, dict) or p not in node:
+                raise ConfigError(f"{cfg.source}: override '{dotted}': unknown key '{p}'")
+            node = node[p]
+        if not isinstance(node, dict) or parts[-1] not in node:
+            raise ConfigError(f"{cfg.source}: override '{dotted}': unknown key '{parts[-1]}'")
+        node[parts[-1]] = value
+    return config_from_dict(data, f"{cfg.source} (with overrides)")

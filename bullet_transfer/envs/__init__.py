@@ -1,0 +1,16 @@
+"""Navigation environments: the batched env the learner uses and its Gymnasium front-ends."""
+
+import gymnasium as gym
+
+ENV_ID = "BulletTransfer/Nav-v0"
+
+
+def register_envs() -> None:
+    if ENV_ID in gym.registry:
+        return
+    gym.register(
+        id=ENV_ID,
+        entry_point="bullet_transfer.envs.gym_env:NavEnv",
+        vector_entry_point="bullet_transfer.envs.gym_env:NavVectorEnv",
+        # No max_episode_steps: the env truncates itself at the task's episode length.
+    )

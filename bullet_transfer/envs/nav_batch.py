@@ -1,0 +1,152 @@
+"""N navigation episodes stepped together in PyBullet: the env the learner trains on.
+
+Each slot is one robot with a fixed hardware profile (drive type, sensor, actuator) and a task
+chosen at every reset. Robots of one drive type share :class:`BatchedWorld` clients of at most
+``physics.bodies_per_client`` bodies (more bodies per client is not always faster).
+
+Observation of a slot (float32, one layout for both drive types)::
+
+    [x, y, cos h, sin h] for each of the last H readings (oldest first), then t / T
+
+where x, y, h are the *observed* position and heading (for a holonomic robot h is constant
+0). Reward and success always use the TRUE state: reward = -scale * true distance to the goal,
+success = true distance below the task's radius at the end of the episode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from bullet_transfer.config import Config, HardwareProfile, TaskConfig
+from bullet_transfer.hardware import SensorArray
+from bullet_transfer.sim.world import BatchedWorld
+
+FRAME = 4  # x, y, cos h, sin h
+POSITION_LIMIT = 100.0  # observations are clipped here, far beyond any reachable position
+
+
+def observation_size(window: int) -> int:
+    return FRAME * window + 1
+
+
+class NavBatch:
+    """A batch of goal-reaching episodes; all randomness comes from ``self.rng``."""
+
+    def __init__(self, cfg: Config, profiles: Sequence[HardwareProfile],
+                 tasks: Sequence[TaskConfig] | None = None, rng: np.random.Generator | None = None):
+        self.cfg = cfg
+        self.profiles = list(profiles)
+        self.tasks = list(tasks if tasks is not None else cfg.tasks)
+        self.n = len(self.profiles)
+        self.window = cfg.observation_window
+        self.episode_length = self.tasks[0].episode_length
+        self.obs_size = observation_size(self.window)
+        self.rng = rng if rng is not None else np.random.default_rng()
+        self.sensors = SensorArray(self.profiles)
+        self._set_actuators()
+
+        # Group slots into worlds: one drive type per client, bounded size per client.
+        phys = cfg.physics
+        self.worlds: list[tuple[BatchedWorld, np.ndarray]] = []
+        for drive in ("holonomic", "differential"):
+            slots = np.array([i for i, p in enumerate(self.profiles) if p.drive == drive], dtype=np.int64)
+            substeps = phys.substeps(drive)
+            for start in range(0, len(slots), phys.bodies_per_client):
+                chunk = slots[start:start + phys.bodies_per_client]
+                world = BatchedWorld(drive, len(chunk), timestep=phys.control_dt / substeps,
+                                     substeps=substeps, solver_iterations=phys.solver_iterations)
+                self.worlds.append((world, chunk))
+
+        self.goal = np.zeros((self.n, 2))
+        self.radius = np.zeros(self.n)
+        self.task_ids = np.zeros(self.n, dtype=np.int64)
+        self.t = np.zeros(self.n, dtype=np.int64)
+        self.frames = np.zeros((self.n, self.window, FRAME))
+        self.true_pose = np.zeros((self.n, 3))
+        self.reading = np.zeros((self.n, 3))
+        self._closed = False
+
+    def _set_actuators(self) -> None:
+        act = [p.actuator for p in self.profiles]
+        self.speed = np.array([a.max_speed * a.gain for a in act])
+        self.turn = np.array([a.max_turn_rate * a.gain for a in act])
+        self.holonomic = np.array([p.drive == "holonomic" for p in self.profiles])
+
+    def set_profile(self, slot: int, profile: HardwareProfile) -> None:
+        """Swap the hardware of one slot (same drive type: the body stays loaded)."""
+        if profile.drive != self.profiles[slot].drive:
+            raise ValueError(f"slot {slot} holds a {self.profiles[slot].drive} robot; "
+                             f"profile {profile.name!r} is {profile.drive}")
+        self.profiles[slot] = profile
+        self.sensors.set_profile(slot, profile)
+        self._set_actuators()
+
+    # ------------------------------------------------------------------ episode control
+    def reset(self, task_ids: Sequence[int] | np.ndarray, slots: np.ndarray | None = None) -> np.ndarray:
+        """Start episodes in ``slots`` (default all) on the given task indices; returns all obs."""
+        slots = np.arange(self.n) if slots is None else np.asarray(slots, dtype=np.int64)
+        task_ids = np.broadcast_to(np.asarray(task_ids, dtype=np.int64), slots.shape)
+        for world, chunk in self.worlds:
+            mask = np.isin(chunk, slots)
+            if mask.any():
+                local = np.flatnonzero(mask)
+                world.reset(local, np.zeros((len(local), 3)))  # every episode starts at (0, 0, 0)
+        self.task_ids[slots] = task_ids
+        self.goal[slots] = [self.tasks[t].goal for t in task_ids]
+        self.radius[slots] = [self.tasks[t].success_radius for t in task_ids]
+        self.t[slots] = 0
+        self.true_pose[slots] = 0.0
+        first = self.sensors.reset(slots, self.true_pose[slots], self.rng)
+        self.reading[slots] = first
+        self.frames[slots] = _frame(first)[:, None, :]
+        return self.observation()
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Advance every slot one control step. Returns obs, reward, truncated, info."""
+        a = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.n, 2), -1.0, 1.0)
+        cmd = np.where(self.holonomic[:, None], a * self.speed[:, None],
+                       np.column_stack([a[:, 0] * self.speed, a[:, 1] * self.turn]))
+        for world, chunk in self.worlds:
+            world.apply_commands(cmd[chunk])
+            world.step()
+            self.true_pose[chunk] = world.poses()
+        self.reading = self.sensors.read(self.true_pose, self.rng)
+        self.frames = np.roll(self.frames, -1, axis=1)
+        self.frames[:, -1] = _frame(self.reading)
+        self.t += 1
+        distance = np.linalg.norm(self.true_pose[:, :2] - self.goal, axis=1)
+        reward = -self.cfg.reward_distance_scale * distance
+        truncated = self.t >= self.episode_length
+        info = {
+            "true_position": self.true_pose[:, :2].copy(),
+            "observed_position": self.reading[:, :2].copy(),
+            "distance": distance,
+            "success": distance < self.radius,
+        }
+        return self.observation(), reward, truncated, info
+
+    def observation(self) -> np.ndarray:
+        frames = self.frames.copy()
+        frames[..., :2] = np.clip(frames[..., :2], -POSITION_LIMIT, POSITION_LIMIT)
+        time_frac = (self.t / self.episode_length)[:, None]
+        return np.concatenate([frames.reshape(self.n, -1), time_frac], axis=1).astype(np.float32)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for world, _ in self.worlds:
+            world.close()
+
+    def __del__(self) -> None:  # pragma: no cover - best effort at interpreter exit
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _frame(reading: np.ndarray) -> np.ndarray:
+    return np.column_stack([reading[:, :2], np.cos(reading[:, 2]), np.sin(reading[:, 2])])

@@ -1,0 +1,180 @@
+"""BatchedWorld: one PyBullet DIRECT client holding N robots of one drive type.
+
+Every robot lives in its own (identical) world frame: all start around the origin and
+robot-robot collisions are off, so they never interact. Differential robots collide
+only with the ground plane; holonomic robots collide with nothing.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Dict, Tuple
+
+import numpy as np
+import pybullet
+from pybullet_utils import bullet_client
+
+from .robots import DifferentialRobot, HolonomicRobot
+
+__all__ = ["BatchedWorld", "direct_client", "DEFAULT_PHYSICS", "DEFAULT_SOLVER_ITERATIONS", "GROUND_FRICTION", "ROBOT_CLASSES"]
+
+# (timestep, substeps) per drive; control_dt = timestep * substeps = 0.1 s for both
+# (5 m/s max speed -> 0.5 m per control step).
+# holonomic (0.1, 1): no contacts, only joint velocity motors, which the implicit
+#   Featherstone solver meets exactly in one step (effort 5000 N >> the ~600 N needed for
+#   6 m/s in 0.1 s); measured displacement error 0.0 % for 0.1x1, 0.05x2 and 0.025x4, so
+#   one substep is the fastest exact choice.
+# differential (0.025, 4): wheel/caster-ground contacts. Measured against a 0.0025x40
+#   reference: 0.05x2 (2.4x faster) pitches up to 0.08 rad and bounces 2 cm under 400
+#   steps of random commands and drifts ~2x more (1 m/s straight: 1.9 cm vs 0.9 cm after
+#   2 m, spin-in-place yaw error 0.09 vs 0.015 rad); 0.025x4 keeps |roll|,|pitch| < 0.035
+#   rad and z within 1 mm; 0.02x5 / 0.0125x8 gained little accuracy for 1.3-2x the cost.
+DEFAULT_PHYSICS: Dict[str, Tuple[float, int]] = {
+    "holonomic": (0.1, 1),
+    "differential": (0.025, 4),
+}
+DEFAULT_SOLVER_ITERATIONS = 10
+GROUND_FRICTION = 1.0
+
+ROBOT_CLASSES = {"holonomic": HolonomicRobot, "differential": DifferentialRobot}
+
+# collision groups: ground in group 1, robots in group 2; robots' mask = ground only,
+# so robot-robot pairs are filtered out in the broadphase.
+_GROUND_GROUP = 1
+_ROBOT_GROUP = 2
+
+
+def direct_client() -> bullet_client.BulletClient:
+    """A ``BulletClient`` connected in DIRECT mode.
+
+    Equivalent to ``BulletClient(pybullet.DIRECT)`` but connects without the ``options``
+    argument, which makes PyBullet print a stray ``argv[0]=`` line on every connect.
+    """
+    c = bullet_client.BulletClient.__new__(bullet_client.BulletClient)
+    c._shapes = {}
+    c._pid = os.getpid()
+    c._client = -1
+    c._client = pybullet.connect(pybullet.DIRECT)
+    if c._client < 0:
+        raise RuntimeError("pybullet.connect(DIRECT) failed")
+    return c
+
+
+class BatchedWorld:
+    """N robots of one drive type in one PyBullet DIRECT client.
+
+    Args:
+        drive: "holonomic" or "differential".
+        n: number of robots.
+        timestep: physics timestep in seconds (None: ``DEFAULT_PHYSICS[drive][0]``).
+        substeps: stepSimulation calls per control step (None: ``DEFAULT_PHYSICS[drive][1]``).
+        solver_iterations: constraint-solver iterations.
+    """
+
+    def __init__(
+        self,
+        drive: str,
+        n: int,
+        timestep: float | None = None,
+        substeps: int | None = None,
+        solver_iterations: int = DEFAULT_SOLVER_ITERATIONS,
+    ):
+        if drive not in ROBOT_CLASSES:
+            raise ValueError(f"unknown drive {drive!r}; expected one of {sorted(ROBOT_CLASSES)}")
+        if int(n) < 1:
+            raise ValueError("n must be >= 1")
+        dt0, sub0 = DEFAULT_PHYSICS[drive]
+        self.drive = drive
+        self.n = int(n)
+        self.timestep = float(dt0 if timestep is None else timestep)
+        self.substeps = int(sub0 if substeps is None else substeps)
+        if self.timestep <= 0 or self.substeps < 1:
+            raise ValueError("timestep must be > 0 and substeps >= 1")
+        self.solver_iterations = int(solver_iterations)
+        self._closed = True
+        self.client = direct_client()
+        self._closed = False
+        c = self.client
+        c.setPhysicsEngineParameter(
+            fixedTimeStep=self.timestep,
+            numSubSteps=0,
+            numSolverIterations=self.solver_iterations,
+            deterministicOverlappingPairs=1,
+        )
+        c.setGravity(0.0, 0.0, -9.81)
+
+        plane_shape = c.createCollisionShape(pybullet.GEOM_PLANE)
+        self.ground = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=plane_shape)
+        c.changeDynamics(self.ground, -1, lateralFriction=GROUND_FRICTION, rollingFriction=0.0, spinningFriction=0.0)
+        c.setCollisionFilterGroupMask(self.ground, -1, _GROUND_GROUP, _ROBOT_GROUP)
+
+        cls = ROBOT_CLASSES[drive]
+        self.robots = [cls(c) for _ in range(self.n)]
+        if drive == "differential":
+            for r in self.robots:
+                for link in range(-1, c.getNumJoints(r.body)):
+                    c.setCollisionFilterGroupMask(r.body, link, _ROBOT_GROUP, _GROUND_GROUP)
+        # (holonomic robots already set group/mask 0/0: no collisions at all)
+
+        # hot-path caches
+        self._step_sim = c.stepSimulation
+        self._commands = [r.command for r in self.robots]
+        self._pose_fns = [r.pose for r in self.robots]
+        self._poses = np.zeros((self.n, 3), dtype=np.float64)
+        self.reset(np.arange(self.n), np.zeros((self.n, 3)))
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def control_dt(self) -> float:
+        return self.timestep * self.substeps
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    # ------------------------------------------------------------------ api
+    def reset(self, slots, poses) -> None:
+        """Place robots ``slots`` at ``poses`` (len(slots), 3) = x, y, yaw, at rest."""
+        slots = np.asarray(slots, dtype=np.int64).reshape(-1)
+        poses = np.asarray(poses, dtype=np.float64).reshape(len(slots), 3)
+        for i, (x, y, yaw) in zip(slots.tolist(), poses.tolist()):
+            self.robots[i].reset(x, y, yaw)
+
+    def apply_commands(self, cmd) -> None:
+        """Set velocity commands for all robots; ``cmd`` is (N, 2) in the drive's units."""
+        rows = cmd.tolist() if isinstance(cmd, np.ndarray) else [list(r) for r in cmd]
+        if len(rows) != self.n:
+            raise ValueError(f"expected {self.n} commands, got {len(rows)}")
+        for f, (a0, a1) in zip(self._commands, rows):
+            f(a0, a1)
+
+    def step(self) -> None:
+        """Advance one control step (``substeps`` physics steps)."""
+        s = self._step_sim
+        for _ in range(self.substeps):
+            s()
+
+    def poses(self) -> np.ndarray:
+        """True poses, (N, 3) float64 array of x, y, yaw (a fresh array)."""
+        return np.array([f() for f in self._pose_fns], dtype=np.float64)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.client.disconnect()
+        except Exception:  # pragma: no cover - already gone (interpreter shutdown)
+            pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass

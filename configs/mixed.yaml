@@ -1,0 +1,29 @@
+# Cross-drive grid: the paper's 4 tasks x {holonomic, differential} x 3 sensor biases.
+# Differential robots observe their heading with a bias and noise. Held out: a differential
+# robot with an unseen bias (the default transfer target) and a holonomic one (holo_new).
+name: mixed
+seeds: [0, 1, 2]
+observation_window: 5
+tasks:
+  - {name: "task 0", goal: [3.5, 3.5], success_radius: 0.5, episode_length: 40}
+  - {name: "task 1", goal: [-3.5, 3.5], success_radius: 0.5, episode_length: 40}
+  - {name: "task 2", goal: [-3.5, -3.5], success_radius: 0.5, episode_length: 40}
+  - {name: "task 3", goal: [3.5, -3.5], success_radius: 0.5, episode_length: 40}
+hardware:
+  - {name: holo0, drive: holonomic, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]]}}
+  - {name: holo1, drive: holonomic, sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]]}}
+  - {name: holo2, drive: holonomic, sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]]}}
+  - {name: diff0, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}}
+  - {name: diff1, drive: differential, sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}}
+  - {name: diff2, drive: differential, sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}}
+  - {name: diff_new, drive: differential, sensor: {bias: [0.5, 0.5], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}}
+  - {name: holo_new, drive: holonomic, sensor: {bias: [0.5, 0.5], covariance: [[0.5, 0.0], [0.0, 0.5]]}}
+pretrain:
+  tasks: [0, 1, 2, 3]
+  hardware: [holo0, holo1, holo2, diff0, diff1, diff2]
+transfer:
+  hardware: diff_new
+  task: 0
+  zero_shot_tasks: [1, 2, 3]
+learner:
+  success_target: 0.9

@@ -1,0 +1,133 @@
+"""Config loading: the shipped files encode the paper, and bad files fail with a clear message."""
+
+from __future__ import annotations
+
+import copy
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from bullet_transfer.config import ConfigError, config_from_dict, load_config, with_overrides
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_paper_config_encodes_tables_ii_and_iii():
+    cfg = load_config(ROOT / "configs" / "paper.yaml")
+    assert [t.goal for t in cfg.tasks] == [(3.5, 3.5), (-3.5, 3.5), (-3.5, -3.5), (3.5, -3.5)]
+    biases = {h.name: h.sensor.bias for h in cfg.hardware}
+    assert biases == {"sensor0": (0.0, 0.0), "sensor1": (1.0, 0.0), "sensor2": (0.0, 1.0),
+                      "sensor3": (1.0, 1.0), "sensor4": (0.75, 0.75)}
+    assert all(h.sensor.covariance == ((0.5, 0.0), (0.0, 0.5)) for h in cfg.hardware)
+    assert cfg.pretrain.tasks == (0, 1, 2, 3)
+    assert cfg.pretrain.hardware == ("sensor0", "sensor1", "sensor2", "sensor3")
+    assert cfg.transfer.hardware == "sensor4" and cfg.transfer.task == 0
+    assert cfg.transfer.zero_shot_tasks == (1, 2, 3)
+
+
+@pytest.mark.parametrize("name", ["paper", "smoke", "mixed"])
+def test_shipped_configs_load_by_name(name):
+    cfg = load_config(name)
+    assert cfg.name == name
+    assert len(cfg.hash()) == 16
+
+
+def test_hash_ignores_path_but_not_values(tmp_path):
+    a = load_config("smoke")
+    p = tmp_path / "copy.yaml"
+    p.write_text((ROOT / "configs" / "smoke.yaml").read_text())
+    assert load_config(p).hash() == a.hash()
+    assert with_overrides(a, {"learner.lr": 0.5}).hash() != a.hash()
+
+
+def _smoke() -> dict:
+    return yaml.safe_load((ROOT / "configs" / "smoke.yaml").read_text())
+
+
+def _mutate(path: str, value, delete: bool = False) -> dict:
+    data = copy.deepcopy(_smoke())
+    node = data
+    keys = path.split(".")
+    for k in keys[:-1]:
+        node = node[int(k)] if isinstance(node, list) else node[k]
+    last = int(keys[-1]) if isinstance(node, list) else keys[-1]
+    if delete:
+        del node[last]
+    else:
+        node[last] = value
+    return data
+
+
+BAD_CASES = [
+    # (mutation, key named in the message, words the message must contain)
+    (("hardware.0.sensor.covariance", [[0.5, 0.2], [0.0, 0.5]]), "hardware[0].sensor.covariance", "symmetric"),
+    (("hardware.0.sensor.covariance", [[0.5, 0.0], [0.0, -0.5]]), "hardware[0].sensor.covariance", "semi-definite"),
+    (("hardware.0.sensor.covariance", [[0.5, 0.0]]), "hardware[0].sensor.covariance", "2 items"),
+    (("hardware.1.drive", "tracked"), "hardware[1].drive", "holonomic"),
+    (("hardware.0.sensor.dropout", 1.5), "hardware[0].sensor.dropout", "allowed [0, 0.95]"),
+    (("hardware.0.sensor.latency", -1), "hardware[0].sensor.latency", "allowed [0, 20]"),
+    (("hardware.0.sensor.latency", 1.5), "hardware[0].sensor.latency", "integer"),
+    (("hardware.0.sensor.heading_std", 0.1), "hardware[0].sensor.heading_bias", "constant heading"),
+    (("tasks.0.goal", [1.0, "north"]), "tasks[0].goal[1]", "number"),
+    (("tasks.1.episode_length", 99), "tasks", "episode_length"),
+    (("tasks.0.success_radius", float("nan")), "tasks[0].success_radius", "finite"),
+    (("learner.lr", -1.0), "learner.lr", "allowed"),
+    (("learner.gamma", True), "learner.gamma", "number"),
+    (("learner.log_q_clip", [5.0, -10.0]), "learner.log_q_clip", "below"),
+    (("learner.learning_rate", 0.1), "learner.learning_rate", "unknown key"),
+    (("pretrain.hardware", ["clean", "ghost"]), "pretrain.hardware[1]", "unknown hardware"),
+    (("pretrain.tasks", [0, 7]), "pretrain.tasks[1]", "out of range"),
+    (("transfer.hardware", "clean"), "transfer.hardware", "must not be in the pretraining grid"),
+    (("transfer.hardware", None, True), "transfer.hardware", "required"),
+    (("hardware.2.name", "clean"), "hardware", "duplicate"),
+    (("observation_window", 0), "observation_window", "allowed [1, 100]"),
+    (("seeds", []), "seeds", "at least one seed"),
+]
+
+
+@pytest.mark.parametrize("mutation,key,words", BAD_CASES, ids=[c[1] + ":" + c[2] for c in BAD_CASES])
+def test_bad_config_names_file_key_and_allowed_values(mutation, key, words):
+    data = _mutate(*mutation)
+    with pytest.raises(ConfigError) as err:
+        config_from_dict(data, "bad.yaml")
+    msg = str(err.value)
+    assert msg.startswith("bad.yaml: "), msg
+    assert f"'{key}'" in msg, msg
+    assert words in msg, msg
+
+
+@pytest.mark.parametrize("text,words", [
+    ("name: [unclosed", "not valid YAML"),
+    ("just a string", "expected a mapping"),
+    ("", "expected a mapping"),
+])
+def test_unreadable_files_fail_cleanly(tmp_path, text, words):
+    p = tmp_path / "broken.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=words):
+        load_config(p)
+
+
+def test_missing_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="file not found"):
+        load_config(tmp_path / "nope.yaml")
+
+
+def test_config_is_frozen():
+    cfg = load_config("smoke")
+    with pytest.raises(Exception):
+        cfg.name = "other"  # type: ignore[misc]
+
+
+def test_cli_exits_2_without_traceback(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(_mutate("learner.clip", 7.0)))
+    proc = subprocess.run([sys.executable, "-m", "bullet_transfer.cli", "pretrain", str(bad),
+                           "--out", str(tmp_path / "run")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "learner.clip" in proc.stderr and "allowed [0.01, 1]" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "run").exists()
