@@ -54,8 +54,8 @@ class PhysicsConfig:
     # thing for both; each drive gets its own number of physics substeps (contacts of the
     # differential robot need a finer timestep than the contact-free holonomic joints).
     control_dt: float = field(default=0.1, metadata=_rng(1e-3, 1.0))
-    holonomic_substeps: int = field(default=2, metadata=_rng(1, 100))
-    differential_substeps: int = field(default=8, metadata=_rng(1, 100))
+    holonomic_substeps: int = field(default=1, metadata=_rng(1, 100))
+    differential_substeps: int = field(default=4, metadata=_rng(1, 100))
     solver_iterations: int = field(default=10, metadata=_rng(1, 200))
     bodies_per_client: int = field(default=16, metadata=_rng(1, 1024))
 
@@ -139,7 +139,12 @@ class LearnerConfig:
     alpha2: float = field(default=1e-2, metadata=_rng(0.0, 10.0))
     alpha3: float = field(default=1e-3, metadata=_rng(0.0, 10.0))
     log_q_clip: tuple[float, float] = field(default=(-10.0, 5.0), metadata=_rng(-1e3, 1e3))
-    init_log_std: float = field(default=-0.7, metadata=_rng(-5.0, 2.0))
+    init_log_std: float = field(default=-0.7, metadata=_rng(-5.0, 2.0))  # policy action noise
+    # Embeddings start as distinct, fairly tight Gaussians (means ~ N(0, spread^2)): ids the
+    # policy can tell apart from the first iteration, instead of waiting for the embedding
+    # gradient to pull overlapping priors apart.
+    embedding_init_spread: float = field(default=1.0, metadata=_rng(0.0, 10.0))
+    embedding_init_std: float = field(default=0.4, metadata=_rng(1e-3, 10.0))
     max_grad_norm: float = field(default=0.5, metadata=_rng(1e-3, 1e3))
     torch_threads: int = field(default=1, metadata=_rng(1, 64))
     max_env_steps: int = field(default=3_000_000, metadata=_rng(1, None))

@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
 <!-- Differential-drive robot. Base link "chassis" origin is the midpoint of the wheel
      axle (the unicycle reference point; rest height above ground = wheel radius). Wheels: continuous joints about y,
-     cylinder collision. Caster: frictionless sphere on a fixed joint (friction set in code). -->
+     cylinder collision. Caster: low-friction sphere on a fixed joint (friction set in code). -->
 <robot name="differential">
   <!-- chassis box 0.40 x 0.30 x 0.10 m centred 0.1 m behind the axle, 6 kg; COM 0.08 m
        behind and 0.04 m below the axle (low battery mass: ~68 % of the weight on the wheels and

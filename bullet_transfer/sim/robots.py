@@ -121,7 +121,7 @@ class HolonomicRobot:
 
 
 class DifferentialRobot:
-    """Differential drive: two velocity-controlled wheels, a frictionless sphere caster.
+    """Differential drive: two velocity-controlled wheels and a low-friction sphere caster.
 
     ``command(v, omega)`` takes the robot-frame forward speed (m/s) and yaw rate (rad/s).
     ``wheel_radius`` and ``track_width`` are read from the loaded body.
@@ -131,6 +131,11 @@ class DifferentialRobot:
     JOINT_NAMES = ("left_wheel_joint", "right_wheel_joint", "caster_joint")
 
     WHEEL_FRICTION = 1.0
+    # Caster: a fixed sphere with a small sliding friction standing in for a swivel caster's
+    # rolling resistance (0.01-0.05 typical). Fully frictionless (0.0) lets the iterative
+    # solver leak the chassis' pitch load into the wheel motors: measured creep of 1.8 cm and
+    # 0.05 rad over 10 s at a zero command; >= 0.02 removes it completely.
+    CASTER_FRICTION = 0.03
 
     def __init__(self, client):
         self.client = client
@@ -175,7 +180,8 @@ class DifferentialRobot:
                 self.body, w, lateralFriction=self.WHEEL_FRICTION, rollingFriction=0.0, spinningFriction=0.0
             )
         client.changeDynamics(
-            self.body, self.caster_link, lateralFriction=0.0, rollingFriction=0.0, spinningFriction=0.0
+            self.body, self.caster_link, lateralFriction=self.CASTER_FRICTION, rollingFriction=0.0,
+            spinningFriction=0.0,
         )
         client.changeDynamics(self.body, -1, activationState=pybullet.ACTIVATION_STATE_DISABLE_SLEEPING)
 

@@ -25,10 +25,11 @@ __all__ = ["BatchedWorld", "direct_client", "DEFAULT_PHYSICS", "DEFAULT_SOLVER_I
 #   6 m/s in 0.1 s); measured displacement error 0.0 % for 0.1x1, 0.05x2 and 0.025x4, so
 #   one substep is the fastest exact choice.
 # differential (0.025, 4): wheel/caster-ground contacts. Measured against a 0.0025x40
-#   reference: 0.05x2 (2.4x faster) pitches up to 0.08 rad and bounces 2 cm under 400
-#   steps of random commands and drifts ~2x more (1 m/s straight: 1.9 cm vs 0.9 cm after
-#   2 m, spin-in-place yaw error 0.09 vs 0.015 rad); 0.025x4 keeps |roll|,|pitch| < 0.035
-#   rad and z within 1 mm; 0.02x5 / 0.0125x8 gained little accuracy for 1.3-2x the cost.
+#   reference: 0.05x2 (~2x faster) pitches up to 0.045 rad and bounces 1 cm under 400
+#   steps of random commands and is less accurate (1 m/s straight for 2 s: 2.7 cm vs
+#   0.4 cm error, spin-in-place yaw error 0.13 vs 0.03 rad, 2 m/s arc 0.9 vs 0.4 rad);
+#   0.025x4 keeps |roll|,|pitch| < 0.04 rad and z within 1 mm; 0.02x5 / 0.0125x8 gained
+#   little accuracy for 1.3-2x the cost.
 DEFAULT_PHYSICS: Dict[str, Tuple[float, int]] = {
     "holonomic": (0.1, 1),
     "differential": (0.025, 4),

@@ -1,0 +1,128 @@
+"""Throughput of BatchedWorld vs. a bare PyBullet loop over the same bodies.
+
+env-steps/s = N * control_steps / seconds, where one control step is
+apply_commands + step (``substeps`` x stepSimulation) + poses. The bare loop issues the
+same PyBullet calls directly (setJointMotorControlArray, stepSimulation,
+getJointStates / getBasePositionAndOrientation) with minimal Python around them.
+
+    python benchmarks/sim_throughput.py --seconds 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pybullet
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bullet_transfer.sim.world import BatchedWorld  # noqa: E402
+
+
+def _commands(drive: str, n: int, rng: np.random.Generator, count: int = 64) -> np.ndarray:
+    hi = np.array([5.0, 5.0]) if drive == "holonomic" else np.array([3.0, 2.0])
+    return rng.uniform(-hi, hi, size=(count, n, 2))
+
+
+def bench_world(drive: str, n: int, seconds: float, seed: int = 0) -> float:
+    w = BatchedWorld(drive, n)
+    cmds = _commands(drive, n, np.random.default_rng(seed))
+    try:
+        for c in cmds[:5]:  # warm-up
+            w.apply_commands(c)
+            w.step()
+            w.poses()
+        steps = 0
+        t0 = time.perf_counter()
+        deadline = t0 + seconds
+        while True:
+            for c in cmds:
+                w.apply_commands(c)
+                w.step()
+                w.poses()
+            steps += len(cmds)
+            t = time.perf_counter()
+            if t >= deadline:
+                break
+        return n * steps / (t - t0)
+    finally:
+        w.close()
+
+
+def bench_bare(drive: str, n: int, seconds: float, seed: int = 0) -> float:
+    """Same bodies and physics (built by a BatchedWorld), stepped with raw pybullet calls."""
+    w = BatchedWorld(drive, n)
+    cid = w.client._client
+    substeps = w.substeps
+    rng = np.random.default_rng(seed)
+    set_arr = pybullet.setJointMotorControlArray
+    step = pybullet.stepSimulation
+    vel = pybullet.VELOCITY_CONTROL
+    if drive == "holonomic":
+        bodies = [(r.body, [r.x_joint, r.y_joint, r.yaw_joint], r.max_force) for r in w.robots]
+        # precomputed target-velocity lists (the bare loop does no per-step conversion)
+        cmds = [[[vx, vy, 0.0] for vx, vy in c] for c in _commands(drive, n, rng).tolist()]
+        get_js = pybullet.getJointStates
+
+        def one(c):
+            for (b, j, f), tv in zip(bodies, c):
+                set_arr(b, j, vel, targetVelocities=tv, forces=f, physicsClientId=cid)
+            for _ in range(substeps):
+                step(physicsClientId=cid)
+            return [get_js(b, j, physicsClientId=cid) for b, j, _ in bodies]
+    else:
+        bodies = [(r.body, [r.left_joint, r.right_joint], r.max_torque) for r in w.robots]
+        r0 = w.robots[0]
+        cmds = [[list(r0.wheel_speeds(v, om)) for v, om in c] for c in _commands(drive, n, rng).tolist()]
+        get_base = pybullet.getBasePositionAndOrientation
+
+        def one(c):
+            for (b, j, f), tv in zip(bodies, c):
+                set_arr(b, j, vel, targetVelocities=tv, forces=f, physicsClientId=cid)
+            for _ in range(substeps):
+                step(physicsClientId=cid)
+            return [get_base(b, physicsClientId=cid) for b, _, _ in bodies]
+
+    try:
+        for c in cmds[:5]:
+            one(c)
+        steps = 0
+        t0 = time.perf_counter()
+        deadline = t0 + seconds
+        while True:
+            for c in cmds:
+                one(c)
+            steps += len(cmds)
+            t = time.perf_counter()
+            if t >= deadline:
+                break
+        return n * steps / (t - t0)
+    finally:
+        w.close()
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=2.0, help="seconds per measurement")
+    ap.add_argument("--drives", nargs="+", default=["holonomic", "differential"])
+    ap.add_argument("--ns", nargs="+", type=int, default=[1, 16, 64])
+    args = ap.parse_args(argv)
+
+    from bullet_transfer.sim.world import DEFAULT_PHYSICS
+
+    print("| drive | N | timestep x substeps | BatchedWorld env-steps/s | bare PyBullet env-steps/s | ratio |")
+    print("|---|---:|---|---:|---:|---:|")
+    for drive in args.drives:
+        dt, sub = DEFAULT_PHYSICS[drive]
+        for n in args.ns:
+            bw = bench_world(drive, n, args.seconds)
+            bare = bench_bare(drive, n, args.seconds)
+            print(f"| {drive} | {n} | {dt} x {sub} | {bw:,.0f} | {bare:,.0f} | {bw / bare:.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

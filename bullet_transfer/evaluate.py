@@ -1,0 +1,103 @@
+"""Evaluation of a policy on (task, hardware) cells: mean latents, deterministic actions.
+
+Returns per-episode success and final distance for every cell, plus a few true/observed
+trajectories per cell for the report. Randomness (sensor noise) comes from a generator seeded
+per (seed, hardware), so an evaluation is a deterministic function of its arguments.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from bullet_transfer.config import Config, HardwareProfile
+from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.learn.networks import SkillModel
+from bullet_transfer.learn.rollout import run_episodes
+
+
+@dataclass
+class CellResults:
+    tasks: list[int]                  # config task indices (rows)
+    hardware: list[str]               # profile names (columns)
+    success: np.ndarray               # (T, E, episodes) bool
+    final_distance: np.ndarray        # (T, E, episodes)
+    true_paths: dict[tuple[int, str], np.ndarray] = field(default_factory=dict)      # (k, T+1, 2)
+    observed_paths: dict[tuple[int, str], np.ndarray] = field(default_factory=dict)  # (k, T+1, 2)
+
+    @property
+    def success_rate(self) -> np.ndarray:
+        return self.success.mean(-1)
+
+
+class BatchPool:
+    """Reuses loaded PyBullet bodies across evaluations (loading is the slow part)."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        self._batches: dict[tuple[str, int], NavBatch] = {}
+
+    def get(self, profile: HardwareProfile, n: int) -> NavBatch:
+        key = (profile.drive, n)
+        if key not in self._batches:
+            self._batches[key] = NavBatch(self.cfg, [profile] * n)
+        batch = self._batches[key]
+        for slot in range(n):
+            batch.set_profile(slot, profile)
+        return batch
+
+    def close(self) -> None:
+        for b in self._batches.values():
+            b.close()
+        self._batches.clear()
+
+
+def task_latent_index(cfg: Config, task: int) -> int:
+    return list(cfg.pretrain.tasks).index(task)
+
+
+def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profiles: Sequence[HardwareProfile],
+                   hw_latents: torch.Tensor, episodes: int, seed: int, keep_paths: int = 0,
+                   pool: BatchPool | None = None, max_slots: int = 2048) -> CellResults:
+    """Run ``episodes`` per cell; ``hw_latents[j]`` is the z_e used for ``profiles[j]``."""
+    own_pool = pool is None
+    pool = pool or BatchPool(cfg)
+    T, E = len(tasks), len(profiles)
+    success = np.zeros((T, E, episodes), dtype=bool)
+    dist = np.zeros((T, E, episodes))
+    res = CellResults(list(tasks), [p.name for p in profiles], success, dist)
+    z_tasks = model.task_embedding.mean.detach()[[task_latent_index(cfg, t) for t in tasks]]
+    # All (task, episode) pairs of one profile, in chunks of at most max_slots episodes.
+    pairs = np.repeat(np.arange(T), episodes)
+    chunk = min(len(pairs), max_slots)
+    try:
+        for j, prof in enumerate(profiles):
+            batch = pool.get(prof, chunk)
+            batch.rng = np.random.default_rng([seed, j])
+            for start in range(0, len(pairs), chunk):
+                sel = pairs[start:start + chunk]
+                k = len(sel)
+                # Pad a short last chunk by repeating pairs; only the first k are recorded.
+                padded = np.resize(sel, chunk)
+                z = torch.cat([z_tasks[padded], hw_latents[j].expand(chunk, -1)], dim=-1)
+                ro = run_episodes(model, batch, np.asarray(tasks)[padded], z, deterministic=True)
+                ep = np.arange(start, start + k) % episodes
+                success[sel, j, ep] = ro.success[:k]
+                dist[sel, j, ep] = ro.final_distance[:k]
+                for ti in np.unique(sel):
+                    key = (int(tasks[ti]), prof.name)
+                    idx = np.flatnonzero(sel == ti)
+                    have = len(res.true_paths.get(key, ()))
+                    take = idx[:max(0, keep_paths - have)]
+                    if len(take):
+                        new_true = ro.true_xy[:, take].transpose(1, 0, 2)
+                        new_obs = ro.observed_xy[:, take].transpose(1, 0, 2)
+                        res.true_paths[key] = np.concatenate([res.true_paths.get(key, new_true[:0]), new_true])
+                        res.observed_paths[key] = np.concatenate([res.observed_paths.get(key, new_obs[:0]), new_obs])
+    finally:
+        if own_pool:
+            pool.close()
+    return res

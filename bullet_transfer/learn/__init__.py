@@ -1,0 +1,1 @@
+"""The embedding learner: networks, rollouts, PPO pretraining, transfer and checkpoints."""

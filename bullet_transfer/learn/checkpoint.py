@@ -1,0 +1,83 @@
+"""Checkpoints: constructor parameters beside the state dicts, loaded with weights_only=True.
+
+``torch.load(..., weights_only=True)`` only rebuilds tensors and plain containers, so a file
+whose pickle would run code is refused instead of executed.
+"""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from bullet_transfer.io import atomic_write
+from bullet_transfer.learn.networks import GaussianEmbedding, ModelSpec, SkillModel
+
+FORMAT = "bullet-transfer/skill-model"
+VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, corrupt, unsafe or of another format. Message is for the user."""
+
+
+def save_checkpoint(path: str | Path, model: SkillModel, extra: dict[str, Any]) -> Path:
+    payload = {"format": FORMAT, "version": VERSION, "spec": model.spec.to_dict(),
+               "model": model.state_dict(), **extra}
+    return atomic_write(path, lambda fh: torch.save(payload, fh))
+
+
+def load_payload(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unpickling refused"
+        raise CheckpointError(f"{path}: refused to load: the file contains objects other than "
+                              f"tensors and plain data ({first})") from None
+    except Exception as exc:  # truncated zip, wrong file type, ...
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a bullet-transfer checkpoint")
+    if payload.get("version") != VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} is not supported "
+                              f"(expected {VERSION})")
+    return payload
+
+
+def load_model(path: str | Path) -> tuple[SkillModel, dict[str, Any]]:
+    payload = load_payload(path)
+    try:
+        model = SkillModel(ModelSpec.from_dict(payload["spec"]))
+        model.load_state_dict(payload["model"])
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: checkpoint does not match the model ({exc})") from None
+    return model, payload
+
+
+def save_embedding(path: str | Path, emb: GaussianEmbedding, extra: dict[str, Any]) -> Path:
+    payload = {"format": FORMAT + "/embedding", "version": VERSION,
+               "num_ids": emb.mean.shape[0], "dim": emb.mean.shape[1], "state": emb.state_dict(), **extra}
+    return atomic_write(path, lambda fh: torch.save(payload, fh))
+
+
+def load_embedding(path: str | Path) -> tuple[GaussianEmbedding, dict[str, Any]]:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: embedding file not found")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise CheckpointError(f"{path}: refused to load: the file contains objects other than "
+                              f"tensors and plain data") from None
+    except Exception as exc:
+        raise CheckpointError(f"{path}: not a readable embedding ({type(exc).__name__}: {exc})") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT + "/embedding":
+        raise CheckpointError(f"{path}: not a bullet-transfer embedding")
+    emb = GaussianEmbedding(int(payload["num_ids"]), int(payload["dim"]))
+    emb.load_state_dict(payload["state"])
+    return emb, payload

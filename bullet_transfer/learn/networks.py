@@ -1,0 +1,129 @@
+"""Networks of the method: embeddings p(z_t | t), p(z_e | e), policy pi(a | s, z),
+inference q(z | a, s^H) and a privileged critic, bundled in :class:`SkillModel`.
+
+Input layout of the policy (see ``envs.nav_batch``): H frames [x, y, cos h, sin h] then t / T.
+Positions are divided by ``POSITION_SCALE`` so every input is O(1).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+from torch.distributions import Normal
+
+from bullet_transfer.envs.nav_batch import FRAME
+
+POSITION_SCALE = 5.0
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+HALF_LOG_2PI_E = 0.5 * math.log(2 * math.pi * math.e)
+
+
+def mlp(sizes: list[int], out: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for a, b in zip(sizes[:-1], sizes[1:]):
+        layers += [nn.Linear(a, b), nn.Tanh()]
+    layers.append(nn.Linear(sizes[-1], out))
+    return nn.Sequential(*layers)
+
+
+def scale_observation(obs: torch.Tensor) -> torch.Tensor:
+    """Divide the x, y columns of every frame by POSITION_SCALE (t / T stays as is)."""
+    frames = obs[..., :-1].unflatten(-1, (-1, FRAME))
+    frames = torch.cat([frames[..., :2] / POSITION_SCALE, frames[..., 2:]], dim=-1)
+    return torch.cat([frames.flatten(-2), obs[..., -1:]], dim=-1)
+
+
+class GaussianEmbedding(nn.Module):
+    """One-hot id -> diagonal Gaussian; a linear layer on the one-hot is exactly a per-id
+    table of means and log-stds, which is what is stored."""
+
+    def __init__(self, num_ids: int, dim: int, init_log_std: float = 0.0, init_scale: float = 0.1):
+        super().__init__()
+        self.mean = nn.Parameter(init_scale * torch.randn(num_ids, dim))
+        self.log_std = nn.Parameter(torch.full((num_ids, dim), float(init_log_std)))
+
+    def dist(self, ids: torch.Tensor) -> Normal:
+        return Normal(self.mean[ids], self.log_std[ids].clamp(LOG_STD_MIN, LOG_STD_MAX).exp())
+
+    def entropy(self) -> torch.Tensor:
+        """Analytic entropy of each id's Gaussian (num_ids,), differentiable in log_std."""
+        return (self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX) + HALF_LOG_2PI_E).sum(-1)
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Constructor parameters of SkillModel, stored in every checkpoint."""
+
+    obs_size: int
+    num_tasks: int
+    num_hardware: int
+    z_task_dim: int
+    z_hw_dim: int
+    hidden: tuple[int, ...]
+    inference_window: int
+    init_log_std: float
+    embedding_init_spread: float = 0.1
+    embedding_init_std: float = 1.0
+
+    @property
+    def z_dim(self) -> int:
+        return self.z_task_dim + self.z_hw_dim
+
+    @property
+    def inference_size(self) -> int:
+        return FRAME * self.inference_window + 2 * self.inference_window + 1
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelSpec":
+        return cls(**{**d, "hidden": tuple(d["hidden"])})
+
+
+class SkillModel(nn.Module):
+    def __init__(self, spec: ModelSpec):
+        super().__init__()
+        self.spec = spec
+        h = list(spec.hidden)
+        emb_args = (math.log(spec.embedding_init_std), spec.embedding_init_spread)
+        self.task_embedding = GaussianEmbedding(spec.num_tasks, spec.z_task_dim, *emb_args)
+        self.hw_embedding = GaussianEmbedding(spec.num_hardware, spec.z_hw_dim, *emb_args)
+        self.policy = mlp([spec.obs_size + spec.z_dim] + h, 2)
+        self.policy_log_std = nn.Parameter(torch.full((2,), float(spec.init_log_std)))
+        self.inference = mlp([spec.inference_size] + h, 2 * spec.z_dim)
+        critic_in = 2 + 1 + spec.num_tasks + spec.num_hardware + spec.z_dim
+        self.critic = mlp([critic_in] + h, 1)
+
+    # -- policy
+    def action_dist(self, obs: torch.Tensor, z: torch.Tensor) -> Normal:
+        mean = self.policy(torch.cat([scale_observation(obs), z], dim=-1))
+        std = self.policy_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp().expand_as(mean)
+        return Normal(mean, std)
+
+    # -- inference network over a causal window
+    def inference_dist(self, q_input: torch.Tensor) -> Normal:
+        out = self.inference(q_input)
+        mean, log_std = out.chunk(2, dim=-1)
+        return Normal(mean, log_std.clamp(-4.0, 1.0).exp())
+
+    def value(self, critic_input: torch.Tensor) -> torch.Tensor:
+        return self.critic(critic_input).squeeze(-1)
+
+
+def inference_input(obs: torch.Tensor, action_window: torch.Tensor, window: int) -> torch.Tensor:
+    """q's input at step t: the newest ``window`` frames in obs_t, the actions a_{t-H+1..t}
+    (zeros before the episode started) and t / T. Nothing after step t enters."""
+    frames = scale_observation(obs)[..., :-1].unflatten(-1, (-1, FRAME))[..., -window:, :]
+    return torch.cat([frames.flatten(-2), action_window.flatten(-2), obs[..., -1:]], dim=-1)
+
+
+def critic_input(true_xy: torch.Tensor, time_frac: torch.Tensor, task_onehot: torch.Tensor,
+                 hw_onehot: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """Privileged training-time inputs: the true position and the ids (never seen by pi or q)."""
+    return torch.cat([true_xy / POSITION_SCALE, time_frac, task_onehot, hw_onehot, z], dim=-1)

@@ -1,0 +1,44 @@
+"""What produced an artifact: seed, config hash, package versions and git commit."""
+
+from __future__ import annotations
+
+import platform
+import subprocess
+from functools import lru_cache
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from bullet_transfer.config import Config
+
+PACKAGES = ("bullet-transfer", "pybullet", "torch", "gymnasium", "numpy", "matplotlib")
+
+
+@lru_cache(maxsize=1)
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+@lru_cache(maxsize=1)
+def git_commit() -> str:
+    repo = Path(__file__).resolve().parents[1]
+    try:
+        proc = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+    if proc.returncode != 0:
+        return "unknown"
+    dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True, timeout=5).stdout.strip()
+    return proc.stdout.strip() + ("-dirty" if dirty else "")
+
+
+def provenance(cfg: Config, seed: int | None = None) -> dict[str, Any]:
+    return {"config_name": cfg.name, "config_hash": cfg.hash(), "seed": seed,
+            "packages": package_versions(), "git_commit": git_commit(), "platform": platform.platform()}
