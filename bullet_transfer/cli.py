@@ -10,17 +10,39 @@ import argparse
 import sys
 from pathlib import Path
 
-from bullet_transfer.config import ConfigError, load_config
+import yaml
+
+from bullet_transfer.config import ConfigError, load_config, with_overrides
 from bullet_transfer.io import OutputError
 from bullet_transfer.learn.checkpoint import CheckpointError
 
 USER_ERRORS = (ConfigError, CheckpointError, OutputError)
 
 
+def parse_overrides(pairs: list[str] | None) -> dict[str, object]:
+    """``--set learner.lr=3e-4`` -> {"learner.lr": 0.0003} (values parsed as YAML)."""
+    out: dict[str, object] = {}
+    for pair in pairs or []:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set {pair!r}: expected KEY=VALUE")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise ConfigError(f"--set {pair!r}: value is not valid YAML") from None
+    return out
+
+
+def _load(args: argparse.Namespace):
+    cfg = load_config(args.config)
+    overrides = parse_overrides(getattr(args, "set", None))
+    return with_overrides(cfg, overrides) if overrides else cfg
+
+
 def _pretrain(args: argparse.Namespace) -> int:
     from bullet_transfer.learn.pretrain import pretrain_run
 
-    cfg = load_config(args.config)
+    cfg = _load(args)
     seed = cfg.seeds[0] if args.seed is None else args.seed
     row = pretrain_run(cfg, Path(args.out), seed, resume=args.resume, progress=not args.quiet)
     print(f"pretrain {cfg.name} seed {seed}: {row['env_steps']} env steps, "
@@ -28,11 +50,55 @@ def _pretrain(args: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate(args: argparse.Namespace) -> int:
-    from bullet_transfer.evaluation_stage import evaluate_run
+def _run_dir(path: str) -> Path:
+    p = Path(path)
+    if not p.is_dir():
+        raise OutputError(f"{p}: run folder not found")
+    return p
 
-    summary = evaluate_run(Path(args.run_dir), episodes=args.episodes)
-    print(summary)
+
+def _transfer(args: argparse.Namespace) -> int:
+    from bullet_transfer.experiment import load_seed, run_transfer, seed_dirs
+
+    for sd in seed_dirs(_run_dir(args.run_dir)):
+        _, cfg, _ = load_seed(sd)
+        if args.hardware is not None and args.hardware not in [h.name for h in cfg.hardware]:
+            raise ConfigError(f"--hardware {args.hardware!r}: unknown profile; defined: "
+                              f"{[h.name for h in cfg.hardware]}")
+        if args.task is not None and args.task not in cfg.pretrain.tasks:
+            raise ConfigError(f"--task {args.task}: must be one of {list(cfg.pretrain.tasks)}")
+        res = run_transfer(sd, args.hardware, args.task)
+        print(f"{sd}: transfer to {res['hardware']} on task {res['task']}: solved={res['solved']} "
+              f"after {res['env_steps']} env steps; z_e nearest {res['nearest_pretrained']}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from bullet_transfer.aggregate import aggregate_run, format_summary
+    from bullet_transfer.experiment import run_evaluation, seed_dirs
+
+    run_dir = _run_dir(args.run_dir)
+    for sd in seed_dirs(run_dir):
+        run_evaluation(sd, episodes=args.episodes)
+    print(format_summary(aggregate_run(run_dir)))
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from bullet_transfer.runner import Runner, parse_seeds
+
+    cfg = _load(args)
+    seeds = parse_seeds(args.seeds) if args.seeds else None
+    record = Runner(cfg, Path(args.out), seeds, baselines=args.baselines, progress=not args.quiet).run()
+    print(f"run {cfg.name}: report at {Path(args.out) / 'index.html'} "
+          f"({record['last_run_seconds']:.0f} s this invocation)")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from bullet_transfer.report.build import build_report
+
+    print(build_report(_run_dir(args.run_dir)))
     return 0
 
 
@@ -46,12 +112,32 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--seed", type=int, default=None, help="default: the config's first seed")
     pt.add_argument("--resume", action="store_true", help="continue from the folder's checkpoint")
     pt.add_argument("--quiet", action="store_true", help="no progress bar")
+    pt.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     pt.set_defaults(func=_pretrain)
 
-    ev = sub.add_parser("evaluate", help="success matrix of a pretrained run folder")
+    tr = sub.add_parser("transfer", help="train a new hardware embedding with everything else frozen")
+    tr.add_argument("run_dir", help="a pretrain folder, or a run folder with seed_* folders")
+    tr.add_argument("--hardware", default=None, help="profile name (default: config transfer.hardware)")
+    tr.add_argument("--task", type=int, default=None, help="training task (default: config transfer.task)")
+    tr.set_defaults(func=_transfer)
+
+    ev = sub.add_parser("evaluate", help="success matrices with confidence intervals")
     ev.add_argument("run_dir")
     ev.add_argument("--episodes", type=int, default=None, help="per cell (default: config)")
     ev.set_defaults(func=_evaluate)
+
+    rn = sub.add_parser("run", help="pretrain, transfer, evaluate, identify, [baselines], report")
+    rn.add_argument("config", help="config path or shipped name")
+    rn.add_argument("--out", required=True, help="run folder, e.g. reports/paper")
+    rn.add_argument("--seeds", default=None, help="e.g. 0-4 or 0,2 (default: the config's seeds)")
+    rn.add_argument("--baselines", action="store_true", help="also run the baselines")
+    rn.add_argument("--quiet", action="store_true")
+    rn.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
+    rn.set_defaults(func=_run)
+
+    rp = sub.add_parser("report", help="rebuild the report of a run folder from its artifacts")
+    rp.add_argument("run_dir")
+    rp.set_defaults(func=_report)
     return p
 
 

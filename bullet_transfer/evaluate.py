@@ -55,21 +55,16 @@ class BatchPool:
         self._batches.clear()
 
 
-def task_latent_index(cfg: Config, task: int) -> int:
-    return list(cfg.pretrain.tasks).index(task)
-
-
 def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profiles: Sequence[HardwareProfile],
-                   hw_latents: torch.Tensor, episodes: int, seed: int, keep_paths: int = 0,
+                   latents: torch.Tensor, episodes: int, seed: int, keep_paths: int = 0,
                    pool: BatchPool | None = None, max_slots: int = 2048) -> CellResults:
-    """Run ``episodes`` per cell; ``hw_latents[j]`` is the z_e used for ``profiles[j]``."""
+    """Run ``episodes`` per cell; ``latents[i, j]`` is the full z for (tasks[i], profiles[j])."""
     own_pool = pool is None
     pool = pool or BatchPool(cfg)
     T, E = len(tasks), len(profiles)
     success = np.zeros((T, E, episodes), dtype=bool)
     dist = np.zeros((T, E, episodes))
     res = CellResults(list(tasks), [p.name for p in profiles], success, dist)
-    z_tasks = model.task_embedding.mean.detach()[[task_latent_index(cfg, t) for t in tasks]]
     # All (task, episode) pairs of one profile, in chunks of at most max_slots episodes.
     pairs = np.repeat(np.arange(T), episodes)
     chunk = min(len(pairs), max_slots)
@@ -82,7 +77,7 @@ def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profile
                 k = len(sel)
                 # Pad a short last chunk by repeating pairs; only the first k are recorded.
                 padded = np.resize(sel, chunk)
-                z = torch.cat([z_tasks[padded], hw_latents[j].expand(chunk, -1)], dim=-1)
+                z = latents[padded, j]
                 ro = run_episodes(model, batch, np.asarray(tasks)[padded], z, deterministic=True)
                 ep = np.arange(start, start + k) % episodes
                 success[sel, j, ep] = ro.success[:k]

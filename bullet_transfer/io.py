@@ -17,6 +17,31 @@ class OutputError(OSError):
     """The output folder cannot be used (missing parent, not writable, disk full)."""
 
 
+MIN_FREE_BYTES = 20 * 1024 * 1024
+
+
+def prepare_output_dir(path: str | Path) -> Path:
+    """Create ``path`` if needed and check it can take artifacts; OutputError otherwise."""
+    import shutil
+
+    path = Path(path)
+    try:
+        if path.exists() and not path.is_dir():
+            raise OutputError(f"output folder {path} exists and is not a folder")
+        path.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".write-test.", delete=True)
+        probe.close()
+        free = shutil.disk_usage(path).free
+    except OutputError:
+        raise
+    except OSError as exc:
+        raise OutputError(f"cannot write to output folder {path}: {exc.strerror or exc}") from None
+    if free < MIN_FREE_BYTES:
+        raise OutputError(f"output folder {path}: only {free // 1024} KiB free on its disk "
+                          f"(need at least {MIN_FREE_BYTES // 2**20} MiB)")
+    return path
+
+
 def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
     path = Path(path)
     try:
@@ -25,6 +50,10 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
     except OSError as exc:
         raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     try:
+        # mkstemp creates 0600; give artifacts the usual umask-derived mode so others can read them.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()

@@ -8,7 +8,7 @@ tasks:
 hardware:
   - {name: clean, drive: holonomic, sensor: {bias: [0.0, 0.0], covariance: [[0.05, 0.0], [0.0, 0.05]]}}
   - {name: shifted, drive: holonomic, sensor: {bias: [0.6, 0.0], covariance: [[0.05, 0.0], [0.0, 0.05]]}}
-  - {name: new, drive: holonomic, sensor: {bias: [0.3, 0.0], covariance: [[0.05, 0.0], [0.0, 0.05]]}}
+  - {name: new, drive: holonomic, sensor: {bias: [0.45, 0.0], covariance: [[0.05, 0.0], [0.0, 0.05]]}}
 pretrain:
   tasks: [0, 1]
   hardware: [clean, shifted]
@@ -28,6 +28,7 @@ learner:
   success_target: 0.9
   eval_every: 2
   eval_episodes: 16
+  eval_min_train_success: 0.0
 evaluation:
   episodes_per_cell: 32
   bootstrap_reps: 200

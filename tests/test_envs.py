@@ -40,7 +40,7 @@ def test_episode_truncates_at_length_and_info_has_true_and_observed_state():
         obs, reward, terminated, truncated, info = env.step(np.array([1.0, 1.0], np.float32))
         steps += 1
         assert not terminated
-        assert reward == pytest.approx(-0.2 * info["distance"])
+        assert reward == pytest.approx(-0.2 * info["distance"] + 0.5 * info["success"])
         assert info["distance"] == pytest.approx(np.linalg.norm(info["true_position"] - [3.5, 3.5]))
         if truncated:
             break

@@ -10,7 +10,8 @@ Observation of a slot (float32, one layout for both drive types)::
 
 where x, y, h are the *observed* position and heading (for a holonomic robot h is constant
 0). Reward and success always use the TRUE state: reward = -scale * true distance to the goal,
-success = true distance below the task's radius at the end of the episode.
+success = true distance below the task's radius at the end of the episode; optionally a
+bonus for every step inside the radius (``reward_inside_bonus``).
 """
 
 from __future__ import annotations
@@ -118,13 +119,14 @@ class NavBatch:
         self.frames[:, -1] = _frame(self.reading)
         self.t += 1
         distance = np.linalg.norm(self.true_pose[:, :2] - self.goal, axis=1)
-        reward = -self.cfg.reward_distance_scale * distance
+        inside = distance < self.radius
+        reward = -self.cfg.reward_distance_scale * distance + self.cfg.reward_inside_bonus * inside
         truncated = self.t >= self.episode_length
         info = {
             "true_position": self.true_pose[:, :2].copy(),
             "observed_position": self.reading[:, :2].copy(),
             "distance": distance,
-            "success": distance < self.radius,
+            "success": inside,
         }
         return self.observation(), reward, truncated, info
 

@@ -67,6 +67,15 @@ class ModelSpec:
     init_log_std: float
     embedding_init_spread: float = 0.1
     embedding_init_std: float = 1.0
+    variant: str = "separate"      # see learn.latents
+    grid_tasks: int = 0            # size of the pretraining grid (critic one-hots); 0: num_tasks
+    grid_hardware: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.grid_tasks:
+            object.__setattr__(self, "grid_tasks", self.num_tasks)
+        if not self.grid_hardware:
+            object.__setattr__(self, "grid_hardware", self.num_hardware)
 
     @property
     def z_dim(self) -> int:
@@ -97,7 +106,7 @@ class SkillModel(nn.Module):
         self.policy = mlp([spec.obs_size + spec.z_dim] + h, 2)
         self.policy_log_std = nn.Parameter(torch.full((2,), float(spec.init_log_std)))
         self.inference = mlp([spec.inference_size] + h, 2 * spec.z_dim)
-        critic_in = 2 + 1 + spec.num_tasks + spec.num_hardware + spec.z_dim
+        critic_in = 2 + 1 + spec.grid_tasks + spec.grid_hardware + spec.z_dim
         self.critic = mlp([critic_in] + h, 1)
 
     # -- policy

@@ -33,6 +33,7 @@ from torch import nn
 from bullet_transfer.config import Config
 from bullet_transfer.envs.nav_batch import NavBatch, observation_size
 from bullet_transfer.evaluate import BatchPool, evaluate_cells
+from bullet_transfer.learn.latents import cell_latents, embedding_ids, fix_oracle_embedding, spec_for_variant
 from bullet_transfer.learn.networks import GaussianEmbedding, ModelSpec, SkillModel, critic_input
 from bullet_transfer.learn.rollout import Rollout, run_episodes
 
@@ -45,11 +46,11 @@ class NonFiniteError(FloatingPointError):
 
 def model_spec(cfg: Config) -> ModelSpec:
     L = cfg.learner
-    return ModelSpec(obs_size=observation_size(cfg.observation_window), num_tasks=len(cfg.pretrain.tasks),
-                     num_hardware=len(cfg.pretrain.hardware), z_task_dim=L.z_task_dim, z_hw_dim=L.z_hw_dim,
-                     hidden=L.hidden, inference_window=min(L.inference_window, cfg.observation_window),
-                     init_log_std=L.init_log_std, embedding_init_spread=L.embedding_init_spread,
-                     embedding_init_std=L.embedding_init_std)
+    return spec_for_variant(L.variant, observation_size(cfg.observation_window), len(cfg.pretrain.tasks),
+                            len(cfg.pretrain.hardware), L.z_task_dim, L.z_hw_dim, hidden=L.hidden,
+                            inference_window=min(L.inference_window, cfg.observation_window),
+                            init_log_std=L.init_log_std, embedding_init_spread=L.embedding_init_spread,
+                            embedding_init_std=L.embedding_init_std)
 
 
 def grid_slots(n_tasks: int, n_hw: int, episodes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -89,7 +90,8 @@ def embedding_loss(task_emb: GaussianEmbedding | None, hw_emb: GaussianEmbedding
     """Clipped episode-level policy gradient on z plus alpha1 * analytic entropy of the
     embeddings being trained (``task_emb=None``: only the hardware embedding learns, e.g. the
     new p_rho during transfer; the frozen task embedding's log-prob is a constant then)."""
-    zt, ze = z[:, :-hw_emb.mean.shape[1]], z[:, -hw_emb.mean.shape[1]:]
+    cut = z.shape[1] - hw_emb.mean.shape[1]
+    zt, ze = z[:, :cut], z[:, cut:]
     logp = hw_emb.dist(hw_idx).log_prob(ze).sum(-1)
     entropy = hw_emb.entropy().mean()
     if task_emb is not None:
@@ -109,6 +111,8 @@ def normalise_within_groups(x: torch.Tensor, groups: torch.Tensor) -> torch.Tens
 
 
 def r_squared(pred: torch.Tensor, target: torch.Tensor) -> float:
+    if target.numel() == 0:
+        return float("nan")  # the variant has no such latent
     ss_res = ((pred - target) ** 2).sum()
     ss_tot = ((target - target.mean(0)) ** 2).sum()
     return float(1.0 - ss_res / ss_tot.clamp_min(1e-12))
@@ -138,18 +142,21 @@ class Trainer:
         L = self.cfg.learner
         self.model = SkillModel(model_spec(self.cfg))
         m = self.model
+        if m.spec.variant == "oracle":
+            fix_oracle_embedding(m, list(self.cfg.pretrain_profiles))
         self.opt = torch.optim.Adam([*m.policy.parameters(), m.policy_log_std, *m.critic.parameters()], lr=L.lr)
-        self.emb_opt = torch.optim.Adam([*m.task_embedding.parameters(), *m.hw_embedding.parameters()],
-                                        lr=L.embedding_lr)
+        emb_params = [p for e in (m.task_embedding, m.hw_embedding) for p in e.parameters() if p.requires_grad]
+        self.emb_opt = torch.optim.Adam(emb_params, lr=L.embedding_lr)
         self.q_opt = torch.optim.Adam(m.inference.parameters(), lr=L.inference_lr)
         tasks, hws = grid_slots(len(self.cfg.pretrain.tasks), len(self.cfg.pretrain.hardware), L.episodes_per_iter)
-        self.task_idx, self.hw_idx = torch.from_numpy(tasks), torch.from_numpy(hws)
-        self.cell = self.task_idx * len(self.cfg.pretrain.hardware) + self.hw_idx
+        self.grid_task, self.grid_hw = torch.from_numpy(tasks), torch.from_numpy(hws)
+        self.task_idx, self.hw_idx = embedding_ids(m.spec, self.grid_task, self.grid_hw)  # embedding ids
+        self.cell = self.grid_task * len(self.cfg.pretrain.hardware) + self.grid_hw
         profiles = self.cfg.pretrain_profiles
         self.batch = NavBatch(self.cfg, [profiles[h] for h in hws], rng=self.rng)
         self.env_task_ids = np.array(self.cfg.pretrain.tasks)[tasks]
-        self.task_onehot = nn.functional.one_hot(self.task_idx, m.spec.num_tasks).float()
-        self.hw_onehot = nn.functional.one_hot(self.hw_idx, m.spec.num_hardware).float()
+        self.task_onehot = nn.functional.one_hot(self.grid_task, m.spec.grid_tasks).float()
+        self.hw_onehot = nn.functional.one_hot(self.grid_hw, m.spec.grid_hardware).float()
         self.eval_pool = BatchPool(self.cfg)
 
     def state(self) -> dict[str, Any]:
@@ -223,7 +230,7 @@ class Trainer:
                 nn.utils.clip_grad_norm_([p for g in self.opt.param_groups for p in g["params"]], L.max_grad_norm)
                 self.opt.step()
         return {"policy_loss": pg_loss.item(), "value_loss": v_loss.item(), "policy_entropy": entropy.item(),
-                "policy_std": float(m.policy_log_std.exp().mean())}
+                "policy_std": m.policy_log_std.exp().mean().item()}
 
     def _embedding_update(self, z, z_logp_old, episode_return) -> dict[str, float]:
         L, m = self.cfg.learner, self.model
@@ -260,7 +267,7 @@ class Trainer:
                                "update_seconds": round(update, 3)}
         succ = torch.from_numpy(ro.success.astype(np.float32))
         for c in range(int(self.cell.max()) + 1):
-            t, h = divmod(c, m.spec.num_hardware)
+            t, h = divmod(c, m.spec.grid_hardware)
             row[f"train_success_t{t}_h{h}"] = round(float(succ[self.cell == c].mean()), 4)
         row["train_success_mean"] = round(float(succ.mean()), 4)
         row.update({k: round(v, 6) for k, v in stats.items()})
@@ -273,8 +280,9 @@ class Trainer:
 
     def evaluate(self, episodes: int, seed: int) -> np.ndarray:
         """Success matrix (tasks x hardware) with mean latents and deterministic actions."""
+        latents = cell_latents(self.model, len(self.cfg.pretrain.tasks))
         res = evaluate_cells(self.model, self.cfg, list(self.cfg.pretrain.tasks), list(self.cfg.pretrain_profiles),
-                             self.model.hw_embedding.mean.detach(), episodes, seed, pool=self.eval_pool)
+                             latents, episodes, seed, pool=self.eval_pool)
         return res.success.mean(-1)
 
     def close(self) -> None:
@@ -288,7 +296,7 @@ def train(trainer: Trainer, on_iteration: Callable[[dict[str, Any], Trainer], No
     row: dict[str, Any] = {}
     while trainer.env_steps < L.max_env_steps:
         row = trainer.iterate()
-        if trainer.iteration % L.eval_every == 0:
+        if trainer.iteration % L.eval_every == 0 and row["train_success_mean"] >= L.eval_min_train_success:
             success = trainer.evaluate(L.eval_episodes, seed=trainer.seed * 100_003 + trainer.iteration)
             row["eval_success_min"] = round(float(success.min()), 4)
             row["eval_success_mean"] = round(float(success.mean()), 4)

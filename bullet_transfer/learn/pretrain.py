@@ -9,7 +9,7 @@ from typing import Any
 from tqdm import tqdm
 
 from bullet_transfer.config import Config
-from bullet_transfer.io import read_csv, write_csv
+from bullet_transfer.io import prepare_output_dir, read_csv, write_csv
 from bullet_transfer.learn.checkpoint import load_payload, save_checkpoint
 from bullet_transfer.learn.ppo import Trainer, train
 from bullet_transfer.provenance import provenance
@@ -26,7 +26,7 @@ def pretrain_run(cfg: Config, out: Path, seed: int, resume: bool = False, progre
     and metrics rows after its iteration are dropped, so a run killed at any point and resumed
     ends with the metrics of an uninterrupted run.
     """
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_output_dir(out)
     rng = seed_everything(seed, cfg.learner.torch_threads)
     trainer = Trainer(cfg, seed, rng)
     rows: list[dict[str, Any]] = []

@@ -10,7 +10,6 @@ do not accumulate figures in pyplot's global registry.
 from __future__ import annotations
 
 import os
-import tempfile
 from typing import Mapping, Sequence
 
 import matplotlib
@@ -19,7 +18,9 @@ matplotlib.use("Agg")  # headless: figures are only ever written to files
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.figure import Figure
+
+from bullet_transfer.io import atomic_write  # noqa: E402
 from matplotlib.patches import Circle, Ellipse  # noqa: E402
 
 __all__ = [
@@ -43,23 +44,12 @@ def _color(i: int):
 
 
 def save(fig: Figure, path: str | os.PathLike) -> str:
-    """Write ``fig`` as PNG atomically (temp file in the same folder + os.replace), close it."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    # Same folder => os.replace is an atomic rename, so readers never see a partial PNG.
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".png", dir=folder)
+    """Write ``fig`` as PNG atomically (see ``bullet_transfer.io.atomic_write``), close it."""
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+        atomic_write(path, lambda fh: fig.savefig(fh, format="png"))
     finally:
         plt.close(fig)  # no-op for non-pyplot figures, frees pyplot ones
-    return path
+    return os.fspath(path)
 
 
 # ----------------------------------------------------------------------------- trajectories

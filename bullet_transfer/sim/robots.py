@@ -197,13 +197,14 @@ class DifferentialRobot:
         d = omega * self._half_track
         return ((v - d) * self._inv_r, (v + d) * self._inv_r)
 
-    def reset(self, x: float, y: float, yaw: float = 0.0) -> None:
+    def reset(self, x: float, y: float, yaw: float = 0.0, lift: float = 0.0) -> None:
+        """Place at rest at (x, y, yaw); ``lift`` metres above the ground (used to clear contacts)."""
         c = self.client
         yaw = float(yaw)
         half = 0.5 * yaw
         cy, sy = math.cos(yaw), math.sin(yaw)
         ox, oy, oz = self._com_offset
-        com = [float(x) + cy * ox - sy * oy, float(y) + sy * ox + cy * oy, self.rest_height + oz]
+        com = [float(x) + cy * ox - sy * oy, float(y) + sy * ox + cy * oy, self.rest_height + oz + lift]
         c.resetBasePositionAndOrientation(self.body, com, [0.0, 0.0, math.sin(half), math.cos(half)])
         c.resetBaseVelocity(self.body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         for w in self._wheels:

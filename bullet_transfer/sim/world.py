@@ -138,6 +138,15 @@ class BatchedWorld:
         """Place robots ``slots`` at ``poses`` (len(slots), 3) = x, y, yaw, at rest."""
         slots = np.asarray(slots, dtype=np.int64).reshape(-1)
         poses = np.asarray(poses, dtype=np.float64).reshape(len(slots), 3)
+        if self.drive == "differential":
+            # Contact points persist (with their impulses, used to warm-start the solver) while
+            # a body stays within the breaking threshold, so a reset close to where the last
+            # episode ended would start from its contacts. Lifting the robots clear of the
+            # ground and running collision detection empties those manifolds: an episode then
+            # does not depend on the previous one (bit-identical for a seed).
+            for i in slots.tolist():
+                self.robots[i].reset(0.0, 0.0, 0.0, lift=1.0)
+            self.client.performCollisionDetection()
         for i, (x, y, yaw) in zip(slots.tolist(), poses.tolist()):
             self.robots[i].reset(x, y, yaw)
 

@@ -1,0 +1,155 @@
+"""Transfer to a new hardware profile: train only a NEW embedding p_rho(z_e | e) on one task.
+
+Every pretrained network (policy, inference, critic, both embeddings) is frozen; the only
+trainable parameters are p_rho's mean and log-std. Each iteration runs B episodes on the new
+robot: ``probe`` of them act with p_rho's mean (their success is the stopping test), the
+others sample z_e ~ p_rho and give the episode-level clipped policy gradient (the same
+``embedding_loss`` as in pretraining). Every env step on the new robot counts toward the
+budget, probes included.
+
+Also here: identification without gradient training, as success vs env steps spent:
+``identify_by_inference`` (q pooled over K probe episodes) and ``identify_by_cem`` (a
+cross-entropy search over z_e on the training task's return).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from bullet_transfer.config import Config, HardwareProfile
+from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.learn.latents import embedding_ids, grid_task_index, oracle_latent
+from bullet_transfer.learn.networks import LOG_STD_MIN, GaussianEmbedding, SkillModel
+from bullet_transfer.learn.ppo import embedding_loss
+from bullet_transfer.learn.rollout import run_episodes
+
+EMBEDDING_EPOCHS = 4
+
+
+@dataclass
+class TransferResult:
+    embedding: GaussianEmbedding
+    env_steps: int
+    solved: bool
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+def new_embedding(model: SkillModel, profile: HardwareProfile) -> GaussianEmbedding:
+    """p_rho starts at the centroid of the pretrained hardware embeddings, with their spread
+    as its std, so its first samples explore the region the policy knows. (Oracle: the true
+    bias, nothing to learn.)"""
+    with torch.no_grad():
+        if model.spec.variant == "oracle":
+            emb = GaussianEmbedding(1, 2)
+            emb.mean.copy_(oracle_latent(profile)[None])
+            emb.log_std.fill_(LOG_STD_MIN)
+            return emb
+        means = model.hw_embedding.mean
+        emb = GaussianEmbedding(1, means.shape[1])
+        emb.mean.copy_(means.mean(0, keepdim=True))
+        spread = means.std(0, unbiased=False) if means.shape[0] > 1 else torch.ones(means.shape[1])
+        emb.log_std.copy_(spread.clamp_min(0.05).log()[None])
+    return emb
+
+
+def _task_z(model: SkillModel, cfg: Config, task: int, n: int) -> torch.Tensor:
+    ti, _ = embedding_ids(model.spec, torch.tensor([grid_task_index(cfg, task)]), torch.tensor([0]))
+    return model.task_embedding.mean.detach()[ti[0]].expand(n, -1)
+
+
+def transfer(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int, seed: int,
+             probe: int = 64, progress=None) -> TransferResult:
+    tc, L = cfg.transfer, cfg.learner
+    model.requires_grad_(False)
+    torch.manual_seed(seed)
+    emb = new_embedding(model, profile)
+    # Without a learnable hardware latent (oracle: the bias is given; no_hardware: there is
+    # none) transfer is only the probe evaluation of the first iteration.
+    trainable = model.spec.variant not in ("oracle", "no_hardware")
+    opt = torch.optim.Adam(emb.parameters(), lr=tc.embedding_lr) if trainable else None
+    n = tc.episodes_per_iter + probe
+    batch = NavBatch(cfg, [profile] * n, rng=np.random.default_rng([seed, 1]))
+    zt = _task_z(model, cfg, task, n)
+    ids = torch.zeros(n - probe, dtype=torch.long)
+    result = TransferResult(emb, 0, False)
+    try:
+        while result.env_steps + n * batch.episode_length <= tc.max_env_steps:
+            with torch.no_grad():
+                dist = emb.dist(ids)
+                ze = torch.cat([emb.mean.expand(probe, -1), dist.sample()])
+                old_logp = dist.log_prob(ze[probe:]).sum(-1)
+            ro = run_episodes(model, batch, np.full(n, task), torch.cat([zt, ze], -1), deterministic=True)
+            result.env_steps += ro.env_steps
+            probe_success = float(ro.success[:probe].mean())
+            ret = ro.rewards[:, probe:].sum(0)
+            adv = (ret - ret.mean()) / (ret.std(unbiased=False) + 1e-8)
+            z_full = torch.cat([zt[probe:], ze[probe:]], -1)
+            for _ in range(EMBEDDING_EPOCHS if trainable else 0):
+                loss = embedding_loss(None, emb, ids, ids, z_full, old_logp, adv, L.clip, L.alpha1)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            row = {"iteration": len(result.history) + 1, "env_steps": result.env_steps,
+                   "probe_success": probe_success, "sample_success": float(ro.success[probe:].mean()),
+                   **{f"z_e{d}": float(emb.mean[0, d]) for d in range(emb.mean.shape[1])},
+                   **{f"z_e_std{d}": float(emb.log_std[0, d].exp()) for d in range(emb.mean.shape[1])}}
+            result.history.append(row)
+            if progress is not None:
+                progress(row)
+            if probe_success >= L.success_target or not trainable:
+                result.solved = probe_success >= L.success_target
+                break
+    finally:
+        batch.close()
+    return result
+
+
+def identify_by_inference(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int,
+                          probes: tuple[int, ...], seed: int) -> list[tuple[int, torch.Tensor]]:
+    """z_e from q: K probe episodes acting with the centroid z_e; q's z_e estimate at the last
+    step of each episode (most history seen) is averaged over the K episodes."""
+    k_max = max(probes)
+    batch = NavBatch(cfg, [profile] * k_max, rng=np.random.default_rng([seed, 2]))
+    try:
+        centroid = model.hw_embedding.mean.detach().mean(0)
+        z = torch.cat([_task_z(model, cfg, task, k_max), centroid.expand(k_max, -1)], -1)
+        ro = run_episodes(model, batch, np.full(k_max, task), z, deterministic=True)
+    finally:
+        batch.close()
+    with torch.no_grad():
+        est = model.inference_dist(ro.q_input[-1]).mean[:, model.spec.z_task_dim:]
+    return [(k * batch.episode_length, est[:k].mean(0)) for k in probes]
+
+
+def identify_by_cem(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int, seed: int,
+                    iterations: int = 6, population: int = 32, episodes_per_candidate: int = 4,
+                    elite_frac: float = 0.25) -> list[tuple[int, torch.Tensor]]:
+    """Cross-entropy search over z_e on the task's mean return; returns (env steps, mean z_e)
+    after each generation."""
+    rng = np.random.default_rng([seed, 3])
+    means = model.hw_embedding.mean.detach()
+    mu = means.mean(0).numpy().astype(np.float64)
+    sigma = np.maximum(means.std(0, unbiased=False).numpy(), 0.1) * 1.5
+    n = population * episodes_per_candidate
+    batch = NavBatch(cfg, [profile] * n, rng=np.random.default_rng([seed, 4]))
+    zt = _task_z(model, cfg, task, n)
+    out, steps = [], 0
+    n_elite = max(1, math.ceil(elite_frac * population))
+    try:
+        for _ in range(iterations):
+            cand = mu + sigma * rng.standard_normal((population, len(mu)))
+            ze = torch.from_numpy(np.repeat(cand, episodes_per_candidate, axis=0)).float()
+            ro = run_episodes(model, batch, np.full(n, task), torch.cat([zt, ze], -1), deterministic=True)
+            steps += ro.env_steps
+            score = ro.rewards.sum(0).numpy().reshape(population, episodes_per_candidate).mean(1)
+            elite = cand[np.argsort(score)[-n_elite:]]
+            mu, sigma = elite.mean(0), np.maximum(elite.std(0), 0.02)
+            out.append((steps, torch.from_numpy(mu).float()))
+    finally:
+        batch.close()
+    return out

@@ -1,0 +1,194 @@
+"""``bullet-transfer run``: pretrain -> transfer -> evaluate -> identify -> [baselines] -> report.
+
+Every stage writes its artifacts into the run folder and is recorded in ``run.json`` with the
+config hash; a stage already recorded for the same config hash whose outputs exist is skipped,
+so an interrupted run continues where it stopped (pretraining itself resumes from its last
+checkpoint). A run folder belongs to one config: pointing another config at it is refused,
+and a lock keeps two processes from using one folder at once.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from tqdm import tqdm
+
+from bullet_transfer.config import Config, ConfigError, config_from_dict
+from bullet_transfer.io import OutputError, prepare_output_dir, write_json, write_text
+from bullet_transfer.learn.pretrain import CHECKPOINT, pretrain_run
+from bullet_transfer.provenance import provenance
+
+RUN_FILE = "run.json"
+LOCK_FILE = ".lock"
+
+
+class RunLock:
+    """An exclusive flock on ``run_dir/.lock``: released by the kernel if the process dies,
+    so a crashed run never leaves the folder locked."""
+
+    def __init__(self, run_dir: Path):
+        self.path = run_dir / LOCK_FILE
+        self._fh = None
+
+    def __enter__(self) -> "RunLock":
+        prepare_output_dir(self.path.parent)
+        try:
+            fh = open(self.path, "a+")
+        except OSError as exc:
+            raise OutputError(f"cannot use output folder {self.path.parent}: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.close()
+            raise OutputError(f"{self.path.parent} is in use by another bullet-transfer process "
+                              f"(lock {self.path}); wait for it or choose another --out") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+        self._fh = fh
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._fh is not None:
+            fcntl.flock(self._fh, fcntl.LOCK_UN)
+            self._fh.close()
+            self._fh = None
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    outputs: Callable[[Path], list[Path]]   # files that must exist for the stage to count as done
+    action: Callable[[Path], Any]
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """'0-4' -> (0, 1, 2, 3, 4); '0,2,5' -> (0, 2, 5)."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part[1:]:
+                lo, hi = part.split("-", 1)
+                seeds += range(int(lo), int(hi) + 1)
+            elif part:
+                seeds.append(int(part))
+    except ValueError:
+        raise ConfigError(f"--seeds {text!r}: expected e.g. '0-4' or '0,2,5'") from None
+    if not seeds or any(s < 0 for s in seeds):
+        raise ConfigError(f"--seeds {text!r}: expected non-negative integers")
+    return tuple(dict.fromkeys(seeds))
+
+
+class Runner:
+    def __init__(self, cfg: Config, run_dir: Path, seeds: Sequence[int] | None = None,
+                 baselines: bool = False, progress: bool = True):
+        self.cfg, self.run_dir = cfg, run_dir
+        self.seeds = tuple(seeds) if seeds else cfg.seeds
+        self.baselines, self.progress = baselines, progress
+        self.record: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ bookkeeping
+    def _load_record(self) -> None:
+        path = self.run_dir / RUN_FILE
+        if not path.exists():
+            self.record = {"config_hash": self.cfg.hash(), "config_name": self.cfg.name, "stages": {}}
+            return
+        import json
+
+        try:
+            self.record = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise OutputError(f"{path}: unreadable run record ({exc}); move the folder aside") from None
+        if self.record.get("config_hash") != self.cfg.hash():
+            raise ConfigError(f"{self.run_dir} holds a run of another config (hash "
+                              f"{self.record.get('config_hash')}, this config is {self.cfg.hash()}); "
+                              f"choose another --out")
+
+    def _save_record(self) -> None:
+        self.record["provenance"] = provenance(self.cfg)
+        self.record["seeds"] = sorted(set(self.record.get("seeds", [])) | set(self.seeds))
+        write_json(self.run_dir / RUN_FILE, self.record)
+
+    def _done(self, stage: Stage) -> bool:
+        rec = self.record["stages"].get(stage.name)
+        return bool(rec and rec.get("config_hash") == self.cfg.hash()
+                    and all(p.exists() for p in stage.outputs(self.run_dir)))
+
+    # ------------------------------------------------------------------ stages
+    def stages(self) -> list[Stage]:
+        from bullet_transfer import experiment as ex
+
+        hw = self.cfg.transfer.hardware
+        out: list[Stage] = []
+        for s in self.seeds:
+            sd = self.run_dir / f"seed_{s}"
+            out += [
+                Stage(f"seed_{s}/pretrain", lambda _, sd=sd: [sd / CHECKPOINT],
+                      lambda _, sd=sd, s=s: pretrain_run(self.cfg, sd, s, resume=True, progress=self.progress)),
+                Stage(f"seed_{s}/transfer", lambda _, sd=sd: [sd / "transfer" / hw / "result.json"],
+                      lambda _, sd=sd: ex.run_transfer(sd)),
+                Stage(f"seed_{s}/evaluate", lambda _, sd=sd: [sd / "evaluation" / "cells.npz"],
+                      lambda _, sd=sd: ex.run_evaluation(sd)),
+                Stage(f"seed_{s}/identify", lambda _, sd=sd: [sd / "identification" / f"{hw}.json"],
+                      lambda _, sd=sd: ex.run_identification(sd)),
+            ]
+        if self.baselines:
+            from bullet_transfer.baselines import run_baselines
+
+            out.append(Stage("baselines", lambda d: [d / "baselines" / "summary.json"],
+                             lambda d: run_baselines(self.cfg, d, self.seeds, progress=self.progress)))
+        out.append(Stage("report", lambda d: [d / "index.html"], self._report))
+        return out
+
+    def _report(self, run_dir: Path) -> Path:
+        from bullet_transfer.report.build import build_report
+
+        return build_report(run_dir)
+
+    def run(self) -> dict[str, Any]:
+        with RunLock(self.run_dir):
+            self._load_record()
+            cfg_file = self.run_dir / "config.yaml"
+            if not cfg_file.exists():
+                write_text(cfg_file, f"# config hash {self.cfg.hash()}\n" +
+                           yaml.safe_dump(self.cfg.to_dict(), sort_keys=False))
+            self._save_record()
+            stages = self.stages()
+            start = time.perf_counter()
+            bar = tqdm(stages, desc="run", unit="stage", disable=not self.progress, dynamic_ncols=True)
+            for stage in bar:
+                bar.set_description(f"run [{stage.name}]")
+                if stage.name != "report" and self._done(stage):
+                    continue
+                t0 = time.perf_counter()
+                stage.action(self.run_dir)
+                rec = self.record["stages"].setdefault(stage.name, {})
+                # The report is rebuilt every time (cheap; unchanged figures are not redrawn);
+                # its wall time is kept from the last real build.
+                rec.update({"config_hash": self.cfg.hash(), "seconds": round(time.perf_counter() - t0, 2),
+                            "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S")})
+                self._save_record()
+            bar.close()
+            self.record["last_run_seconds"] = round(time.perf_counter() - start, 2)
+            self._save_record()
+        return self.record
+
+
+def load_run_config(run_dir: Path) -> Config:
+    path = run_dir / "config.yaml"
+    if not path.exists():
+        raise OutputError(f"{run_dir}: not a run folder (no config.yaml)")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    return config_from_dict(data, str(path))

@@ -1,0 +1,177 @@
+"""Report generator: builds from a real (tiny) run, escapes config strings, caches figures,
+and renders in a real headless Chromium."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+
+from bullet_transfer.config import load_config, with_overrides
+from bullet_transfer.experiment import run_evaluation, run_identification, run_transfer
+from bullet_transfer.learn.pretrain import pretrain_run
+from bullet_transfer.report.build import FIGURES, build_report
+
+EVIL = "<script>alert(1)</script>"
+CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    """One seed of the smoke config, whose name carries an HTML-injection attempt, with every
+    stage the report reads (transfer, evaluation, identification) and the optional artifacts."""
+    cfg = with_overrides(load_config("smoke"), {"name": f"smoke {EVIL}", "evaluation.episodes_per_cell": 16})
+    root = tmp_path_factory.mktemp("report_run")
+    sd = root / "seed_0"
+    pretrain_run(cfg, sd, 0, progress=False)
+    run_transfer(sd)
+    run_evaluation(sd)
+    run_identification(sd)
+    # Optional run-level artifacts, with hostile strings in their names too.
+    (root / "baselines").mkdir()
+    (root / "baselines" / "summary.json").write_text(json.dumps([
+        {"name": f"scratch {EVIL}", "success": [0.5, 0.25], "low": [0.4, 0.1], "high": [0.6, 0.4],
+         "env_steps": 1000, "note": "a & b"}]))
+    (root / "transfer_map").mkdir()
+    (root / "transfer_map" / "summary.json").write_text(json.dumps(
+        {"xs": [0.0, 0.5], "ys": [0.0], "success": [[1.0, 0.5]]}))
+    (root / "run.json").write_text(json.dumps({"stages": {"pretrain": {"seconds": 12.5}, EVIL: {"seconds": 1.0}}}))
+    build_report(root)
+    return root
+
+
+class _Refs(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.imgs, self.links = [], []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "img":
+            self.imgs.append(a.get("src"))
+        elif tag == "a" and a.get("href"):
+            self.links.append(a["href"])
+
+
+def _refs(index: Path) -> _Refs:
+    p = _Refs()
+    p.feed(index.read_text(encoding="utf-8"))
+    return p
+
+
+def test_report_builds_and_references_existing_pngs(run_dir):
+    index = run_dir / "index.html"
+    assert index.is_file()
+    refs = _refs(index)
+    assert refs.imgs, "no figures on the page"
+    for src in refs.imgs:
+        assert src.startswith("figures/") and src.endswith(".png") and "://" not in src
+        assert (run_dir / src).is_file(), src
+        assert (run_dir / src).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for href in refs.links:
+        assert (run_dir / href).is_file(), href
+    # Everything whose inputs exist in this run is drawn, optional sections included.
+    assert {Path(s).name for s in refs.imgs} == set(FIGURES)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["claims"] and all("passed" in c for c in summary["claims"])
+    csv_lines = (run_dir / "summary.csv").read_text().strip().splitlines()
+    assert csv_lines[0].startswith("stage,hardware,task_id")
+    assert len(csv_lines) == 1 + 2 * 2 + 2  # header + pretrain 2x2 + transfer profile x 2 tasks
+    text = index.read_text()
+    assert "PASS" in text or "FAIL" in text
+    assert "not run" not in text  # every optional artifact is present in this run
+    assert "http://" not in text and "https://" not in text and "<script" not in text.lower()
+
+
+def test_config_strings_are_escaped(run_dir):
+    text = (run_dir / "index.html").read_text()
+    assert "<script>" not in text
+    assert html_escaped(EVIL) in text
+    assert "a &amp; b" in text
+
+
+def html_escaped(s: str) -> str:
+    import html
+
+    return html.escape(s, quote=True)
+
+
+def test_missing_optional_artifacts_say_not_run(run_dir, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    for p in ("baselines", "transfer_map"):
+        shutil.rmtree(copy / p)
+    (copy / "run.json").unlink()
+    build_report(copy)
+    text = (copy / "index.html").read_text()
+    assert len(re.findall(r"not run", text)) >= 3
+    assert not (_names := {Path(s).name for s in _refs(copy / "index.html").imgs}) & {"baselines.png",
+                                                                                       "transfer_map.png"}, _names
+
+
+def test_rebuild_with_unchanged_inputs_rewrites_no_png(run_dir):
+    pngs = sorted((run_dir / "figures").glob("*.png"))
+    assert pngs
+    before = {p.name: p.stat().st_mtime_ns for p in pngs}
+    build_report(run_dir)
+    after = {p.name: p.stat().st_mtime_ns for p in sorted((run_dir / "figures").glob("*.png"))}
+    assert after == before
+
+
+def test_changed_input_rerenders_only_that_figure(run_dir, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    before = {p.name: p.stat().st_mtime_ns for p in (copy / "figures").glob("*.png")}
+    (copy / "transfer_map" / "summary.json").write_text(json.dumps(
+        {"xs": [0.0, 0.5], "ys": [0.0], "success": [[0.25, 0.75]]}))
+    build_report(copy)
+    after = {p.name: p.stat().st_mtime_ns for p in (copy / "figures").glob("*.png")}
+    changed = {n for n in after if after[n] != before.get(n)}
+    assert changed == {"transfer_map.png"}
+
+
+def _browser_available() -> bool:
+    return os.path.exists(CHROMIUM) and os.path.exists(CHROMEDRIVER)
+
+
+@pytest.mark.skipif(not _browser_available() and not os.environ.get("CI"),
+                    reason="chromium/chromedriver not installed (required when CI is set)")
+def test_page_renders_in_headless_chromium(run_dir, tmp_path):
+    if not os.environ.get("CI"):
+        pytest.importorskip("selenium")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+
+    opts = Options()
+    opts.binary_location = CHROMIUM
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+              "--disable-background-networking", "--disable-component-update", "--disable-sync",
+              "--no-first-run", "--window-size=1280,2000", f"--user-data-dir={tmp_path / 'profile'}"):
+        opts.add_argument(a)
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
+    try:
+        driver.set_page_load_timeout(60)
+        driver.get((run_dir / "index.html").resolve().as_uri())
+        assert driver.title.startswith("bullet-transfer report")
+        assert EVIL in driver.title  # escaped in the source, shown literally by the browser
+        imgs = driver.find_elements("tag name", "img")
+        assert len(imgs) == len(FIGURES)
+        for img in imgs:
+            ok = driver.execute_script("return arguments[0].complete && arguments[0].naturalWidth > 0;", img)
+            assert ok, img.get_attribute("src")
+        # An injected <script> would have run; nothing may have created an alert.
+        assert driver.execute_script("return document.getElementsByTagName('script').length;") == 0
+        severe = [e for e in driver.get_log("browser") if e.get("level") == "SEVERE"]
+        assert not severe, severe
+        shot = tmp_path / "report.png"
+        assert driver.save_screenshot(str(shot))
+        assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    finally:
+        driver.quit()
