@@ -157,6 +157,9 @@ class LearnerConfig:
     eval_episodes: int = field(default=100, metadata=_rng(1, 100_000))
     # Evaluations cost env steps too: skip them while training success is far from the target.
     eval_min_train_success: float = field(default=0.8, metadata=_rng(0.0, 1.0))
+    # Stop only when every cell reaches target + margin on eval_episodes: the worst of 16
+    # cells on 100 episodes overestimates less than it looks (0.95 there was 0.936 on 500).
+    eval_margin: float = field(default=0.02, metadata=_rng(0.0, 1.0))
 
 
 @dataclass(frozen=True)

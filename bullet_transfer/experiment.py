@@ -30,7 +30,6 @@ from bullet_transfer.learn.transfer import identify_by_cem, identify_by_inferenc
 from bullet_transfer.provenance import provenance
 from bullet_transfer.seeding import seed_everything
 
-IDENTIFICATION_PROBES = (1, 4, 16, 64)
 IDENTIFICATION_EVAL_EPISODES = 64
 
 
@@ -161,7 +160,7 @@ def run_identification(seed_dir: Path, hardware: str | None = None) -> dict[str,
 
     try:
         curves: dict[str, list[dict[str, Any]]] = {"inference": [], "cem": []}
-        for k, (steps, z) in enumerate(identify_by_inference(model, cfg, profile, task, IDENTIFICATION_PROBES, seed)):
+        for k, (steps, z) in enumerate(identify_by_inference(model, cfg, profile, task, seed)):
             curves["inference"].append({"env_steps": steps, "success": success_of(z, k), "z_e": z.tolist()})
         for k, (steps, z) in enumerate(identify_by_cem(model, cfg, profile, task, seed)):
             curves["cem"].append({"env_steps": steps, "success": success_of(z, 100 + k), "z_e": z.tolist()})

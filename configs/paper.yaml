@@ -2,7 +2,8 @@
 # pretraining; sensor 4 (bias (0.75, 0.75)) is used only for additional training, on task 0
 # only; tasks 1-3 under sensor 4 are then run zero-shot. Every sensor has noise N(mu, 0.5 I).
 name: paper
-seeds: [0, 1, 2, 3, 4]
+# One seed by default (the 5-minute run); the 5-seed acceptance run: --seeds 0-4.
+seeds: [0]
 observation_window: 5
 reward_distance_scale: 0.2
 tasks:

@@ -274,8 +274,8 @@ class Trainer:
         for name, emb in (("task", m.task_embedding), ("hw", m.hw_embedding)):
             for i in range(emb.mean.shape[0]):
                 for d in range(emb.mean.shape[1]):
-                    row[f"{name}{i}_mean{d}"] = round(float(emb.mean[i, d]), 5)
-                    row[f"{name}{i}_std{d}"] = round(float(emb.log_std[i, d].exp()), 5)
+                    row[f"{name}{i}_mean{d}"] = round(emb.mean[i, d].item(), 5)
+                    row[f"{name}{i}_std{d}"] = round(emb.log_std[i, d].exp().item(), 5)
         return row
 
     def evaluate(self, episodes: int, seed: int) -> np.ndarray:
@@ -300,7 +300,7 @@ def train(trainer: Trainer, on_iteration: Callable[[dict[str, Any], Trainer], No
             success = trainer.evaluate(L.eval_episodes, seed=trainer.seed * 100_003 + trainer.iteration)
             row["eval_success_min"] = round(float(success.min()), 4)
             row["eval_success_mean"] = round(float(success.mean()), 4)
-            row["solved"] = bool(success.min() >= L.success_target)
+            row["solved"] = bool(success.min() >= min(1.0, L.success_target + L.eval_margin))
         if on_iteration is not None:
             on_iteration(row, trainer)
         if row.get("solved"):

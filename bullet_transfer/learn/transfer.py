@@ -96,8 +96,8 @@ def transfer(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int
                 opt.step()
             row = {"iteration": len(result.history) + 1, "env_steps": result.env_steps,
                    "probe_success": probe_success, "sample_success": float(ro.success[probe:].mean()),
-                   **{f"z_e{d}": float(emb.mean[0, d]) for d in range(emb.mean.shape[1])},
-                   **{f"z_e_std{d}": float(emb.log_std[0, d].exp()) for d in range(emb.mean.shape[1])}}
+                   **{f"z_e{d}": emb.mean[0, d].item() for d in range(emb.mean.shape[1])},
+                   **{f"z_e_std{d}": emb.log_std[0, d].exp().item() for d in range(emb.mean.shape[1])}}
             result.history.append(row)
             if progress is not None:
                 progress(row)
@@ -109,21 +109,29 @@ def transfer(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int
     return result
 
 
-def identify_by_inference(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int,
-                          probes: tuple[int, ...], seed: int) -> list[tuple[int, torch.Tensor]]:
-    """z_e from q: K probe episodes acting with the centroid z_e; q's z_e estimate at the last
-    step of each episode (most history seen) is averaged over the K episodes."""
-    k_max = max(probes)
-    batch = NavBatch(cfg, [profile] * k_max, rng=np.random.default_rng([seed, 2]))
+def identify_by_inference(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int, seed: int,
+                          probes_per_round: int = 16, rounds: int = 6) -> list[tuple[int, torch.Tensor]]:
+    """z_e from q, no gradient step: each round runs K probe episodes acting with the current
+    estimate (first round: the centroid of the pretrained z_e) and takes q's z_e estimate at
+    the last step of each episode (most history seen), averaged over the K episodes. Acting
+    with the estimate moves the probes toward the behaviour q was trained on, so the estimate
+    sharpens round by round. Returns (cumulative env steps, estimate) after each round."""
+    k = probes_per_round
+    batch = NavBatch(cfg, [profile] * k, rng=np.random.default_rng([seed, 2]))
+    estimate = model.hw_embedding.mean.detach().mean(0)
+    zt = _task_z(model, cfg, task, k)
+    out, steps = [], 0
     try:
-        centroid = model.hw_embedding.mean.detach().mean(0)
-        z = torch.cat([_task_z(model, cfg, task, k_max), centroid.expand(k_max, -1)], -1)
-        ro = run_episodes(model, batch, np.full(k_max, task), z, deterministic=True)
+        for _ in range(rounds):
+            ro = run_episodes(model, batch, np.full(k, task), torch.cat([zt, estimate.expand(k, -1)], -1),
+                              deterministic=True)
+            steps += ro.env_steps
+            with torch.no_grad():
+                estimate = model.inference_dist(ro.q_input[-1]).mean[:, model.spec.z_task_dim:].mean(0)
+            out.append((steps, estimate))
     finally:
         batch.close()
-    with torch.no_grad():
-        est = model.inference_dist(ro.q_input[-1]).mean[:, model.spec.z_task_dim:]
-    return [(k * batch.episode_length, est[:k].mean(0)) for k in probes]
+    return out
 
 
 def identify_by_cem(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int, seed: int,

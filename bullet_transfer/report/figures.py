@@ -86,7 +86,7 @@ def draw_trajectory_cell(
     pts += [np.array([[gx - r, gy - r], [gx + r, gy + r], [start[0], start[1]]])]
     allp = np.vstack(pts)
     _set_limits(ax, allp.min(axis=0), allp.max(axis=0))
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.set_title(title, fontsize=9)
     return out
 

@@ -1,0 +1,163 @@
+"""Transfer, evaluation, baselines and the runner on the smoke config (real PyBullet)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from bullet_transfer.aggregate import aggregate_run, expected_nearest
+from bullet_transfer.config import ConfigError, load_config, with_overrides
+from bullet_transfer.experiment import load_seed, run_evaluation, run_transfer
+from bullet_transfer.io import OutputError
+from bullet_transfer.learn.pretrain import pretrain_run
+from bullet_transfer.learn.transfer import transfer
+from bullet_transfer.runner import RunLock, Runner, parse_seeds
+
+
+@pytest.fixture(scope="module")
+def smoke():
+    return with_overrides(load_config("smoke"), {"evaluation.episodes_per_cell": 16})
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory, smoke):
+    run_dir = tmp_path_factory.mktemp("run")
+    Runner(smoke, run_dir, seeds=(0,), baselines=True, progress=False).run()
+    return run_dir
+
+
+def test_transfer_leaves_every_pretrained_parameter_bit_identical(finished_run, smoke):
+    model, cfg, seed = load_seed(finished_run / "seed_0")
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    res = transfer(model, cfg, cfg.profile(cfg.transfer.hardware), cfg.transfer.task, seed=3)
+    assert res.env_steps > 0 and res.embedding.mean.shape == (1, cfg.learner.z_hw_dim)
+    for k, v in model.state_dict().items():
+        assert torch.equal(before[k], v), k
+    assert all(not p.requires_grad for p in model.parameters())
+
+
+def test_run_writes_every_stage_and_claims(finished_run):
+    record = json.loads((finished_run / "run.json").read_text())
+    assert {"seed_0/pretrain", "seed_0/transfer", "seed_0/evaluate", "seed_0/identify", "baselines",
+            "report"} <= set(record["stages"])
+    assert (finished_run / "index.html").exists()
+    agg = aggregate_run(finished_run)
+    names = [c["claim"] for c in agg["claims"]]
+    assert any("pretraining cells" in n for n in names) and any("zero-shot" in n for n in names)
+    res = json.loads((finished_run / "seed_0" / "transfer" / "new" / "result.json").read_text())
+    assert res["pretrained_frozen"] and set(res["distance_to_pretrained"]) == {"clean", "shifted"}
+
+
+def test_combined_id_baseline_has_no_zero_shot_path(finished_run):
+    rows = {r["name"]: r for r in json.loads((finished_run / "baselines" / "summary.json").read_text())["baselines"]}
+    assert set(rows) == {"ours (separate embeddings)", "combined", "no_hardware", "oracle", "finetune"}
+    # Task 1 ("north") under the new robot: the combined embedding trained on task 0 drives east.
+    assert rows["combined"]["success"][1] < 0.5 <= rows["ours (separate embeddings)"]["success"][1]
+
+
+def test_rerun_trains_nothing_and_redraws_nothing(finished_run, smoke):
+    ckpt = finished_run / "seed_0" / "checkpoint.pt"
+    pngs = {p: p.stat().st_mtime_ns for p in (finished_run / "figures").glob("*.png")}
+    ck_mtime = ckpt.stat().st_mtime_ns
+    before = json.loads((finished_run / "run.json").read_text())["stages"]
+    Runner(smoke, finished_run, seeds=(0,), baselines=True, progress=False).run()
+    after = json.loads((finished_run / "run.json").read_text())["stages"]
+    assert ckpt.stat().st_mtime_ns == ck_mtime
+    for name in before:
+        if name != "report":
+            assert after[name] == before[name], name
+    assert pngs and all(p.stat().st_mtime_ns == t for p, t in pngs.items())
+
+
+def test_second_process_on_same_folder_is_refused(tmp_path, smoke):
+    with RunLock(tmp_path):
+        with pytest.raises(OutputError, match="in use by another"):
+            Runner(smoke, tmp_path, progress=False).run()
+    assert not (tmp_path / "run.json").exists()  # the first holder's folder is untouched
+
+
+def test_run_folder_of_another_config_is_refused(finished_run, smoke):
+    other = with_overrides(smoke, {"learner.lr": 0.01})
+    with pytest.raises(ConfigError, match="another config"):
+        Runner(other, finished_run, progress=False).run()
+
+
+@pytest.mark.parametrize("kind", ["file", "unwritable"])
+def test_bad_output_folder_is_a_clear_cli_error(tmp_path, kind):
+    if kind == "file":
+        out = tmp_path / "afile"
+        out.write_text("keep me")
+    else:
+        if os.geteuid() == 0:
+            out = Path("/proc/bullet-transfer-out")  # not writable even for root
+        else:
+            ro = tmp_path / "ro"
+            ro.mkdir(mode=0o500)
+            out = ro / "run"
+    proc = subprocess.run([sys.executable, "-m", "bullet_transfer.cli", "run", "smoke", "--out", str(out),
+                           "--quiet"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr and "output folder" in proc.stderr
+    if kind == "file":
+        assert out.read_text() == "keep me"
+
+
+def test_unfinished_or_missing_checkpoint_is_a_clear_error(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "bullet_transfer.cli", "transfer", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "no pretrained checkpoint" in proc.stderr
+
+
+def test_parse_seeds():
+    assert parse_seeds("0-4") == (0, 1, 2, 3, 4)
+    assert parse_seeds("3,1,3") == (3, 1)
+    with pytest.raises(ConfigError):
+        parse_seeds("a-b")
+
+
+def test_expected_nearest_follows_the_biases():
+    assert expected_nearest(load_config("paper"), "sensor4") == "sensor3"
+
+
+TIMING_COLUMNS = {"wall_seconds", "sim_seconds", "update_seconds"}
+
+
+def _metrics_without_timing(path: Path) -> list[dict[str, str]]:
+    import csv
+
+    with open(path, newline="") as fh:
+        return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in csv.DictReader(fh)]
+
+
+def _pretrain_cmd(out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "bullet_transfer.cli", "pretrain", "smoke", "--out", str(out), "--seed", "2",
+            "--quiet", *extra]
+
+
+@pytest.mark.parametrize("kill_after_rows", [1, 4])
+def test_sigkill_mid_pretraining_then_resume_gives_identical_metrics(tmp_path, kill_after_rows):
+    import signal
+    import time
+
+    subprocess.run(_pretrain_cmd(tmp_path / "full"), check=True, capture_output=True, timeout=300)
+    run = tmp_path / "killed"
+    proc = subprocess.Popen(_pretrain_cmd(run), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    metrics = run / "metrics.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if metrics.exists() and len(metrics.read_text().splitlines()) > kill_after_rows:
+            break
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_rows = len(_metrics_without_timing(metrics))
+    assert killed_rows >= kill_after_rows
+    subprocess.run(_pretrain_cmd(run, "--resume"), check=True, capture_output=True, timeout=300)
+    assert _metrics_without_timing(metrics) == _metrics_without_timing(tmp_path / "full" / "metrics.csv")
