@@ -89,7 +89,8 @@ def _run(args: argparse.Namespace) -> int:
 
     cfg = _load(args)
     seeds = parse_seeds(args.seeds) if args.seeds else None
-    record = Runner(cfg, Path(args.out), seeds, baselines=args.baselines, progress=not args.quiet).run()
+    record = Runner(cfg, Path(args.out), seeds, baselines=args.baselines, transfer_map=args.transfer_map,
+                    progress=not args.quiet).run()
     print(f"run {cfg.name}: report at {Path(args.out) / 'index.html'} "
           f"({record['last_run_seconds']:.0f} s this invocation)")
     return 0
@@ -100,6 +101,22 @@ def _report(args: argparse.Namespace) -> int:
 
     print(build_report(_run_dir(args.run_dir)))
     return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from bullet_transfer.runner import parse_seeds
+    from bullet_transfer.sweep import RayNotInstalled, format_summary, run_sweep
+
+    cfg = _load(args)
+    seeds = parse_seeds(args.seeds) if args.seeds else cfg.seeds
+    try:
+        res = run_sweep(cfg, seeds, Path(args.out), backend=args.backend, workers=args.workers,
+                        cpus_per_run=args.cpus_per_run, progress=not args.quiet)
+    except RayNotInstalled as exc:
+        print(f"bullet-transfer: error: {exc}", file=sys.stderr)
+        return 2
+    print(format_summary(res))
+    return 0 if res.ok else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -131,9 +148,24 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--out", required=True, help="run folder, e.g. reports/paper")
     rn.add_argument("--seeds", default=None, help="e.g. 0-4 or 0,2 (default: the config's seeds)")
     rn.add_argument("--baselines", action="store_true", help="also run the baselines")
+    rn.add_argument("--transfer-map", action="store_true", help="also transfer over a grid of unseen biases")
     rn.add_argument("--quiet", action="store_true")
     rn.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     rn.set_defaults(func=_run)
+
+    sw = sub.add_parser("sweep", help="one complete run per seed in parallel (local processes or Ray)")
+    sw.add_argument("config", help="config path or shipped name")
+    sw.add_argument("--out", required=True, help="sweep folder: runs/seed_<s>/, seed_<s> links, report")
+    sw.add_argument("--seeds", default=None, help="e.g. 0-9 or 0,2 (default: the config's seeds)")
+    sw.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="local process pool (default) or Ray (pip install 'bullet-transfer[ray]')")
+    sw.add_argument("--workers", type=int, default=None,
+                    help="parallel runs (local) / CPUs of a locally started Ray (default: CPU count)")
+    sw.add_argument("--cpus-per-run", type=int, default=1,
+                    help="ray: num_cpus of each run's task, also its torch threads (default 1)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
+    sw.set_defaults(func=_sweep)
 
     rp = sub.add_parser("report", help="rebuild the report of a run folder from its artifacts")
     rp.add_argument("run_dir")

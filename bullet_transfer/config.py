@@ -16,6 +16,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import reprlib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,7 @@ import numpy as np
 import yaml
 
 DRIVES = ("holonomic", "differential")
+MAX_SEED = 2**32 - 1
 
 
 def _config_dir() -> Path:
@@ -57,7 +59,9 @@ class PhysicsConfig:
     holonomic_substeps: int = field(default=1, metadata=_rng(1, 100))
     differential_substeps: int = field(default=4, metadata=_rng(1, 100))
     solver_iterations: int = field(default=10, metadata=_rng(1, 200))
-    bodies_per_client: int = field(default=16, metadata=_rng(1, 1024))
+    # ~35 MB of memory per PyBullet client whatever its size; 64 holonomic bodies per client
+    # stepped within 15% of the fastest size (16) in benchmarks/sim_throughput.py.
+    bodies_per_client: int = field(default=64, metadata=_rng(1, 1024))
 
     def substeps(self, drive: str) -> int:
         return self.holonomic_substeps if drive == "holonomic" else self.differential_substeps
@@ -171,6 +175,21 @@ class EvaluationConfig:
 
 
 @dataclass(frozen=True)
+class TransferMapConfig:
+    """A grid of unseen sensor biases mu in [low, high]^2 (step apart): transfer on the
+    transfer task at every point, zero-shot on the others."""
+
+    low: float = field(default=-0.5, metadata=_rng(-20.0, 20.0))
+    high: float = field(default=1.5, metadata=_rng(-20.0, 20.0))
+    step: float = field(default=0.25, metadata=_rng(0.01, 20.0))
+    episodes: int = field(default=100, metadata=_rng(1, 100_000))
+
+    def axis(self) -> list[float]:
+        n = int(round((self.high - self.low) / self.step)) + 1
+        return [round(self.low + i * self.step, 10) for i in range(max(n, 1))]
+
+
+@dataclass(frozen=True)
 class Config:
     name: str
     tasks: tuple[TaskConfig, ...]
@@ -187,6 +206,7 @@ class Config:
     physics: PhysicsConfig = PhysicsConfig()
     learner: LearnerConfig = LearnerConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
+    transfer_map: TransferMapConfig = TransferMapConfig()
     source: str = field(default="<memory>", compare=False)
 
     # -- lookups used everywhere else
@@ -226,15 +246,29 @@ def _fail(src: str, key: str, msg: str) -> typing.NoReturn:
     raise ConfigError(f"{src}: key '{key or '<root>'}': {msg}")
 
 
+_SHOW = reprlib.Repr()
+_SHOW.maxlevel, _SHOW.maxstring, _SHOW.maxother = 3, 80, 80
+_SHOW.maxlist = _SHOW.maxtuple = _SHOW.maxdict = _SHOW.maxset = 6
+
+
+def _show(value: Any) -> str:
+    """repr() for messages, bounded: a value from a hostile file may be huge (an int of
+    thousands of digits, whose repr() raises) or an exponentially shared YAML alias tree."""
+    try:
+        return _SHOW.repr(value)
+    except Exception:  # noqa: BLE001 - e.g. int too long for str()
+        return f"<{type(value).__name__}>"
+
+
 def _check_range(src: str, key: str, value: float, meta: dict[str, Any]) -> None:
     lo, hi = meta.get("range", (None, None))
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         lo_s = "-inf" if lo is None else f"{lo:g}"
         hi_s = "inf" if hi is None else f"{hi:g}"
-        _fail(src, key, f"{value!r} is out of range; allowed [{lo_s}, {hi_s}]")
+        _fail(src, key, f"{_show(value)} is out of range; allowed [{lo_s}, {hi_s}]")
     choices = meta.get("choices")
     if choices is not None and value not in choices:
-        _fail(src, key, f"{value!r} is not allowed; choose one of {list(choices)}")
+        _fail(src, key, f"{_show(value)} is not allowed; choose one of {list(choices)}")
 
 
 def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any:
@@ -245,7 +279,7 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
             _fail(src, key, f"expected a mapping, got {type(value).__name__}")
         hints = typing.get_type_hints(tp)
         fields = {f.name: f for f in dataclasses.fields(tp) if f.name != "source"}
-        unknown = sorted(set(map(str, value)) - set(fields))
+        unknown = sorted({k if isinstance(k, str) else _show(k) for k in value} - set(fields))
         if unknown:
             _fail(src, f"{key}.{unknown[0]}" if key else unknown[0],
                   f"unknown key; allowed keys: {sorted(fields)}")
@@ -268,23 +302,27 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
         return tuple(_build(a, v, src, f"{key}[{i}]", meta) for i, (a, v) in enumerate(zip(args, value)))
     if tp is bool:
         if not isinstance(value, bool):
-            _fail(src, key, f"expected true or false, got {value!r}")
+            _fail(src, key, f"expected true or false, got {_show(value)}")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            _fail(src, key, f"expected an integer, got {value!r}")
+            _fail(src, key, f"expected an integer, got {_show(value)}")
         _check_range(src, key, value, meta)
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            _fail(src, key, f"expected a number, got {value!r}")
-        if not math.isfinite(value):
-            _fail(src, key, f"expected a finite number, got {value!r}")
+            _fail(src, key, f"expected a number, got {_show(value)}")
+        try:
+            finite = math.isfinite(value)
+        except OverflowError:  # an int too large for a float
+            finite = False
+        if not finite:
+            _fail(src, key, f"expected a finite number, got {_show(value)}")
         _check_range(src, key, float(value), meta)
         return float(value)
     if tp is str:
         if not isinstance(value, str) or not value.strip():
-            _fail(src, key, f"expected a non-empty string, got {value!r}")
+            _fail(src, key, f"expected a non-empty string, got {_show(value)}")
         _check_range(src, key, value, meta)
         return value
     raise TypeError(f"unsupported config type {tp!r} at {key}")  # a schema bug, not user input
@@ -300,6 +338,11 @@ def _check_semantics(cfg: Config) -> None:
         # Rollouts are episode-synchronous: every slot of a batch ends at the same step.
         _fail(src, "tasks", f"all tasks must share one episode_length, got {sorted(lengths)}")
     names = [h.name for h in cfg.hardware]
+    for i, n in enumerate(names):
+        # A profile name becomes a folder / file name (transfer/<name>/, identification/<name>.json).
+        if n.strip() in (".", "..") or any(c in n for c in "/\\\0"):
+            _fail(src, f"hardware[{i}].name", f"{_show(n)} cannot be used as a file name "
+                                              f"(no '/', '\\', NUL, '.' or '..')")
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         _fail(src, "hardware", f"duplicate hardware name {dup!r}")
@@ -334,11 +377,18 @@ def _check_semantics(cfg: Config) -> None:
     ]:
         if t not in cfg.pretrain.tasks:
             _fail(src, k, f"task {t} must be one of the pretrained tasks {list(cfg.pretrain.tasks)}")
+    if cfg.transfer_map.low > cfg.transfer_map.high:
+        _fail(src, "transfer_map.low", f"{cfg.transfer_map.low} must not exceed high {cfg.transfer_map.high}")
+    if len(cfg.transfer_map.axis()) > 41:
+        _fail(src, "transfer_map.step", "grid too fine: at most 41 points per axis")
     lo, hi = cfg.learner.log_q_clip
     if lo >= hi:
         _fail(src, "learner.log_q_clip", f"lower bound {lo} must be below upper bound {hi}")
     if not cfg.seeds:
         _fail(src, "seeds", "at least one seed is required")
+    for j, s in enumerate(cfg.seeds):
+        if not 0 <= s <= MAX_SEED:  # numpy and torch refuse negative / overlong seeds
+            _fail(src, f"seeds[{j}]", f"{_show(s)} is out of range; allowed [0, {MAX_SEED}]")
 
 
 def config_from_dict(data: Any, source: str = "<memory>") -> Config:
@@ -356,6 +406,28 @@ def resolve_config_path(name_or_path: str | Path) -> Path:
     return _config_dir() / f"{name_or_path}.yaml"
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """safe_load, except that a key given twice in one mapping is an error instead of the
+    last value silently winning (``lr: 0.1`` ... ``lr: 0.001``)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                dup = key in seen
+                seen.add(key)
+            except TypeError:  # unhashable; the base class reports it
+                continue
+            if dup:
+                raise yaml.constructor.ConstructorError(
+                    "while constructing a mapping", node.start_mark,
+                    f"found duplicate key {_show(key)}", key_node.start_mark)
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_config(name_or_path: str | Path) -> Config:
     path = resolve_config_path(name_or_path)
     src = str(path)
@@ -363,11 +435,15 @@ def load_config(name_or_path: str | Path) -> Config:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{src}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # ValueError: undecodable bytes, NUL in the path
         raise ConfigError(f"{src}: cannot read file ({exc})") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
+        raise ConfigError(f"{src}: not valid YAML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(f"{src}: structure nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer literal of more than 4300 digits
         raise ConfigError(f"{src}: not valid YAML ({exc})") from None
     try:
         return config_from_dict(data, src)

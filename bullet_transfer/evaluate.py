@@ -57,7 +57,7 @@ class BatchPool:
 
 def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profiles: Sequence[HardwareProfile],
                    latents: torch.Tensor, episodes: int, seed: int, keep_paths: int = 0,
-                   pool: BatchPool | None = None, max_slots: int = 2048) -> CellResults:
+                   pool: BatchPool | None = None, max_slots: int = 512) -> CellResults:
     """Run ``episodes`` per cell; ``latents[i, j]`` is the full z for (tasks[i], profiles[j])."""
     own_pool = pool is None
     pool = pool or BatchPool(cfg)

@@ -90,10 +90,10 @@ def parse_seeds(text: str) -> tuple[int, ...]:
 
 class Runner:
     def __init__(self, cfg: Config, run_dir: Path, seeds: Sequence[int] | None = None,
-                 baselines: bool = False, progress: bool = True):
+                 baselines: bool = False, transfer_map: bool = False, progress: bool = True):
         self.cfg, self.run_dir = cfg, run_dir
         self.seeds = tuple(seeds) if seeds else cfg.seeds
-        self.baselines, self.progress = baselines, progress
+        self.baselines, self.transfer_map, self.progress = baselines, transfer_map, progress
         self.record: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ bookkeeping
@@ -146,6 +146,12 @@ class Runner:
 
             out.append(Stage("baselines", lambda d: [d / "baselines" / "summary.json"],
                              lambda d: run_baselines(self.cfg, d, self.seeds, progress=self.progress)))
+        if self.transfer_map:
+            from bullet_transfer.transfer_map import run_transfer_map
+
+            first = self.run_dir / f"seed_{self.seeds[0]}"
+            out.append(Stage("transfer_map", lambda d: [d / "transfer_map" / "summary.json"],
+                             lambda d: run_transfer_map(first, d / "transfer_map", progress=self.progress)))
         out.append(Stage("report", lambda d: [d / "index.html"], self._report))
         return out
 
