@@ -35,10 +35,75 @@ def _matrix(success: np.ndarray, reps: int, conf: float, rng: np.random.Generato
     return {"rate": rate.tolist(), "low": low.tolist(), "high": high.tolist()}
 
 
-def expected_nearest(cfg: Config, hardware: str) -> str:
-    """The pretrained profile whose sensor bias is closest to the new one's (paper: sensor 3)."""
-    new = np.array(cfg.profile(hardware).sensor.bias)
-    d = {p.name: float(np.linalg.norm(np.array(p.sensor.bias) - new)) for p in cfg.pretrain_profiles}
+def _transfer_section(cfg: Config, hw: str, data, seeds_dirs, claims: list, rng) -> dict[str, Any] | None:
+    """Success per task under a transferred profile (with CIs) and its claims."""
+    ev, target = cfg.evaluation, cfg.learner.success_target
+    key = f"transfer_{hw}_success"
+    if not all(key in d for d in data):
+        return None
+    tr = np.stack([d[key] for d in data])                         # (S, T, 1, n)
+    trd = np.stack([d[f"transfer_{hw}_distance"] for d in data])
+    m = _matrix(tr, ev.bootstrap_reps, ev.confidence, rng)
+    results = [json.loads((sd / "transfer" / hw / "result.json").read_text()) for sd in seeds_dirs]
+    sec = {"hardware": hw, "trained_task": cfg.transfer.task, **m, "per_seed": tr.mean(-1)[..., 0].tolist(),
+           "final_distance_mean": trd.mean((0, 3))[:, 0].tolist(),
+           "env_steps": [r["env_steps"] for r in results],
+           "distance_to_pretrained": [r["distance_to_pretrained"] for r in results],
+           "nearest": [r["nearest_pretrained"] for r in results]}
+    tasks = list(cfg.pretrain.tasks)
+    ti = tasks.index(cfg.transfer.task)
+    claims.append({"claim": f"task {cfg.transfer.task} solved under {hw} after transfer "
+                            f"(<= {cfg.transfer.max_env_steps} env steps)",
+                   "value": m["rate"][ti][0], "low": m["low"][ti][0], "high": m["high"][ti][0],
+                   "passed": bool(m["rate"][ti][0] >= target),
+                   "detail": f"env steps per seed: {sec['env_steps']}"})
+    expect = expected_nearest(cfg, hw)
+    if expect is not None:
+        hits = sum(n == expect for n in sec["nearest"])
+        claims.append({"claim": f"the new embedding z_e({hw}) lands nearest {expect}",
+                       "value": hits / len(seeds_dirs), "low": None, "high": None,
+                       "passed": hits == len(seeds_dirs), "detail": f"nearest per seed: {sec['nearest']}"})
+    for t in cfg.transfer.zero_shot_tasks:
+        i = tasks.index(t)
+        claims.append({"claim": f"task {t} solved zero-shot under {hw}", "value": m["rate"][i][0],
+                       "low": m["low"][i][0], "high": m["high"][i][0],
+                       "passed": bool(m["rate"][i][0] >= target), "detail": "never trained on this cell"})
+    return sec
+
+
+def drive_cluster_margin(model, cfg: Config) -> float:
+    """min distance between hardware means of different drive types minus the max distance
+    between means of the same drive type (> 0: two clean clusters)."""
+    mean = model.hw_embedding.mean.detach().numpy()
+    drives = [p.drive for p in cfg.pretrain_profiles]
+    inter, intra = [], []
+    for i in range(len(drives)):
+        for j in range(i + 1, len(drives)):
+            (inter if drives[i] != drives[j] else intra).append(float(np.linalg.norm(mean[i] - mean[j])))
+    return min(inter) - max(intra, default=0.0)
+
+
+def separation_margins(model) -> dict[str, float]:
+    """min over pairs of ids of |mean_i - mean_j| - (|std_i| + |std_j|), per embedding."""
+    out = {}
+    for kind, emb in (("task", model.task_embedding), ("hw", model.hw_embedding)):
+        mean, std = emb.mean.detach(), emb.log_std.detach().exp()
+        n = mean.shape[0]
+        pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        out[kind] = min((float(np.linalg.norm(mean[i] - mean[j]) - np.linalg.norm(std[i]) - np.linalg.norm(std[j]))
+                         for i, j in pairs), default=float("nan"))
+    return out
+
+
+def expected_nearest(cfg: Config, hardware: str) -> str | None:
+    """The pretrained profile of the same drive whose sensor bias is closest to the new one's
+    (paper: sensor 3); None when two are equally close (no prediction to check)."""
+    new = cfg.profile(hardware)
+    d = {p.name: float(np.linalg.norm(np.array(p.sensor.bias) - np.array(new.sensor.bias)))
+         for p in cfg.pretrain_profiles if p.drive == new.drive}
+    ranked = sorted(d.values())
+    if not ranked or (len(ranked) > 1 and ranked[1] - ranked[0] < 1e-9):
+        return None
     return min(d, key=d.get)
 
 
@@ -69,37 +134,28 @@ def aggregate_run(run_dir: Path) -> dict[str, Any]:
                "high": out["pretrain"]["high"][worst[0]][worst[1]], "passed": bool(rate.min() >= target),
                "detail": f"worst cell: {out['tasks'][worst[0]]} x {out['pretrain_hardware'][worst[1]]}"}]
 
-    hw = cfg.transfer.hardware
-    key = f"transfer_{hw}_success"
-    if all(key in d for d in data):
-        tr = np.stack([d[key] for d in data])                         # (S, T, 1, n)
-        trd = np.stack([d[f"transfer_{hw}_distance"] for d in data])
-        m = _matrix(tr, ev.bootstrap_reps, ev.confidence, rng)
-        out["transfer"] = {"hardware": hw, "trained_task": cfg.transfer.task, **m,
-                           "per_seed": tr.mean(-1)[..., 0].tolist(),
-                           "final_distance_mean": trd.mean((0, 3))[:, 0].tolist()}
-        results = [json.loads((sd / "transfer" / hw / "result.json").read_text()) for sd in seeds_dirs]
-        out["transfer"]["env_steps"] = [r["env_steps"] for r in results]
-        out["transfer"]["distance_to_pretrained"] = [r["distance_to_pretrained"] for r in results]
-        out["transfer"]["nearest"] = [r["nearest_pretrained"] for r in results]
-        expect = expected_nearest(cfg, hw)
-        tasks = list(cfg.pretrain.tasks)
-        ti = tasks.index(cfg.transfer.task)
-        claims.append({"claim": f"task {cfg.transfer.task} solved under {hw} after transfer "
-                                f"(<= {cfg.transfer.max_env_steps} env steps)",
-                       "value": m["rate"][ti][0], "low": m["low"][ti][0], "high": m["high"][ti][0],
-                       "passed": bool(m["rate"][ti][0] >= target),
-                       "detail": f"env steps per seed: {out['transfer']['env_steps']}"})
-        nearest_hits = sum(n == expect for n in out["transfer"]["nearest"])
-        claims.append({"claim": f"the new embedding z_e({hw}) lands nearest {expect}",
-                       "value": nearest_hits / len(seeds), "low": None, "high": None,
-                       "passed": nearest_hits == len(seeds),
-                       "detail": f"nearest per seed: {out['transfer']['nearest']}"})
-        for t in cfg.transfer.zero_shot_tasks:
-            i = tasks.index(t)
-            claims.append({"claim": f"task {t} solved zero-shot under {hw}", "value": m["rate"][i][0],
-                           "low": m["low"][i][0], "high": m["high"][i][0],
-                           "passed": bool(m["rate"][i][0] >= target), "detail": "never trained on this cell"})
+    margins = [separation_margins(load_seed(sd)[0]) for sd in seeds_dirs]
+    out["embedding_separation"] = margins
+    for kind, label in (("task", "tasks"), ("hw", "sensor settings")):
+        worst = min(m[kind] for m in margins)
+        claims.append({"claim": f"the embedding separates every pair of {label} (distance between means > "
+                                f"sum of their stds)", "value": worst, "low": None, "high": None,
+                       "passed": bool(worst > 0), "detail": "value: the smallest margin over pairs and seeds"})
+
+    for k, hw in enumerate((cfg.transfer.hardware, *cfg.transfer.also_hardware)):
+        section = _transfer_section(cfg, hw, data, seeds_dirs, claims, rng)
+        if section is not None:
+            out.setdefault("transfer" if k == 0 else "transfer_extra", section if k == 0 else [])
+            if k > 0:
+                out["transfer_extra"].append(section)
+    drives = {p.drive for p in cfg.pretrain_profiles}
+    if len(drives) > 1:
+        margins = [drive_cluster_margin(load_seed(sd)[0], cfg) for sd in seeds_dirs]
+        out["drive_cluster_margin"] = margins
+        claims.append({"claim": "the hardware embedding clusters by drive type (min distance across drive "
+                                "types > max distance within one)", "value": min(margins), "low": None,
+                       "high": None, "passed": bool(min(margins) > 0), "detail": f"margin per seed: "
+                       f"{[round(m, 3) for m in margins]}"})
     out["claims"] = claims
     return out
 

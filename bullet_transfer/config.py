@@ -118,6 +118,8 @@ class TransferConfig:
     hardware: str
     task: int = field(default=0, metadata=_rng(0, None))
     zero_shot_tasks: tuple[int, ...] = ()
+    # More held-out profiles, each transferred and evaluated like ``hardware``.
+    also_hardware: tuple[str, ...] = ()
     max_env_steps: int = field(default=50_000, metadata=_rng(1, None))
     episodes_per_iter: int = field(default=256, metadata=_rng(1, 100_000))
     embedding_lr: float = field(default=0.05, metadata=_rng(1e-6, 10.0))
@@ -279,7 +281,8 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
             _fail(src, key, f"expected a mapping, got {type(value).__name__}")
         hints = typing.get_type_hints(tp)
         fields = {f.name: f for f in dataclasses.fields(tp) if f.name != "source"}
-        unknown = sorted({k if isinstance(k, str) else _show(k) for k in value} - set(fields))
+        unknown = sorted({k if isinstance(k, str) and k.isprintable() else _show(k) for k in value}
+                         - set(fields))
         if unknown:
             _fail(src, f"{key}.{unknown[0]}" if key else unknown[0],
                   f"unknown key; allowed keys: {sorted(fields)}")
@@ -370,8 +373,12 @@ def _check_semantics(cfg: Config) -> None:
                 _fail(src, f"{gk}.hardware[{j}]", f"unknown hardware {h!r}; defined: {names}")
     if cfg.transfer.hardware not in names:
         _fail(src, "transfer.hardware", f"unknown hardware {cfg.transfer.hardware!r}; defined: {names}")
-    if cfg.transfer.hardware in cfg.pretrain.hardware:
-        _fail(src, "transfer.hardware", "the transfer profile must not be in the pretraining grid")
+    for k, h in [("transfer.hardware", cfg.transfer.hardware)] + [
+            (f"transfer.also_hardware[{j}]", h) for j, h in enumerate(cfg.transfer.also_hardware)]:
+        if h not in names:
+            _fail(src, k, f"unknown hardware {_show(h)}; defined: {names}")
+        if h in cfg.pretrain.hardware:
+            _fail(src, k, "a transfer profile must not be in the pretraining grid")
     for k, t in [("transfer.task", cfg.transfer.task)] + [
         (f"transfer.zero_shot_tasks[{j}]", t) for j, t in enumerate(cfg.transfer.zero_shot_tasks)
     ]:
@@ -428,6 +435,15 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+def _yaml_reason(exc: yaml.YAMLError) -> str:
+    """PyYAML's multi-line message (with a source excerpt) as one line."""
+    if isinstance(exc, yaml.MarkedYAMLError):
+        what = "; ".join(p for p in (exc.context, exc.problem) if p) or type(exc).__name__
+        mark = exc.problem_mark or exc.context_mark
+        return what + (f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "")
+    return " ".join(str(exc).split())
+
+
 def load_config(name_or_path: str | Path) -> Config:
     path = resolve_config_path(name_or_path)
     src = str(path)
@@ -440,7 +456,7 @@ def load_config(name_or_path: str | Path) -> Config:
     try:
         data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{src}: not valid YAML ({exc})") from None
+        raise ConfigError(f"{src}: not valid YAML ({_yaml_reason(exc)})") from None
     except RecursionError:
         raise ConfigError(f"{src}: structure nested too deeply") from None
     except ValueError as exc:  # e.g. an integer literal of more than 4300 digits

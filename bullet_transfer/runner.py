@@ -134,8 +134,11 @@ class Runner:
             out += [
                 Stage(f"seed_{s}/pretrain", lambda _, sd=sd: [sd / CHECKPOINT],
                       lambda _, sd=sd, s=s: pretrain_run(self.cfg, sd, s, resume=True, progress=self.progress)),
-                Stage(f"seed_{s}/transfer", lambda _, sd=sd: [sd / "transfer" / hw / "result.json"],
-                      lambda _, sd=sd: ex.run_transfer(sd)),
+            ]
+            out += [Stage(f"seed_{s}/transfer/{h}", lambda _, sd=sd, h=h: [sd / "transfer" / h / "result.json"],
+                          lambda _, sd=sd, h=h: ex.run_transfer(sd, h))
+                    for h in (hw, *self.cfg.transfer.also_hardware)]
+            out += [
                 Stage(f"seed_{s}/evaluate", lambda _, sd=sd: [sd / "evaluation" / "cells.npz"],
                       lambda _, sd=sd: ex.run_evaluation(sd)),
                 Stage(f"seed_{s}/identify", lambda _, sd=sd: [sd / "identification" / f"{hw}.json"],

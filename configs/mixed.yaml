@@ -23,6 +23,7 @@ pretrain:
   hardware: [holo0, holo1, holo2, diff0, diff1, diff2]
 transfer:
   hardware: diff_new
+  also_hardware: [holo_new]
   task: 0
   zero_shot_tasks: [1, 2, 3]
 learner:

@@ -45,7 +45,7 @@ def test_transfer_leaves_every_pretrained_parameter_bit_identical(finished_run, 
 
 def test_run_writes_every_stage_and_claims(finished_run):
     record = json.loads((finished_run / "run.json").read_text())
-    assert {"seed_0/pretrain", "seed_0/transfer", "seed_0/evaluate", "seed_0/identify", "baselines",
+    assert {"seed_0/pretrain", "seed_0/transfer/new", "seed_0/evaluate", "seed_0/identify", "baselines",
             "report"} <= set(record["stages"])
     assert (finished_run / "index.html").exists()
     agg = aggregate_run(finished_run)

@@ -1,0 +1,43 @@
+"""The from-scratch SB3 baseline and the transfer map, on the smoke config."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bullet_transfer.config import load_config, with_overrides
+from bullet_transfer.runner import Runner
+
+
+def test_sb3_from_scratch_runs_on_the_batched_pybullet_env():
+    pytest.importorskip("stable_baselines3")
+    from bullet_transfer.sb3_baseline import NavBatchVecEnv, from_scratch
+
+    cfg = load_config("smoke")
+    env = NavBatchVecEnv(cfg, cfg.profile("new"), 8, seed=0)
+    obs = env.reset()
+    assert obs.shape == (8, env.batch.obs_size + 2)
+    np.testing.assert_array_equal(obs[:, -2:].sum(1), 1.0)  # task one-hot
+    for _ in range(cfg.episode_length):
+        env.step_async(np.zeros((8, 2), np.float32))
+        obs, rew, done, infos = env.step_wait()
+    assert done.all() and "terminal_observation" in infos[0]
+    env.close()
+    res = from_scratch(cfg, cfg.profile("new"), seed=0, budget=4000, check_every=2000, n_envs=64, eval_episodes=8)
+    assert len(res["history"]) == 2 and res["history"][-1]["env_steps"] >= 4000
+    assert all(0.0 <= s <= 1.0 for s in res["history"][-1]["success"])
+
+
+def test_transfer_map_covers_the_grid(tmp_path):
+    cfg = with_overrides(load_config("smoke"), {
+        "evaluation.episodes_per_cell": 8, "transfer_map.low": 0.0, "transfer_map.high": 0.6,
+        "transfer_map.step": 0.3, "transfer_map.episodes": 8})
+    Runner(cfg, tmp_path, seeds=(0,), transfer_map=True, progress=False).run()
+    tm = json.loads((tmp_path / "transfer_map" / "summary.json").read_text())
+    assert tm["xs"] == tm["ys"] == [0.0, 0.3, 0.6]
+    s = np.array(tm["success"])
+    assert s.shape == (3, 3) and np.all((0 <= s) & (s <= 1))
+    assert np.all(np.array(tm["transfer_env_steps"]) > 0)
+    assert (tmp_path / "figures" / "transfer_map.png").exists()
