@@ -34,9 +34,13 @@ def _config_dir() -> Path:
     repo = Path(__file__).resolve().parents[1] / "configs"
     if repo.is_dir():
         return repo
-    from importlib.resources import files
+    from importlib.util import find_spec
 
-    return Path(str(files("bullet_transfer.configs")))
+    # A data-only folder is a namespace package: take its one location on disk.
+    spec = find_spec("bullet_transfer.configs")
+    if spec is None or not spec.submodule_search_locations:
+        return repo
+    return Path(next(iter(spec.submodule_search_locations)))
 
 
 class ConfigError(ValueError):
