@@ -12,7 +12,7 @@ from pathlib import Path
 
 import yaml
 
-from bullet_transfer.config import ConfigError, load_config, with_overrides
+from bullet_transfer.config import MAX_SEED, ConfigError, load_config, with_overrides
 from bullet_transfer.io import OutputError
 from bullet_transfer.learn.checkpoint import CheckpointError
 
@@ -44,6 +44,8 @@ def _pretrain(args: argparse.Namespace) -> int:
 
     cfg = _load(args)
     seed = cfg.seeds[0] if args.seed is None else args.seed
+    if not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"--seed {seed}: allowed [0, {MAX_SEED}]")
     row = pretrain_run(cfg, Path(args.out), seed, resume=args.resume, progress=not args.quiet)
     print(f"pretrain {cfg.name} seed {seed}: {row['env_steps']} env steps, "
           f"eval min success {row.get('eval_success_min', float('nan')):.3f}, solved={row.get('solved', False)}")
@@ -180,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     except USER_ERRORS as exc:
         print(f"bullet-transfer: error: {exc}", file=sys.stderr)
         return 2
+    except FloatingPointError as exc:  # ppo.NonFiniteError: training diverged
+        print(f"bullet-transfer: training stopped: {exc}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print("bullet-transfer: interrupted", file=sys.stderr)
         return 130

@@ -35,9 +35,9 @@ IDENTIFICATION_EVAL_EPISODES = 64
 
 def seed_dirs(run_dir: Path) -> list[Path]:
     """The pretraining folders under ``run_dir`` (itself, or its seed_* subfolders)."""
-    if (run_dir / CHECKPOINT).exists():
+    if (run_dir / CHECKPOINT).is_file():
         return [run_dir]
-    found = sorted((p for p in run_dir.glob("seed_*") if (p / CHECKPOINT).exists()),
+    found = sorted((p for p in run_dir.glob("seed_*") if (p / CHECKPOINT).is_file()),
                    key=lambda p: int(p.name.split("_")[1]) if p.name.split("_")[1].isdigit() else 0)
     if not found:
         raise CheckpointError(f"{run_dir}: no pretrained checkpoint found (expected {CHECKPOINT} "
@@ -54,8 +54,11 @@ def load_seed(seed_dir: Path) -> tuple[SkillModel, Config, int]:
     if not payload.get("finished"):
         raise CheckpointError(f"{seed_dir / CHECKPOINT}: pretraining did not finish; resume it with "
                               f"`bullet-transfer pretrain CONFIG --out {seed_dir} --resume`")
+    seed = payload.get("seed")
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise CheckpointError(f"{seed_dir / CHECKPOINT}: checkpoint has no valid seed")
     model.requires_grad_(False)
-    return model, cfg, int(payload["seed"])
+    return model, cfg, seed
 
 
 def distances_to_pretrained(model: SkillModel, cfg: Config, z_e: torch.Tensor) -> dict[str, float]:

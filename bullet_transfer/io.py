@@ -34,8 +34,9 @@ def prepare_output_dir(path: str | Path) -> Path:
         free = shutil.disk_usage(path).free
     except OutputError:
         raise
-    except OSError as exc:
-        raise OutputError(f"cannot write to output folder {path}: {exc.strerror or exc}") from None
+    except (OSError, ValueError) as exc:  # ValueError: a NUL byte in the path
+        raise OutputError(f"cannot write to output folder {path}: "
+                          f"{getattr(exc, 'strerror', None) or exc}") from None
     if free < MIN_FREE_BYTES:
         raise OutputError(f"output folder {path}: only {free // 1024} KiB free on its disk "
                           f"(need at least {MIN_FREE_BYTES // 2**20} MiB)")

@@ -20,7 +20,7 @@ from typing import Any
 import yaml
 from tqdm import tqdm
 
-from bullet_transfer.config import Config, ConfigError, config_from_dict
+from bullet_transfer.config import MAX_SEED, Config, ConfigError, config_from_dict
 from bullet_transfer.io import OutputError, prepare_output_dir, write_json, write_text
 from bullet_transfer.learn.pretrain import CHECKPOINT, pretrain_run
 from bullet_transfer.provenance import provenance
@@ -83,8 +83,8 @@ def parse_seeds(text: str) -> tuple[int, ...]:
                 seeds.append(int(part))
     except ValueError:
         raise ConfigError(f"--seeds {text!r}: expected e.g. '0-4' or '0,2,5'") from None
-    if not seeds or any(s < 0 for s in seeds):
-        raise ConfigError(f"--seeds {text!r}: expected non-negative integers")
+    if not seeds or any(not 0 <= s <= MAX_SEED for s in seeds):
+        raise ConfigError(f"--seeds {text!r}: expected integers in [0, {MAX_SEED}]")
     return tuple(dict.fromkeys(seeds))
 
 

@@ -31,6 +31,8 @@ def save_checkpoint(path: str | Path, model: SkillModel, extra: dict[str, Any]) 
 
 def load_payload(path: str | Path) -> dict[str, Any]:
     path = Path(path)
+    if path.exists() and not path.is_file():
+        raise CheckpointError(f"{path}: is not a file")
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
     try:

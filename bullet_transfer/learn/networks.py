@@ -113,13 +113,15 @@ class SkillModel(nn.Module):
     def action_dist(self, obs: torch.Tensor, z: torch.Tensor) -> Normal:
         mean = self.policy(torch.cat([scale_observation(obs), z], dim=-1))
         std = self.policy_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp().expand_as(mean)
-        return Normal(mean, std)
+        # validate_args off: non-finite values are caught by ppo.check_finite with a message
+        # naming the iteration, not by a ValueError from the distribution's constructor.
+        return Normal(mean, std, validate_args=False)
 
     # -- inference network over a causal window
     def inference_dist(self, q_input: torch.Tensor) -> Normal:
         out = self.inference(q_input)
         mean, log_std = out.chunk(2, dim=-1)
-        return Normal(mean, log_std.clamp(-4.0, 1.0).exp())
+        return Normal(mean, log_std.clamp(-4.0, 1.0).exp(), validate_args=False)
 
     def value(self, critic_input: torch.Tensor) -> torch.Tensor:
         return self.critic(critic_input).squeeze(-1)

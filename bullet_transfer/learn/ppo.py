@@ -180,6 +180,9 @@ class Trainer:
         L, m = self.cfg.learner, self.model
         start = time.perf_counter()
         self.iteration += 1
+        # Parameters first: a NaN weight would otherwise surface as a ValueError from
+        # torch.distributions' argument checks instead of this guard's message.
+        check_finite(self.iteration, **{f"parameter {k}": p.detach() for k, p in m.named_parameters()})
         z, z_logp_old = sample_latents(m.task_embedding, m.hw_embedding, self.task_idx, self.hw_idx)
         ro = run_episodes(m, self.batch, self.env_task_ids, z)
         self.env_steps += ro.env_steps
@@ -225,10 +228,12 @@ class Trainer:
                 v_loss = ((m.value(cin[idx]) - retf[idx]) ** 2).mean()
                 entropy = dist.entropy().sum(-1).mean()
                 loss = pg_loss + VALUE_COEF * v_loss - L.alpha3 * entropy
+                check_finite(self.iteration, ppo_loss=loss.detach())
                 self.opt.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_([p for g in self.opt.param_groups for p in g["params"]], L.max_grad_norm)
                 self.opt.step()
+                check_finite(self.iteration, **{f"parameter {k}": p.detach() for k, p in m.policy.named_parameters()})
         return {"policy_loss": pg_loss.item(), "value_loss": v_loss.item(), "policy_entropy": entropy.item(),
                 "policy_std": m.policy_log_std.exp().mean().item()}
 
