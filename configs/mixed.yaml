@@ -1,6 +1,8 @@
 # Cross-drive grid: the paper's 4 tasks x {holonomic, differential} x 3 sensor biases.
 # Differential robots observe their heading with a bias and noise. Held out: a differential
 # robot with an unseen bias (the default transfer target) and a holonomic one (holo_new).
+# Differential robots are capped at 2.5 m/s: their wheels are friction limited (~6.7 m/s^2),
+# and at 5 m/s full-speed reversals made the motion much harder to learn.
 name: mixed
 seeds: [0, 1, 2]
 observation_window: 5
@@ -13,10 +15,10 @@ hardware:
   - {name: holo0, drive: holonomic, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]]}}
   - {name: holo1, drive: holonomic, sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]]}}
   - {name: holo2, drive: holonomic, sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]]}}
-  - {name: diff0, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}}
-  - {name: diff1, drive: differential, sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}}
-  - {name: diff2, drive: differential, sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}}
-  - {name: diff_new, drive: differential, sensor: {bias: [0.5, 0.5], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}}
+  - {name: diff0, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5}}
+  - {name: diff1, drive: differential, sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5}}
+  - {name: diff2, drive: differential, sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5}}
+  - {name: diff_new, drive: differential, sensor: {bias: [0.5, 0.5], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5}}
   - {name: holo_new, drive: holonomic, sensor: {bias: [0.5, 0.5], covariance: [[0.5, 0.0], [0.0, 0.5]]}}
 pretrain:
   tasks: [0, 1, 2, 3]

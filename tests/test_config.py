@@ -28,7 +28,7 @@ def test_paper_config_encodes_tables_ii_and_iii():
     assert cfg.transfer.zero_shot_tasks == (1, 2, 3)
 
 
-@pytest.mark.parametrize("name", ["paper", "smoke", "mixed"])
+@pytest.mark.parametrize("name", ["paper", "smoke", "mixed", "grid8"])
 def test_shipped_configs_load_by_name(name):
     cfg = load_config(name)
     assert cfg.name == name

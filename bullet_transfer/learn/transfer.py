@@ -23,7 +23,7 @@ import torch
 
 from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.envs.nav_batch import NavBatch
-from bullet_transfer.learn.latents import embedding_ids, grid_task_index, oracle_latent
+from bullet_transfer.learn.latents import cell_latents, embedding_ids, grid_task_index, oracle_latent
 from bullet_transfer.learn.networks import LOG_STD_MIN, GaussianEmbedding, SkillModel
 from bullet_transfer.learn.ppo import embedding_loss
 from bullet_transfer.learn.rollout import run_episodes
@@ -39,17 +39,18 @@ class TransferResult:
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
-def new_embedding(model: SkillModel, profile: HardwareProfile) -> GaussianEmbedding:
-    """p_rho starts at the centroid of the pretrained hardware embeddings, with their spread
-    as its std, so its first samples explore the region the policy knows. (Oracle: the true
-    bias, nothing to learn.)"""
+def new_embedding(model: SkillModel, profile: HardwareProfile, task_pos: int = 0) -> GaussianEmbedding:
+    """p_rho starts at the centroid of the pretrained hardware latents on the training task
+    (grid position ``task_pos``), with their spread as its std, so its first samples explore
+    the region the policy knows. For the method the latents do not depend on the task; for
+    the combined-id baseline they are that task's cells. (Oracle: the true bias.)"""
     with torch.no_grad():
         if model.spec.variant == "oracle":
             emb = GaussianEmbedding(1, 2)
             emb.mean.copy_(oracle_latent(profile)[None])
             emb.log_std.fill_(LOG_STD_MIN)
             return emb
-        means = model.hw_embedding.mean
+        means = cell_latents(model, model.spec.grid_tasks)[task_pos, :, model.spec.z_task_dim:]
         emb = GaussianEmbedding(1, means.shape[1])
         emb.mean.copy_(means.mean(0, keepdim=True))
         spread = means.std(0, unbiased=False) if means.shape[0] > 1 else torch.ones(means.shape[1])
@@ -67,7 +68,7 @@ def transfer(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int
     tc, L = cfg.transfer, cfg.learner
     model.requires_grad_(False)
     torch.manual_seed(seed)
-    emb = new_embedding(model, profile)
+    emb = new_embedding(model, profile, grid_task_index(cfg, task))
     # Without a learnable hardware latent (oracle: the bias is given; no_hardware: there is
     # none) transfer is only the probe evaluation of the first iteration.
     trainable = model.spec.variant not in ("oracle", "no_hardware")
