@@ -1,9 +1,12 @@
-"""Throughput of BatchedWorld vs. a bare PyBullet loop over the same bodies.
+"""Throughput of the batched vector env and of BatchedWorld vs. a bare PyBullet loop.
 
-env-steps/s = N * control_steps / seconds, where one control step is
-apply_commands + step (``substeps`` x stepSimulation) + poses. The bare loop issues the
-same PyBullet calls directly (setJointMotorControlArray, stepSimulation,
-getJointStates / getBasePositionAndOrientation) with minimal Python around them.
+env-steps/s = N * control_steps / seconds. Three loops over the same bodies and physics:
+- vector env: ``gymnasium.make_vec("BulletTransfer/Nav-v0", num_envs=N)`` stepped with
+  random actions (sensor models, observation windows, rewards, auto-reset included);
+- BatchedWorld: apply_commands + step (``substeps`` x stepSimulation) + poses;
+- bare: the same PyBullet calls issued directly (setJointMotorControlArray, stepSimulation,
+  getJointStates / getBasePositionAndOrientation) with minimal Python around them.
+The ratio is vector env / bare (target >= 0.8).
 
     python benchmarks/sim_throughput.py --seconds 2
 """
@@ -28,29 +31,50 @@ def _commands(drive: str, n: int, rng: np.random.Generator, count: int = 64) -> 
     return rng.uniform(-hi, hi, size=(count, n, 2))
 
 
+def _rate(one, cmds, n: int, seconds: float) -> float:
+    """env-steps/s of calling ``one(c)`` for each command batch in ``cmds`` repeatedly."""
+    for c in cmds[:5]:  # warm-up
+        one(c)
+    steps = 0
+    t0 = time.perf_counter()
+    deadline = t0 + seconds
+    while True:
+        for c in cmds:
+            one(c)
+        steps += len(cmds)
+        t = time.perf_counter()
+        if t >= deadline:
+            return n * steps / (t - t0)
+
+
 def bench_world(drive: str, n: int, seconds: float, seed: int = 0) -> float:
     w = BatchedWorld(drive, n)
-    cmds = _commands(drive, n, np.random.default_rng(seed))
+
+    def one(c):
+        w.apply_commands(c)
+        w.step()
+        w.poses()
+
     try:
-        for c in cmds[:5]:  # warm-up
-            w.apply_commands(c)
-            w.step()
-            w.poses()
-        steps = 0
-        t0 = time.perf_counter()
-        deadline = t0 + seconds
-        while True:
-            for c in cmds:
-                w.apply_commands(c)
-                w.step()
-                w.poses()
-            steps += len(cmds)
-            t = time.perf_counter()
-            if t >= deadline:
-                break
-        return n * steps / (t - t0)
+        return _rate(one, _commands(drive, n, np.random.default_rng(seed)), n, seconds)
     finally:
         w.close()
+
+
+def bench_vector_env(drive: str, n: int, seconds: float, seed: int = 0) -> float:
+    import gymnasium as gym
+
+    import bullet_transfer  # noqa: F401  (registers the env)
+
+    config, hardware = ("paper", None) if drive == "holonomic" else ("mixed", ["diff0", "diff1", "diff2"])
+    hw = None if hardware is None else [hardware[i % len(hardware)] for i in range(n)]
+    envs = gym.make_vec("BulletTransfer/Nav-v0", num_envs=n, config=config, hardware=hw)
+    envs.reset(seed=seed)
+    actions = np.random.default_rng(seed).uniform(-1, 1, size=(64, n, 2)).astype(np.float32)
+    try:
+        return _rate(envs.step, actions, n, seconds)
+    finally:
+        envs.close()
 
 
 def bench_bare(drive: str, n: int, seconds: float, seed: int = 0) -> float:
@@ -88,19 +112,7 @@ def bench_bare(drive: str, n: int, seconds: float, seed: int = 0) -> float:
             return [get_base(b, physicsClientId=cid) for b, _, _ in bodies]
 
     try:
-        for c in cmds[:5]:
-            one(c)
-        steps = 0
-        t0 = time.perf_counter()
-        deadline = t0 + seconds
-        while True:
-            for c in cmds:
-                one(c)
-            steps += len(cmds)
-            t = time.perf_counter()
-            if t >= deadline:
-                break
-        return n * steps / (t - t0)
+        return _rate(one, cmds, n, seconds)
     finally:
         w.close()
 
@@ -114,14 +126,17 @@ def main(argv=None) -> None:
 
     from bullet_transfer.sim.world import DEFAULT_PHYSICS
 
-    print("| drive | N | timestep x substeps | BatchedWorld env-steps/s | bare PyBullet env-steps/s | ratio |")
-    print("|---|---:|---|---:|---:|---:|")
+    print("| drive | N | timestep x substeps | vector env env-steps/s | BatchedWorld env-steps/s "
+          "| bare PyBullet env-steps/s | ratio vector env / bare |")
+    print("|---|---:|---|---:|---:|---:|---:|")
     for drive in args.drives:
         dt, sub = DEFAULT_PHYSICS[drive]
         for n in args.ns:
+            vec = bench_vector_env(drive, n, args.seconds)
             bw = bench_world(drive, n, args.seconds)
             bare = bench_bare(drive, n, args.seconds)
-            print(f"| {drive} | {n} | {dt} x {sub} | {bw:,.0f} | {bare:,.0f} | {bw / bare:.2f} |", flush=True)
+            print(f"| {drive} | {n} | {dt} x {sub} | {vec:,.0f} | {bw:,.0f} | {bare:,.0f} | {vec / bare:.2f} |",
+                  flush=True)
 
 
 if __name__ == "__main__":

@@ -30,3 +30,6 @@ transfer:
   zero_shot_tasks: [1, 2, 3]
 learner:
   success_target: 0.9
+  # Measured here: lr 3e-3 learned the differential cells faster than 2e-3; 6M steps budget.
+  lr: 0.003
+  max_env_steps: 6000000

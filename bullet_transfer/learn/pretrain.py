@@ -10,7 +10,7 @@ from tqdm import tqdm
 
 from bullet_transfer.config import Config
 from bullet_transfer.io import prepare_output_dir, read_csv, write_csv
-from bullet_transfer.learn.checkpoint import load_payload, save_checkpoint
+from bullet_transfer.learn.checkpoint import CheckpointError, load_payload, save_checkpoint
 from bullet_transfer.learn.ppo import Trainer, train
 from bullet_transfer.provenance import provenance
 from bullet_transfer.seeding import seed_everything
@@ -34,7 +34,8 @@ def pretrain_run(cfg: Config, out: Path, seed: int, resume: bool = False, progre
     if resume and ckpt.exists():
         payload = load_payload(ckpt)
         if payload.get("provenance", {}).get("config_hash") != cfg.hash() or payload.get("seed") != seed:
-            raise ValueError(f"{ckpt}: was written for another config or seed; refusing to resume")
+            raise CheckpointError(f"{ckpt}: was written for another config or seed; refusing to resume "
+                                  f"(use another --out, or the same config and --seed)")
         if payload.get("finished"):
             return payload["last_row"]
         trainer.load_state(payload)

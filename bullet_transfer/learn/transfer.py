@@ -53,7 +53,8 @@ def new_embedding(model: SkillModel, profile: HardwareProfile, task_pos: int = 0
         means = cell_latents(model, model.spec.grid_tasks)[task_pos, :, model.spec.z_task_dim:]
         emb = GaussianEmbedding(1, means.shape[1])
         emb.mean.copy_(means.mean(0, keepdim=True))
-        spread = means.std(0, unbiased=False) if means.shape[0] > 1 else torch.ones(means.shape[1])
+        many = means.shape[0] > 1 and means.shape[1] > 0  # no_hardware: a 0-dim latent
+        spread = means.std(0, unbiased=False) if many else torch.ones(means.shape[1])
         emb.log_std.copy_(spread.clamp_min(0.05).log()[None])
     return emb
 
