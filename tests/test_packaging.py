@@ -32,9 +32,10 @@ def test_urdfs_and_configs_resolve_outside_the_checkout(tmp_path):
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["configs"] == ["paper", "smoke", "mixed"]
     assert all(Path(p).is_file() for p in out["urdfs"])
-    installed = ROOT not in Path(out["module"]).resolve().parents
+    # (the CI venv may live inside the checkout: compare with the source folders themselves)
+    installed = ROOT / "bullet_transfer" not in Path(out["module"]).resolve().parents
     if os.environ.get("CI"):
         # CI installs non-editable: everything must come from site-packages, not the checkout.
         assert installed, out
     if installed:
-        assert all(ROOT not in Path(p).resolve().parents for p in out["urdfs"]), out
+        assert all(ROOT / "urdf" not in Path(p).resolve().parents for p in out["urdfs"]), out
