@@ -13,28 +13,19 @@ from __future__ import annotations
 
 import argparse
 import csv
-import itertools
 import platform
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
 
+from bullet_transfer.aggregate import separation_margins
 from bullet_transfer.config import load_config
 from bullet_transfer.evaluate import evaluate_cells
 from bullet_transfer.learn.checkpoint import load_model
 from bullet_transfer.learn.latents import cell_latents
 from bullet_transfer.learn.pretrain import pretrain_run
 from bullet_transfer.runner import parse_seeds
-
-
-def separation_margin(mean: torch.Tensor, std: torch.Tensor) -> float:
-    """min over pairs of (distance between means - sum of the stds' norms); > 0: separated."""
-    margins = [float(torch.linalg.norm(mean[i] - mean[j]) - torch.linalg.norm(std[i]) - torch.linalg.norm(std[j]))
-               for i, j in itertools.combinations(range(mean.shape[0]), 2)]
-    return min(margins)
 
 
 def main() -> None:
@@ -58,9 +49,8 @@ def main() -> None:
             model, _ = load_model(Path(tmp) / "checkpoint.pt")
         res = evaluate_cells(model, cfg, list(cfg.pretrain.tasks), list(cfg.pretrain_profiles),
                              cell_latents(model, len(cfg.pretrain.tasks)), args.episodes, seed=10_000 + seed)
-        te, he = model.task_embedding, model.hw_embedding
-        t_sep = separation_margin(te.mean.detach(), te.log_std.detach().exp())
-        h_sep = separation_margin(he.mean.detach(), he.log_std.detach().exp())
+        margins = separation_margins(model)
+        t_sep, h_sep = margins["task"], margins["hw"]
         print(f"| {seed} | {last['env_steps']:,} | {wall:.1f} | {sim / wall:.0%} | {1 - sim / wall:.0%} | "
               f"{res.success_rate.min():.3f} | {t_sep:.2f} | {h_sep:.2f} |", flush=True)
 

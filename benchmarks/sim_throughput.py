@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -90,26 +91,19 @@ def bench_bare(drive: str, n: int, seconds: float, seed: int = 0) -> float:
         bodies = [(r.body, [r.x_joint, r.y_joint, r.yaw_joint], r.max_force) for r in w.robots]
         # precomputed target-velocity lists (the bare loop does no per-step conversion)
         cmds = [[[vx, vy, 0.0] for vx, vy in c] for c in _commands(drive, n, rng).tolist()]
-        get_js = pybullet.getJointStates
-
-        def one(c):
-            for (b, j, f), tv in zip(bodies, c):
-                set_arr(b, j, vel, targetVelocities=tv, forces=f, physicsClientId=cid)
-            for _ in range(substeps):
-                step(physicsClientId=cid)
-            return [get_js(b, j, physicsClientId=cid) for b, j, _ in bodies]
+        reads = [partial(pybullet.getJointStates, b, j, physicsClientId=cid) for b, j, _ in bodies]
     else:
         bodies = [(r.body, [r.left_joint, r.right_joint], r.max_torque) for r in w.robots]
         r0 = w.robots[0]
         cmds = [[list(r0.wheel_speeds(v, om)) for v, om in c] for c in _commands(drive, n, rng).tolist()]
-        get_base = pybullet.getBasePositionAndOrientation
+        reads = [partial(pybullet.getBasePositionAndOrientation, b, physicsClientId=cid) for b, _, _ in bodies]
 
-        def one(c):
-            for (b, j, f), tv in zip(bodies, c):
-                set_arr(b, j, vel, targetVelocities=tv, forces=f, physicsClientId=cid)
-            for _ in range(substeps):
-                step(physicsClientId=cid)
-            return [get_base(b, physicsClientId=cid) for b, _, _ in bodies]
+    def one(c):
+        for (b, j, f), tv in zip(bodies, c):
+            set_arr(b, j, vel, targetVelocities=tv, forces=f, physicsClientId=cid)
+        for _ in range(substeps):
+            step(physicsClientId=cid)
+        return [read() for read in reads]
 
     try:
         return _rate(one, cmds, n, seconds)

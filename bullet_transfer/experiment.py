@@ -21,7 +21,7 @@ import torch
 
 from bullet_transfer.config import Config, config_from_dict
 from bullet_transfer.evaluate import BatchPool, CellResults, evaluate_cells
-from bullet_transfer.io import atomic_write, read_csv, write_csv, write_json
+from bullet_transfer.io import atomic_write, write_csv, write_json
 from bullet_transfer.learn.checkpoint import CheckpointError, load_embedding, load_model, save_embedding
 from bullet_transfer.learn.latents import cell_latents
 from bullet_transfer.learn.networks import SkillModel
@@ -172,7 +172,3 @@ def run_identification(seed_dir: Path, hardware: str | None = None) -> dict[str,
     result = {"hardware": hardware, "task": task, "curves": curves, "provenance": provenance(cfg, seed)}
     write_json(seed_dir / "identification" / f"{hardware}.json", result)
     return result
-
-
-def read_history(path: Path) -> list[dict[str, str]]:
-    return read_csv(path) if path.exists() else []

@@ -10,6 +10,7 @@ and a lock keeps two processes from using one folder at once.
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -102,8 +103,6 @@ class Runner:
         if not path.exists():
             self.record = {"config_hash": self.cfg.hash(), "config_name": self.cfg.name, "stages": {}}
             return
-        import json
-
         try:
             self.record = json.loads(path.read_text())
         except (OSError, ValueError) as exc:
