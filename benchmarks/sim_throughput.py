@@ -3,9 +3,11 @@
 env-steps/s = N * control_steps / seconds. Three loops over the same bodies and physics:
 - vector env: ``gymnasium.make_vec("BulletTransfer/Nav-v0", num_envs=N)`` stepped with
   random actions (sensor models, observation windows, rewards, auto-reset included);
-- BatchedWorld: apply_commands + step (``substeps`` x stepSimulation) + poses;
+- BatchedWorld: apply_commands + step (``substeps`` x stepSimulation) + poses, and reset at
+  every episode end;
 - bare: the same PyBullet calls issued directly (setJointMotorControlArray, stepSimulation,
-  getJointStates / getBasePositionAndOrientation) with minimal Python around them.
+  getJointStates / getBasePositionAndOrientation, and raw joint/base resets at every episode
+  end) with minimal Python around them.
 The ratio is vector env / bare (target >= 0.8).
 
     python benchmarks/sim_throughput.py --seconds 2
@@ -25,6 +27,11 @@ import pybullet
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bullet_transfer.sim.world import BatchedWorld  # noqa: E402
+
+from bullet_transfer.config import PhysicsConfig  # noqa: E402
+
+DEFAULT_BODIES_PER_CLIENT = PhysicsConfig().bodies_per_client
+EPISODE_LENGTH = 40  # control steps per episode in paper.yaml and mixed.yaml
 
 
 def _commands(drive: str, n: int, rng: np.random.Generator, count: int = 64) -> np.ndarray:
@@ -48,18 +55,34 @@ def _rate(one, cmds, n: int, seconds: float) -> float:
             return n * steps / (t - t0)
 
 
+def _worlds(drive: str, n: int) -> list[BatchedWorld]:
+    """N robots split over clients of at most ``bodies_per_client``, as NavBatch splits them."""
+    per = DEFAULT_BODIES_PER_CLIENT
+    return [BatchedWorld(drive, min(per, n - start)) for start in range(0, n, per)]
+
+
 def bench_world(drive: str, n: int, seconds: float, seed: int = 0) -> float:
-    w = BatchedWorld(drive, n)
+    worlds = _worlds(drive, n)
+    bounds = np.cumsum([0] + [w.n for w in worlds])
+    parts = [(w, slice(a, b)) for w, a, b in zip(worlds, bounds[:-1], bounds[1:])]
+    t = [0]
 
     def one(c):
-        w.apply_commands(c)
-        w.step()
-        w.poses()
+        if t[0] == EPISODE_LENGTH:  # episodes, as in bench_bare
+            for w in worlds:
+                w.reset(np.arange(w.n), np.zeros((w.n, 3)))
+            t[0] = 0
+        t[0] += 1
+        for w, part in parts:
+            w.apply_commands(c[part])
+            w.step()
+            w.poses()
 
     try:
         return _rate(one, _commands(drive, n, np.random.default_rng(seed)), n, seconds)
     finally:
-        w.close()
+        for w in worlds:
+            w.close()
 
 
 def bench_vector_env(drive: str, n: int, seconds: float, seed: int = 0) -> float:
@@ -78,44 +101,73 @@ def bench_vector_env(drive: str, n: int, seconds: float, seed: int = 0) -> float
         envs.close()
 
 
-def bench_bare(drive: str, n: int, seconds: float, seed: int = 0) -> float:
-    """Same bodies and physics (built by a BatchedWorld), stepped with raw pybullet calls."""
-    w = BatchedWorld(drive, n)
-    cid = w.client._client
-    substeps = w.substeps
+def bench_bare(drive: str, n: int, seconds: float, seed: int = 0, episode_length: int = EPISODE_LENGTH) -> float:
+    """Same bodies and physics (built by a BatchedWorld), stepped with raw pybullet calls.
+
+    Like the env, it runs episodes: every ``episode_length`` control steps all robots are put
+    back at the origin at rest (raw reset calls). Without resets the robots random-walk apart
+    and the broadphase gets cheaper than in any real rollout, where every episode starts at
+    (0, 0): that alone made stepSimulation ~20 % faster than in the env (measured, N = 64).
+    """
+    worlds = _worlds(drive, n)
+    robots = [(w.client._client, r) for w in worlds for r in w.robots]
+    clients = [w.client._client for w in worlds]
+    substeps = worlds[0].substeps
     rng = np.random.default_rng(seed)
     set_arr = pybullet.setJointMotorControlArray
     step = pybullet.stepSimulation
     vel = pybullet.VELOCITY_CONTROL
+    reset_joint = pybullet.resetJointState
     if drive == "holonomic":
-        bodies = [(r.body, [r.x_joint, r.y_joint, r.yaw_joint], r.max_force) for r in w.robots]
+        bodies = [(cid, r.body, [r.x_joint, r.y_joint, r.yaw_joint], r.max_force) for cid, r in robots]
         # precomputed target-velocity lists (the bare loop does no per-step conversion)
         cmds = [[[vx, vy, 0.0] for vx, vy in c] for c in _commands(drive, n, rng).tolist()]
-        reads = [partial(pybullet.getJointStates, b, j, physicsClientId=cid) for b, j, _ in bodies]
+        reads = [partial(pybullet.getJointStates, b, j, physicsClientId=cid) for cid, b, j, _ in bodies]
+
+        def reset():
+            for cid, b, joints, _ in bodies:
+                for j in joints:
+                    reset_joint(b, j, 0.0, 0.0, physicsClientId=cid)
     else:
-        bodies = [(r.body, [r.left_joint, r.right_joint], r.max_torque) for r in w.robots]
-        r0 = w.robots[0]
+        bodies = [(cid, r.body, [r.left_joint, r.right_joint], r.max_torque) for cid, r in robots]
+        r0 = robots[0][1]
         cmds = [[list(r0.wheel_speeds(v, om)) for v, om in c] for c in _commands(drive, n, rng).tolist()]
-        reads = [partial(pybullet.getBasePositionAndOrientation, b, physicsClientId=cid) for b, _, _ in bodies]
+        reads = [partial(pybullet.getBasePositionAndOrientation, b, physicsClientId=cid) for cid, b, _, _ in bodies]
+        rest = [pybullet.getBasePositionAndOrientation(b, physicsClientId=cid) for cid, b, _, _ in bodies]
+
+        def reset():
+            for (cid, b, joints, _), (pos, orn) in zip(bodies, rest):
+                pybullet.resetBasePositionAndOrientation(b, pos, orn, physicsClientId=cid)
+                pybullet.resetBaseVelocity(b, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=cid)
+                for j in joints:
+                    reset_joint(b, j, 0.0, 0.0, physicsClientId=cid)
+
+    t = [0]
 
     def one(c):
-        for (b, j, f), tv in zip(bodies, c):
+        if t[0] == episode_length:
+            reset()
+            t[0] = 0
+        t[0] += 1
+        for (cid, b, j, f), tv in zip(bodies, c):
             set_arr(b, j, vel, targetVelocities=tv, forces=f, physicsClientId=cid)
-        for _ in range(substeps):
-            step(physicsClientId=cid)
+        for cid in clients:
+            for _ in range(substeps):
+                step(physicsClientId=cid)
         return [read() for read in reads]
 
     try:
         return _rate(one, cmds, n, seconds)
     finally:
-        w.close()
+        for w in worlds:
+            w.close()
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=2.0, help="seconds per measurement")
     ap.add_argument("--drives", nargs="+", default=["holonomic", "differential"])
-    ap.add_argument("--ns", nargs="+", type=int, default=[1, 16, 64])
+    ap.add_argument("--ns", nargs="+", type=int, default=[1, 16, 64, 256])
     args = ap.parse_args(argv)
 
     from bullet_transfer.sim.world import DEFAULT_PHYSICS

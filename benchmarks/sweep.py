@@ -46,8 +46,11 @@ def grid(seed: int) -> None:
             last = pretrain_run(cfg, Path(tmp), seed, progress=False)
             wall = time.perf_counter() - t0
         steps[name] = last["env_steps"]
-        print(f"{name}: {len(cfg.pretrain.tasks)}x{len(cfg.pretrain.hardware)} grid, {last['env_steps']:,} env steps, "
-              f"{wall:.0f} s, solved={last.get('solved', False)}, eval min {last.get('eval_success_min')}", flush=True)
+        print(f"{name}: {len(cfg.pretrain.tasks)}x{len(cfg.pretrain.hardware)} grid, {last['env_steps']:,} training "
+              f"env steps (+{last.get('eval_env_steps', 0):,} in stopping-rule evaluations), {wall:.0f} s, "
+              f"solved={last.get('solved', False)}, screen min {last.get('eval_success_min')}, "
+              f"confirmed min {last.get('eval_confirmed_min', '-')} over {last.get('eval_confirmed_cells', 0)} cells",
+              flush=True)
     print(f"8x8 / 4x4 env steps: {steps['grid8'] / steps['paper']:.2f}x (target < 4x)")
 
 

@@ -55,7 +55,8 @@ class FineTuner(Trainer):
         state = {k: v for k, v in src.state_dict().items() if not k.startswith(("critic.", "hw_embedding."))}
         m.load_state_dict(state, strict=False)  # the critic starts fresh: it is not part of the skill
         with torch.no_grad():
-            row = new_embedding(src, cfg.profile(cfg.transfer.hardware), grid_task_index(cfg, cfg.transfer.task))
+            row = new_embedding(src, cfg.profile(cfg.transfer.hardware), grid_task_index(cfg, cfg.transfer.task),
+                                cfg.pretrain_profiles)
             m.hw_embedding.mean.copy_(torch.cat([src.hw_embedding.mean, row.mean]))
             m.hw_embedding.log_std.copy_(torch.cat([src.hw_embedding.log_std, row.log_std]))
         m.requires_grad_(True)

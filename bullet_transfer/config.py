@@ -61,7 +61,7 @@ class PhysicsConfig:
     # differential robot need a finer timestep than the contact-free holonomic joints).
     control_dt: float = field(default=0.1, metadata=_rng(1e-3, 1.0))
     holonomic_substeps: int = field(default=1, metadata=_rng(1, 100))
-    differential_substeps: int = field(default=4, metadata=_rng(1, 100))
+    differential_substeps: int = field(default=2, metadata=_rng(1, 100))  # see sim/world.py
     solver_iterations: int = field(default=10, metadata=_rng(1, 200))
     # ~35 MB of memory per PyBullet client whatever its size; 64 holonomic bodies per client
     # stepped within 15% of the fastest size (16) in benchmarks/sim_throughput.py.
@@ -141,6 +141,10 @@ class LearnerConfig:
     # sample learned ~2x faster per env step than 1024 episodes per iteration.
     episodes_per_iter: int = field(default=256, metadata=_rng(1, 100_000))
     lr: float = field(default=2e-3, metadata=_rng(1e-7, 1.0))
+    # Policy/critic learning rate falls linearly from lr to lr * lr_final_fraction over
+    # max_env_steps (1.0: constant). A constant 3e-3 on the mixed grid kept the worst cell
+    # oscillating between 0.1 and 0.8 for millions of steps.
+    lr_final_fraction: float = field(default=1.0, metadata=_rng(0.0, 1.0))
     embedding_lr: float = field(default=1e-2, metadata=_rng(1e-7, 10.0))
     inference_lr: float = field(default=1e-3, metadata=_rng(1e-7, 1.0))
     epochs: int = field(default=4, metadata=_rng(1, 100))
@@ -167,9 +171,12 @@ class LearnerConfig:
     eval_episodes: int = field(default=100, metadata=_rng(1, 100_000))
     # Evaluations cost env steps too: skip them while training success is far from the target.
     eval_min_train_success: float = field(default=0.8, metadata=_rng(0.0, 1.0))
-    # Stop only when every cell reaches target + margin on eval_episodes: the worst of 16
-    # cells on 100 episodes overestimates less than it looks (0.95 there was 0.936 on 500).
+    # Stopping rule (ppo.stopping_check): a cell passes at >= target + margin on eval_episodes
+    # (the worst of 16 cells at 0.95 on 100 episodes was 0.936 on 500); cells between
+    # target - margin and target + margin get eval_confirm_episodes more and pass at
+    # >= target + margin / 2 pooled. 0 confirm episodes: screen only.
     eval_margin: float = field(default=0.02, metadata=_rng(0.0, 1.0))
+    eval_confirm_episodes: int = field(default=400, metadata=_rng(0, 100_000))
 
 
 @dataclass(frozen=True)

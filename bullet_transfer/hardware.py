@@ -52,6 +52,13 @@ class SensorArray:
         self.last = np.zeros((self.n, 3))
         self.history = np.zeros((self.n, max_latency + 1, 3))  # [:, 0] is the newest reading
 
+    def _update_flags(self) -> None:
+        # Stages no slot uses are skipped in read(); their random draws are still made, so a
+        # seed gives the same stream whatever the profiles are.
+        self._any_drift = bool(np.any(self.drift_std))
+        self._any_dropout = bool(np.any(self.dropout))
+        self._any_latency = bool(np.any(self.latency))
+
     def set_profile(self, slot: int, p: HardwareProfile) -> None:
         s = p.sensor
         self.bias[slot] = s.bias
@@ -65,14 +72,16 @@ class SensorArray:
         self.constant_heading[slot] = p.drive == "holonomic"
         if hasattr(self, "history") and s.latency >= self.history.shape[1]:
             self._alloc(s.latency)
+        self._update_flags()
 
-    def _fresh(self, slots: np.ndarray, true_pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        k = len(slots)
+    def _fresh(self, slots: np.ndarray | slice, true_pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        k = len(true_pose)
         noise = np.einsum("kij,kj->ki", self.factor[slots], rng.standard_normal((k, 2)))
-        xy = self.scale[slots, None] * true_pose[:, :2] + self.bias[slots] + self.drift[slots] + noise
+        out = np.empty((k, 3))
+        out[:, :2] = self.scale[slots, None] * true_pose[:, :2] + self.bias[slots] + self.drift[slots] + noise
         heading = true_pose[:, 2] + self.heading_bias[slots] + self.heading_std[slots] * rng.standard_normal(k)
-        heading = np.where(self.constant_heading[slots], 0.0, heading)
-        return np.column_stack([xy, heading])
+        out[:, 2] = np.where(self.constant_heading[slots], 0.0, heading)
+        return out
 
     def reset(self, slots: np.ndarray, true_pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Start new episodes in ``slots``; returns their first readings (k, 3)."""
@@ -85,12 +94,17 @@ class SensorArray:
 
     def read(self, true_pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One control step for every slot: (N, 3) true poses -> (N, 3) readings (x, y, heading)."""
-        slots = np.arange(self.n)
-        self.drift += self.drift_std[:, None] * rng.standard_normal((self.n, 2))
-        fresh = self._fresh(slots, true_pose, rng)
+        every = slice(None)
+        drift_step = rng.standard_normal((self.n, 2))
+        if self._any_drift:
+            self.drift += self.drift_std[:, None] * drift_step
+        reading = self._fresh(every, true_pose, rng)
         dropped = rng.random(self.n) < self.dropout
-        reading = np.where(dropped[:, None], self.last, fresh)
-        self.last = reading
-        self.history = np.roll(self.history, 1, axis=1)
+        if self._any_dropout:
+            reading = np.where(dropped[:, None], self.last, reading)
+        self.last[:] = reading
+        if not self._any_latency:
+            return reading
+        self.history[:, 1:] = self.history[:, :-1].copy()
         self.history[:, 0] = reading
-        return self.history[slots, self.latency]
+        return self.history[np.arange(self.n), self.latency]

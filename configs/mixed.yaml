@@ -30,6 +30,14 @@ transfer:
   zero_shot_tasks: [1, 2, 3]
 learner:
   success_target: 0.9
-  # Measured here: lr 3e-3 learned the differential cells faster than 2e-3; 6M steps budget.
   lr: 0.003
+  # Linear decay to 0.1 x lr over the budget: at a constant 3e-3 the worst differential cell
+  # kept oscillating between 0.1 and 0.8 for millions of steps.
+  lr_final_fraction: 0.1
+  # 16 episodes per cell and iteration, as the paper grid has (24 cells here).
+  episodes_per_iter: 384
+  # An evaluation of all 24 cells costs 96k env steps (6 iterations): screen only when training
+  # success is near the target, and every 10 iterations.
+  eval_every: 10
+  eval_min_train_success: 0.85
   max_env_steps: 6000000

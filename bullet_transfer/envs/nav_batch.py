@@ -61,11 +61,14 @@ class NavBatch:
                                      substeps=substeps, solver_iterations=phys.solver_iterations)
                 self.worlds.append((world, chunk))
 
+        self._world_parts = [(world, _as_slice(chunk)) for world, chunk in self.worlds]
         self.goal = np.zeros((self.n, 2))
         self.radius = np.zeros(self.n)
         self.task_ids = np.zeros(self.n, dtype=np.int64)
         self.t = np.zeros(self.n, dtype=np.int64)
-        self.frames = np.zeros((self.n, self.window, FRAME))
+        # The observation is kept ready in float32: each step shifts the window left by one
+        # frame and writes the new (clipped) frame and t / T, instead of rebuilding it.
+        self._obs = np.zeros((self.n, self.obs_size), dtype=np.float32)
         self.true_pose = np.zeros((self.n, 3))
         self.reading = np.zeros((self.n, 3))
         self._closed = False
@@ -75,6 +78,9 @@ class NavBatch:
         self.speed = np.array([a.max_speed * a.gain for a in act])
         self.turn = np.array([a.max_turn_rate * a.gain for a in act])
         self.holonomic = np.array([p.drive == "holonomic" for p in self.profiles])
+        # action (a0, a1) -> command: holonomic (vx, vy) = speed * a; differential
+        # (v, omega) = (speed * a0, turn rate * a1)
+        self._command_scale = np.column_stack([self.speed, np.where(self.holonomic, self.speed, self.turn)])
 
     def set_profile(self, slot: int, profile: HardwareProfile) -> None:
         """Swap the hardware of one slot (same drive type: the body stays loaded)."""
@@ -102,28 +108,32 @@ class NavBatch:
         self.true_pose[slots] = 0.0
         first = self.sensors.reset(slots, self.true_pose[slots], self.rng)
         self.reading[slots] = first
-        self.frames[slots] = _frame(first)[:, None, :]
+        self._obs[slots, :-1] = np.tile(_frame(first), self.window)
+        self._obs[slots, -1] = 0.0
         return self.observation()
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Advance every slot one control step. Returns obs, reward, truncated, info."""
-        a = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.n, 2), -1.0, 1.0)
-        cmd = np.where(self.holonomic[:, None], a * self.speed[:, None],
-                       np.column_stack([a[:, 0] * self.speed, a[:, 1] * self.turn]))
-        for world, chunk in self.worlds:
-            world.apply_commands(cmd[chunk])
+        a = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
+        cmd = np.minimum(np.maximum(a, -1.0), 1.0) * self._command_scale
+        for world, part in self._world_parts:
+            world.apply_commands(cmd[part])
             world.step()
-            self.true_pose[chunk] = world.poses()
+            self.true_pose[part] = world.poses()
         self.reading = self.sensors.read(self.true_pose, self.rng)
-        self.frames = np.roll(self.frames, -1, axis=1)
-        self.frames[:, -1] = _frame(self.reading)
         self.t += 1
-        distance = np.linalg.norm(self.true_pose[:, :2] - self.goal, axis=1)
+        last = FRAME * (self.window - 1)
+        self._obs[:, :last] = self._obs[:, FRAME:last + FRAME].copy()
+        self._obs[:, last:last + FRAME] = _frame(self.reading)
+        self._obs[:, -1] = self.t / self.episode_length
+        offset = self.true_pose[:, :2] - self.goal
+        distance = np.sqrt(offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1])
         inside = distance < self.radius
         reward = -self.cfg.reward_distance_scale * distance + self.cfg.reward_inside_bonus * inside
         truncated = self.t >= self.episode_length
         info = {
             "true_position": self.true_pose[:, :2].copy(),
+            "true_heading": self.true_pose[:, 2].copy(),
             "observed_position": self.reading[:, :2].copy(),
             "distance": distance,
             "success": inside,
@@ -131,10 +141,8 @@ class NavBatch:
         return self.observation(), reward, truncated, info
 
     def observation(self) -> np.ndarray:
-        frames = self.frames.copy()
-        frames[..., :2] = np.clip(frames[..., :2], -POSITION_LIMIT, POSITION_LIMIT)
-        time_frac = (self.t / self.episode_length)[:, None]
-        return np.concatenate([frames.reshape(self.n, -1), time_frac], axis=1).astype(np.float32)
+        """The current observation of every slot, (N, obs_size) float32 (a fresh array)."""
+        return self._obs.copy()
 
     def close(self) -> None:
         if self._closed:
@@ -151,4 +159,16 @@ class NavBatch:
 
 
 def _frame(reading: np.ndarray) -> np.ndarray:
-    return np.column_stack([reading[:, :2], np.cos(reading[:, 2]), np.sin(reading[:, 2])])
+    """(k, 3) readings -> (k, FRAME) observation frames, positions clipped to POSITION_LIMIT."""
+    frame = np.empty((len(reading), FRAME))
+    np.minimum(np.maximum(reading[:, :2], -POSITION_LIMIT), POSITION_LIMIT, out=frame[:, :2])  # = clip
+    np.cos(reading[:, 2], out=frame[:, 2])
+    np.sin(reading[:, 2], out=frame[:, 3])
+    return frame
+
+
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """A contiguous index array as a slice (basic indexing: views, no copies), else itself."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index

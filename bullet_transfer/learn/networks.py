@@ -70,6 +70,7 @@ class ModelSpec:
     variant: str = "separate"      # see learn.latents
     grid_tasks: int = 0            # size of the pretraining grid (critic one-hots); 0: num_tasks
     grid_hardware: int = 0
+    critic_heading: bool = False   # the critic also sees cos/sin of the true heading
 
     def __post_init__(self) -> None:
         if not self.grid_tasks:
@@ -106,7 +107,7 @@ class SkillModel(nn.Module):
         self.policy = mlp([spec.obs_size + spec.z_dim] + h, 2)
         self.policy_log_std = nn.Parameter(torch.full((2,), float(spec.init_log_std)))
         self.inference = mlp([spec.inference_size] + h, 2 * spec.z_dim)
-        critic_in = 2 + 1 + spec.grid_tasks + spec.grid_hardware + spec.z_dim
+        critic_in = 2 + 1 + spec.grid_tasks + spec.grid_hardware + spec.z_dim + 2 * spec.critic_heading
         self.critic = mlp([critic_in] + h, 1)
 
     # -- policy
@@ -135,6 +136,11 @@ def inference_input(obs: torch.Tensor, action_window: torch.Tensor, window: int)
 
 
 def critic_input(true_xy: torch.Tensor, time_frac: torch.Tensor, task_onehot: torch.Tensor,
-                 hw_onehot: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-    """Privileged training-time inputs: the true position and the ids (never seen by pi or q)."""
-    return torch.cat([true_xy / POSITION_SCALE, time_frac, task_onehot, hw_onehot, z], dim=-1)
+                 hw_onehot: torch.Tensor, z: torch.Tensor, true_heading: torch.Tensor | None = None) -> torch.Tensor:
+    """Privileged training-time inputs: the true position and the ids (never seen by pi or q),
+    and with ``true_heading`` its cos and sin: a differential robot's value depends on where
+    it faces as much as on where it is."""
+    parts = [true_xy / POSITION_SCALE, time_frac, task_onehot, hw_onehot, z]
+    if true_heading is not None:
+        parts += [torch.cos(true_heading)[..., None], torch.sin(true_heading)[..., None]]
+    return torch.cat(parts, dim=-1)

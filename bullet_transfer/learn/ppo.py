@@ -16,7 +16,8 @@ Reads top to bottom:
 6. the inference network's own maximum-likelihood fit of the sampled z (several epochs: it
    collapses to the prior mean when trained only inside the joint update);
 7. log metrics; every ``eval_every`` iterations evaluate with mean latents and deterministic
-   actions and stop when every cell reaches the target.
+   actions and stop when every cell reaches the target (``stopping_check``: a screen on few
+   episodes, then more episodes for the doubtful cells only).
 """
 
 from __future__ import annotations
@@ -50,7 +51,8 @@ def model_spec(cfg: Config) -> ModelSpec:
                             len(cfg.pretrain.hardware), L.z_task_dim, L.z_hw_dim, hidden=L.hidden,
                             inference_window=min(L.inference_window, cfg.observation_window),
                             init_log_std=L.init_log_std, embedding_init_spread=L.embedding_init_spread,
-                            embedding_init_std=L.embedding_init_std)
+                            embedding_init_std=L.embedding_init_std,
+                            critic_heading=any(p.drive == "differential" for p in cfg.pretrain_profiles))
 
 
 def grid_slots(n_tasks: int, n_hw: int, episodes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -136,6 +138,7 @@ class Trainer:
     model: SkillModel = field(init=False)
     iteration: int = 0
     env_steps: int = 0
+    eval_env_steps: int = 0  # spent by the stopping rule's evaluations (not training)
     wall_seconds: float = 0.0
 
     def __post_init__(self) -> None:
@@ -162,7 +165,8 @@ class Trainer:
     def state(self) -> dict[str, Any]:
         return {"optimizers": {"policy": self.opt.state_dict(), "embedding": self.emb_opt.state_dict(),
                                "inference": self.q_opt.state_dict()},
-                "iteration": self.iteration, "env_steps": self.env_steps, "wall_seconds": self.wall_seconds,
+                "iteration": self.iteration, "env_steps": self.env_steps, "eval_env_steps": self.eval_env_steps,
+                "wall_seconds": self.wall_seconds,
                 "rng": {"numpy": self.rng.bit_generator.state, "torch": torch.get_rng_state()}}
 
     def load_state(self, payload: dict[str, Any]) -> None:
@@ -171,6 +175,7 @@ class Trainer:
         self.emb_opt.load_state_dict(payload["optimizers"]["embedding"])
         self.q_opt.load_state_dict(payload["optimizers"]["inference"])
         self.iteration, self.env_steps = payload["iteration"], payload["env_steps"]
+        self.eval_env_steps = payload.get("eval_env_steps", 0)
         self.wall_seconds = payload["wall_seconds"]
         self.rng.bit_generator.state = payload["rng"]["numpy"]
         torch.set_rng_state(payload["rng"]["torch"])
@@ -196,12 +201,18 @@ class Trainer:
             log_q = m.inference_dist(ro.q_input).log_prob(z_steps).sum(-1).clamp(lo, hi)
             shaped = ro.rewards + L.alpha2 * log_q
             time_frac = (torch.arange(T, dtype=torch.float32) / T)[:, None, None].expand(T, B, 1)
+            heading = torch.from_numpy(ro.true_heading[:-1]).float() if m.spec.critic_heading else None
             crit_in = critic_input(torch.from_numpy(ro.true_xy[:-1]).float(), time_frac,
-                                   self.task_onehot.expand(T, B, -1), self.hw_onehot.expand(T, B, -1), z_steps)
+                                   self.task_onehot.expand(T, B, -1), self.hw_onehot.expand(T, B, -1), z_steps,
+                                   heading)
             values = m.value(crit_in)
         adv, returns = gae(shaped, values, L.gamma, L.gae_lambda)
 
+        progress = min(1.0, self.env_steps / L.max_env_steps)
+        for group in self.opt.param_groups:  # linear annealing (constant when the fraction is 1)
+            group["lr"] = L.lr * (1.0 - (1.0 - L.lr_final_fraction) * progress)
         stats = self._ppo_update(ro, z_steps, crit_in, adv, returns)
+        stats["lr"] = self.opt.param_groups[0]["lr"]
         stats.update(self._embedding_update(z, z_logp_old, shaped.sum(0)))
         stats.update(self._inference_update(ro, z_steps))
         check_finite(self.iteration, **{k: v for k, v in stats.items() if k.endswith("loss")})
@@ -283,29 +294,72 @@ class Trainer:
                     row[f"{name}{i}_std{d}"] = round(emb.log_std[i, d].exp().item(), 5)
         return row
 
-    def evaluate(self, episodes: int, seed: int) -> np.ndarray:
-        """Success matrix (tasks x hardware) with mean latents and deterministic actions."""
-        latents = cell_latents(self.model, len(self.cfg.pretrain.tasks))
-        res = evaluate_cells(self.model, self.cfg, list(self.cfg.pretrain.tasks), list(self.cfg.pretrain_profiles),
-                             latents, episodes, seed, pool=self.eval_pool)
-        return res.success.mean(-1)
+    def evaluate(self, episodes: int, seed: int, cells: np.ndarray | None = None) -> np.ndarray:
+        """Success rates (tasks x hardware) with mean latents and deterministic actions.
+
+        ``cells``: a boolean (tasks x hardware) mask; only those cells are run (the others
+        are NaN). Evaluation episodes are counted in ``eval_env_steps``.
+        """
+        tasks, profiles = list(self.cfg.pretrain.tasks), list(self.cfg.pretrain_profiles)
+        latents = cell_latents(self.model, len(tasks))
+        T = self.batch.episode_length
+        if cells is None:
+            res = evaluate_cells(self.model, self.cfg, tasks, profiles, latents, episodes, seed, pool=self.eval_pool)
+            self.eval_env_steps += res.success.size * T
+            return res.success.mean(-1)
+        rates = np.full(cells.shape, np.nan)
+        for j in np.flatnonzero(cells.any(0)):  # one call per profile, for its selected tasks
+            rows = np.flatnonzero(cells[:, j])
+            res = evaluate_cells(self.model, self.cfg, [tasks[i] for i in rows], [profiles[j]],
+                                 latents[rows][:, [j]], episodes, seed=seed * 1000 + int(j), pool=self.eval_pool)
+            rates[rows, j] = res.success[:, 0].mean(-1)
+            self.eval_env_steps += res.success.size * T
+        return rates
 
     def close(self) -> None:
         self.batch.close()
         self.eval_pool.close()
 
 
+def stopping_check(trainer: Trainer, seed: int) -> dict[str, Any]:
+    """Is every pretraining cell at the success target? Two stages, both on fresh episodes.
+
+    1. Screen every cell on ``eval_episodes``. A cell at >= target + margin passes.
+    2. If no cell is below target - margin, the cells in between are run for another
+       ``eval_confirm_episodes`` and pass when the pooled rate is >= target + margin / 2.
+
+    Why: one threshold on few episodes gets stricter the more cells there are. With 64 cells at
+    a true 0.975, some cell falls below 0.97 on 100 episodes in nearly every evaluation, so a
+    large grid kept training long after it was solved. The second stage measures only the
+    doubtful cells, on as many episodes as the final evaluation uses (100 + 400 = 500).
+    """
+    L = trainer.cfg.learner
+    target, margin = L.success_target, L.eval_margin
+    screen = trainer.evaluate(L.eval_episodes, seed)
+    out: dict[str, Any] = {"eval_success_min": round(float(screen.min()), 4),
+                           "eval_success_mean": round(float(screen.mean()), 4)}
+    doubtful = screen < min(1.0, target + margin)
+    solved = not doubtful.any()
+    if not solved and L.eval_confirm_episodes and screen.min() >= target - margin:
+        more = trainer.evaluate(L.eval_confirm_episodes, seed + 1, cells=doubtful)
+        n0, n1 = L.eval_episodes, L.eval_confirm_episodes
+        pooled = (screen[doubtful] * n0 + more[doubtful] * n1) / (n0 + n1)
+        out["eval_confirmed_cells"] = int(doubtful.sum())
+        out["eval_confirmed_min"] = round(float(pooled.min()), 4)
+        solved = bool(pooled.min() >= min(1.0, target + margin / 2))
+    out["solved"] = solved
+    out["eval_env_steps"] = trainer.eval_env_steps
+    return out
+
+
 def train(trainer: Trainer, on_iteration: Callable[[dict[str, Any], Trainer], None] | None = None) -> dict[str, Any]:
-    """Iterate until every cell reaches the target on evaluation, or the env-step budget ends."""
+    """Iterate until every cell reaches the target (``stopping_check``) or the env-step budget ends."""
     L = trainer.cfg.learner
     row: dict[str, Any] = {}
     while trainer.env_steps < L.max_env_steps:
         row = trainer.iterate()
         if trainer.iteration % L.eval_every == 0 and row["train_success_mean"] >= L.eval_min_train_success:
-            success = trainer.evaluate(L.eval_episodes, seed=trainer.seed * 100_003 + trainer.iteration)
-            row["eval_success_min"] = round(float(success.min()), 4)
-            row["eval_success_mean"] = round(float(success.mean()), 4)
-            row["solved"] = bool(success.min() >= min(1.0, L.success_target + L.eval_margin))
+            row.update(stopping_check(trainer, seed=trainer.seed * 100_003 + trainer.iteration))
         if on_iteration is not None:
             on_iteration(row, trainer)
         if row.get("solved"):

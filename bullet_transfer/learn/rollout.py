@@ -24,6 +24,7 @@ class Rollout:
     q_input: torch.Tensor      # (T, B, inference_size) causal window for q
     rewards: torch.Tensor      # (T, B) task reward from the TRUE state
     true_xy: np.ndarray        # (T + 1, B, 2) true positions, start included
+    true_heading: np.ndarray   # (T + 1, B) true yaw, start included (holonomic: constant 0)
     observed_xy: np.ndarray    # (T + 1, B, 2) sensor readings, first reading included
     success: np.ndarray        # (B,) true final distance below the task radius
     final_distance: np.ndarray  # (B,)
@@ -47,6 +48,8 @@ def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: to
     q_buf = torch.empty(T, B, model.spec.inference_size)
     rew_buf = torch.empty(T, B)
     true_xy = np.zeros((T + 1, B, 2))
+    true_heading = np.zeros((T + 1, B))
+    true_heading[0] = batch.true_pose[:, 2]
     observed = np.zeros((T + 1, B, 2))
     observed[0] = batch.reading[:, :2]
     action_window = torch.zeros(B, window, 2)
@@ -63,8 +66,9 @@ def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: to
         obs_np, reward, _, info = batch.step(action.numpy())
         rew_buf[t] = torch.from_numpy(reward)
         true_xy[t + 1], observed[t + 1] = info["true_position"], info["observed_position"]
+        true_heading[t + 1] = info["true_heading"]
         t2 = time.perf_counter()
         pol_s += t1 - t0
         sim_s += t2 - t1
-    return Rollout(obs_buf, act_buf, logp_buf, q_buf, rew_buf, true_xy, observed,
+    return Rollout(obs_buf, act_buf, logp_buf, q_buf, rew_buf, true_xy, true_heading, observed,
                    info["success"].copy(), info["distance"].copy(), sim_s, pol_s)

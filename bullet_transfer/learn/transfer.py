@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -39,11 +40,24 @@ class TransferResult:
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
-def new_embedding(model: SkillModel, profile: HardwareProfile, task_pos: int = 0) -> GaussianEmbedding:
+def same_drive_rows(latents: torch.Tensor, pretrained: Sequence[HardwareProfile],
+                    profile: HardwareProfile) -> torch.Tensor:
+    """The rows of per-profile ``latents`` (grid order) whose profile has ``profile``'s drive
+    type; all rows when none has it."""
+    same = [j for j, p in enumerate(pretrained) if p.drive == profile.drive]
+    return latents[same] if same and len(pretrained) == latents.shape[0] else latents
+
+
+def new_embedding(model: SkillModel, profile: HardwareProfile, task_pos: int = 0,
+                  pretrained: Sequence[HardwareProfile] | None = None) -> GaussianEmbedding:
     """p_rho starts at the centroid of the pretrained hardware latents on the training task
     (grid position ``task_pos``), with their spread as its std, so its first samples explore
-    the region the policy knows. For the method the latents do not depend on the task; for
-    the combined-id baseline they are that task's cells. (Oracle: the true bias.)"""
+    the region the policy knows. ``pretrained`` (the grid's profiles, in grid order) narrows
+    that to the profiles of the new robot's drive type: in a mixed grid the centroid of all
+    of them lies between the drive types' clusters, where the policy drives neither robot
+    well (measured: holo_new 0.16 success after transfer from there). For the method the
+    latents do not depend on the task; for the combined-id baseline they are that task's
+    cells. (Oracle: the true bias.)"""
     with torch.no_grad():
         if model.spec.variant == "oracle":
             emb = GaussianEmbedding(1, 2)
@@ -51,6 +65,8 @@ def new_embedding(model: SkillModel, profile: HardwareProfile, task_pos: int = 0
             emb.log_std.fill_(LOG_STD_MIN)
             return emb
         means = cell_latents(model, model.spec.grid_tasks)[task_pos, :, model.spec.z_task_dim:]
+        if pretrained is not None:
+            means = same_drive_rows(means, pretrained, profile)
         emb = GaussianEmbedding(1, means.shape[1])
         emb.mean.copy_(means.mean(0, keepdim=True))
         many = means.shape[0] > 1 and means.shape[1] > 0  # no_hardware: a 0-dim latent
@@ -69,7 +85,7 @@ def transfer(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int
     tc, L = cfg.transfer, cfg.learner
     model.requires_grad_(False)
     torch.manual_seed(seed)
-    emb = new_embedding(model, profile, grid_task_index(cfg, task))
+    emb = new_embedding(model, profile, grid_task_index(cfg, task), cfg.pretrain_profiles)
     # Without a learnable hardware latent (oracle: the bias is given; no_hardware: there is
     # none) transfer is only the probe evaluation of the first iteration.
     trainable = model.spec.variant not in ("oracle", "no_hardware")
@@ -114,13 +130,13 @@ def transfer(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int
 def identify_by_inference(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int, seed: int,
                           probes_per_round: int = 16, rounds: int = 6) -> list[tuple[int, torch.Tensor]]:
     """z_e from q, no gradient step: each round runs K probe episodes acting with the current
-    estimate (first round: the centroid of the pretrained z_e) and takes q's z_e estimate at
+    estimate (first round: the centroid of the pretrained z_e of the same drive type) and takes q's z_e estimate at
     the last step of each episode (most history seen), averaged over the K episodes. Acting
     with the estimate moves the probes toward the behaviour q was trained on, so the estimate
     sharpens round by round. Returns (cumulative env steps, estimate) after each round."""
     k = probes_per_round
     batch = NavBatch(cfg, [profile] * k, rng=np.random.default_rng([seed, 2]))
-    estimate = model.hw_embedding.mean.detach().mean(0)
+    estimate = same_drive_rows(model.hw_embedding.mean.detach(), cfg.pretrain_profiles, profile).mean(0)
     zt = _task_z(model, cfg, task, k)
     out, steps = [], 0
     try:
@@ -142,7 +158,7 @@ def identify_by_cem(model: SkillModel, cfg: Config, profile: HardwareProfile, ta
     """Cross-entropy search over z_e on the task's mean return; returns (env steps, mean z_e)
     after each generation."""
     rng = np.random.default_rng([seed, 3])
-    means = model.hw_embedding.mean.detach()
+    means = same_drive_rows(model.hw_embedding.mean.detach(), cfg.pretrain_profiles, profile)
     mu = means.mean(0).numpy().astype(np.float64)
     sigma = np.maximum(means.std(0, unbiased=False).numpy(), 0.1) * 1.5
     n = population * episodes_per_candidate

@@ -86,6 +86,7 @@ class HolonomicRobot:
         self.x_joint, self.y_joint, self.yaw_joint = (self.joints[n] for n in self.JOINT_NAMES)
         self._idx = [self.x_joint, self.y_joint, self.yaw_joint]
         self.max_force = [client.getJointInfo(self.body, j)[10] for j in self._idx]
+        self.motor_joints, self.motor_forces = self._idx, self.max_force  # what command() drives
         self.max_velocity = [client.getJointInfo(self.body, j)[11] for j in self._idx]
         _zero_damping(client, self.body)
         _disable_default_motors(client, self.body, self._idx)
@@ -100,10 +101,12 @@ class HolonomicRobot:
         self.command(0.0, 0.0)
 
     def reset(self, x: float, y: float, yaw: float = 0.0) -> None:
-        c = self.client
-        c.resetJointState(self.body, self.x_joint, float(x) - self.base_xy[0], 0.0)
-        c.resetJointState(self.body, self.y_joint, float(y) - self.base_xy[1], 0.0)
-        c.resetJointState(self.body, self.yaw_joint, float(yaw), 0.0)
+        # one call for the three joints (half the cost of three resetJointState calls)
+        self.client.resetJointStatesMultiDof(
+            self.body, self._idx,
+            targetValues=[[float(x) - self.base_xy[0]], [float(y) - self.base_xy[1]], [float(yaw)]],
+            targetVelocities=[[0.0], [0.0], [0.0]],
+        )
         self.command(0.0, 0.0)
 
     def command(self, vx: float, vy: float) -> None:
@@ -152,6 +155,7 @@ class DifferentialRobot:
         self.right_joint = self.joints["right_wheel_joint"]
         self.caster_link = self.joints["caster_joint"]
         self._wheels = [self.left_joint, self.right_joint]
+        self.motor_joints = self._wheels
 
         # --- geometry read from the body -------------------------------------------------
         shape = client.getCollisionShapeData(self.body, self.left_joint)
@@ -171,6 +175,7 @@ class DifferentialRobot:
         self.rest_height = self.wheel_radius - axle_z
         self.max_torque = [float(left_info[10]), float(right_info[10])]
         self.max_wheel_speed = float(min(left_info[11], right_info[11]))
+        self.motor_forces = self.max_torque
 
         # --- dynamics ------------------------------------------------------------------
         _zero_damping(client, self.body)
@@ -193,7 +198,10 @@ class DifferentialRobot:
         self.reset(0.0, 0.0, 0.0)
 
     def wheel_speeds(self, v: float, omega: float) -> Tuple[float, float]:
-        """(left, right) wheel angular velocities in rad/s for a (v, omega) command."""
+        """(left, right) wheel angular velocities in rad/s for a (v, omega) command.
+
+        Works elementwise on numpy arrays too (BatchedWorld converts a whole batch at once).
+        """
         d = omega * self._half_track
         return ((v - d) * self._inv_r, (v + d) * self._inv_r)
 

@@ -24,15 +24,17 @@ __all__ = ["BatchedWorld", "direct_client", "DEFAULT_PHYSICS", "DEFAULT_SOLVER_I
 #   Featherstone solver meets exactly in one step (effort 5000 N >> the ~600 N needed for
 #   6 m/s in 0.1 s); measured displacement error 0.0 % for 0.1x1, 0.05x2 and 0.025x4, so
 #   one substep is the fastest exact choice.
-# differential (0.025, 4): wheel/caster-ground contacts. Measured against a 0.0025x40
-#   reference: 0.05x2 (~2x faster) pitches up to 0.045 rad and bounces 1 cm under 400
-#   steps of random commands and is less accurate (1 m/s straight for 2 s: 2.7 cm vs
-#   0.4 cm error, spin-in-place yaw error 0.13 vs 0.03 rad, 2 m/s arc 0.9 vs 0.4 rad);
-#   0.025x4 keeps |roll|,|pitch| < 0.04 rad and z within 1 mm; 0.02x5 / 0.0125x8 gained
-#   little accuracy for 1.3-2x the cost.
+# differential (0.05, 2): wheel/caster-ground contacts, the costly part of every mixed-grid
+#   rollout. Measured at N = 64 (random commands, resets every 40 steps): 0.025x4 10.6k,
+#   0.05x2 20.0k, 0.1x1 35.7k env-steps/s; 5 instead of 10 solver iterations gained only
+#   ~12 %. Against a 0.0025x40 reference 0.05x2 errs 2.7 cm on 1 m/s straight for 2 s
+#   (0.025x4: 0.4 cm), 0.13 rad on a spin in place (0.03) and 0.9 rad on a 2 m/s arc (0.4),
+#   and pitches up to 0.045 rad under random commands. It passes every motion and stability
+#   test in tests/test_sim.py, and the learner needs consistent, stable dynamics more than
+#   reference accuracy, so the 2x speed wins.
 DEFAULT_PHYSICS: Dict[str, Tuple[float, int]] = {
     "holonomic": (0.1, 1),
-    "differential": (0.025, 4),
+    "differential": (0.05, 2),
 }
 DEFAULT_SOLVER_ITERATIONS = 10
 GROUND_FRICTION = 1.0
@@ -117,11 +119,18 @@ class BatchedWorld:
                     c.setCollisionFilterGroupMask(r.body, link, _ROBOT_GROUP, _GROUND_GROUP)
         # (holonomic robots already set group/mask 0/0: no collisions at all)
 
-        # hot-path caches
+        # Hot path: one raw pybullet call per robot with physicsClientId passed directly
+        # (BulletClient wraps every call in a new functools.partial), and the per-robot
+        # arithmetic done once for the whole batch in numpy: same IEEE operations as
+        # robot.command()/robot.pose(), so the results are bit-identical to them.
+        self._cid = c._client
         self._step_sim = c.stepSimulation
-        self._commands = [r.command for r in self.robots]
-        self._pose_fns = [r.pose for r in self.robots]
-        self._poses = np.zeros((self.n, 3), dtype=np.float64)
+        self._motor_calls = [(r.body, r.motor_joints, r.motor_forces) for r in self.robots]
+        self._body_ids = [r.body for r in self.robots]
+        if drive == "holonomic":
+            self._joint_ids = self.robots[0].motor_joints
+            self._base_xy = np.array([r.base_xy for r in self.robots], dtype=np.float64)
+        self._wheel_speeds = self.robots[0].wheel_speeds if drive == "differential" else None
         self.reset(np.arange(self.n), np.zeros((self.n, 3)))
 
     # ------------------------------------------------------------------ properties
@@ -152,11 +161,16 @@ class BatchedWorld:
 
     def apply_commands(self, cmd) -> None:
         """Set velocity commands for all robots; ``cmd`` is (N, 2) in the drive's units."""
-        rows = cmd.tolist() if isinstance(cmd, np.ndarray) else [list(r) for r in cmd]
-        if len(rows) != self.n:
-            raise ValueError(f"expected {self.n} commands, got {len(rows)}")
-        for f, (a0, a1) in zip(self._commands, rows):
-            f(a0, a1)
+        cmd = np.asarray(cmd, dtype=np.float64)
+        if cmd.shape != (self.n, 2):
+            raise ValueError(f"expected commands of shape ({self.n}, 2), got {cmd.shape}")
+        if self._wheel_speeds is None:  # holonomic: (vx, vy), yaw held at zero velocity
+            targets = np.column_stack([cmd, np.zeros(self.n)]).tolist()
+        else:
+            targets = np.column_stack(self._wheel_speeds(cmd[:, 0], cmd[:, 1])).tolist()
+        set_motors, mode, cid = pybullet.setJointMotorControlArray, pybullet.VELOCITY_CONTROL, self._cid
+        for (body, joints, forces), tv in zip(self._motor_calls, targets):
+            set_motors(body, joints, mode, targetVelocities=tv, forces=forces, physicsClientId=cid)
 
     def step(self) -> None:
         """Advance one control step (``substeps`` physics steps)."""
@@ -166,7 +180,14 @@ class BatchedWorld:
 
     def poses(self) -> np.ndarray:
         """True poses, (N, 3) float64 array of x, y, yaw (a fresh array)."""
-        return np.array([f() for f in self._pose_fns], dtype=np.float64)
+        cid = self._cid
+        if self._wheel_speeds is None:
+            get, joints = pybullet.getJointStates, self._joint_ids
+            states = [get(b, joints, physicsClientId=cid) for b in self._body_ids]
+            out = np.array([(s[0][0], s[1][0], s[2][0]) for s in states], dtype=np.float64)
+            out[:, :2] += self._base_xy
+            return out
+        return np.array([r.pose() for r in self.robots], dtype=np.float64)
 
     def close(self) -> None:
         if self._closed:
