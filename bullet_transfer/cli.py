@@ -91,8 +91,14 @@ def _run(args: argparse.Namespace) -> int:
 
     cfg = _load(args)
     seeds = parse_seeds(args.seeds) if args.seeds else None
+    from bullet_transfer.sweep import available_cpus
+
+    n_seeds = len(seeds or cfg.seeds)
+    workers = args.workers if args.workers is not None else min(n_seeds, available_cpus())
+    if workers < 1:
+        raise ConfigError(f"--workers {workers}: must be at least 1")
     record = Runner(cfg, Path(args.out), seeds, baselines=args.baselines, transfer_map=args.transfer_map,
-                    progress=not args.quiet).run()
+                    progress=not args.quiet, workers=workers).run()
     print(f"run {cfg.name}: report at {Path(args.out) / 'index.html'} "
           f"({record['last_run_seconds']:.0f} s this invocation)")
     return 0
@@ -151,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--seeds", default=None, help="e.g. 0-4 or 0,2 (default: the config's seeds)")
     rn.add_argument("--baselines", action="store_true", help="also run the baselines")
     rn.add_argument("--transfer-map", action="store_true", help="also transfer over a grid of unseen biases")
+    rn.add_argument("--workers", type=int, default=None,
+                    help="seeds run in parallel processes (default: min(seeds, CPU count)); 1: one after another")
     rn.add_argument("--quiet", action="store_true")
     rn.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     rn.set_defaults(func=_run)

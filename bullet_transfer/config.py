@@ -151,6 +151,10 @@ class LearnerConfig:
     inference_epochs: int = field(default=2, metadata=_rng(1, 100))
     minibatch: int = field(default=2048, metadata=_rng(1, 10_000_000))
     clip: float = field(default=0.2, metadata=_rng(0.01, 1.0))
+    # PPO advantages normalised per minibatch ("batch") or per grid cell over the whole
+    # iteration ("cell"): with "cell" every (task, hardware) cell pulls on the policy equally,
+    # whatever the scale of its returns.
+    advantage_norm: str = field(default="batch", metadata={"choices": ("batch", "cell")})
     gamma: float = field(default=0.99, metadata=_rng(0.0, 1.0))
     gae_lambda: float = field(default=0.95, metadata=_rng(0.0, 1.0))
     alpha1: float = field(default=1e-2, metadata=_rng(0.0, 10.0))

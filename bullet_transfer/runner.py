@@ -5,6 +5,12 @@ config hash; a stage already recorded for the same config hash whose outputs exi
 so an interrupted run continues where it stopped (pretraining itself resumes from its last
 checkpoint). A run folder belongs to one config: pointing another config at it is refused,
 and a lock keeps two processes from using one folder at once.
+
+With several seeds and ``workers`` > 1 the per-seed stage chains (pretrain -> transfer ->
+evaluate -> identify) run in parallel, one spawned process per seed at a time; each chain is
+a function of the config and its seed only, so the numbers do not depend on the number of
+workers. Only this process writes ``run.json``; the stages after the seeds (baselines,
+transfer map, report) run here.
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -89,12 +96,28 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return tuple(dict.fromkeys(seeds))
 
 
+def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int,
+                     names: list[str]) -> list[tuple[str, float, str]]:
+    """Run the named stages of one seed (in order) in a worker process; returns
+    (stage name, seconds, finished at) for each. Top-level so that it pickles by name."""
+    runner = Runner(config_from_dict(config_dict, source), Path(run_dir), seeds=(seed,), progress=False)
+    done = []
+    for stage in runner.stages():
+        if stage.name in names:
+            t0 = time.perf_counter()
+            stage.action(runner.run_dir)
+            done.append((stage.name, round(time.perf_counter() - t0, 2), time.strftime("%Y-%m-%dT%H:%M:%S")))
+    return done
+
+
 class Runner:
     def __init__(self, cfg: Config, run_dir: Path, seeds: Sequence[int] | None = None,
-                 baselines: bool = False, transfer_map: bool = False, progress: bool = True):
+                 baselines: bool = False, transfer_map: bool = False, progress: bool = True,
+                 workers: int = 1):
         self.cfg, self.run_dir = cfg, run_dir
         self.seeds = tuple(seeds) if seeds else cfg.seeds
         self.baselines, self.transfer_map, self.progress = baselines, transfer_map, progress
+        self.workers = max(1, int(workers))
         self.record: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ bookkeeping
@@ -157,6 +180,49 @@ class Runner:
         out.append(Stage("report", lambda d: [d / "index.html"], self._report))
         return out
 
+    def _mark_done(self, name: str, seconds: float, finished_at: str) -> None:
+        self.record["stages"].setdefault(name, {}).update(
+            {"config_hash": self.cfg.hash(), "seconds": seconds, "finished_at": finished_at})
+        self._save_record()
+
+    def _run_seeds_in_parallel(self, stages: list[Stage], bar: tqdm) -> None:
+        """Each seed's unfinished stages in a spawned worker, ``self.workers`` at a time. A
+        failing seed does not stop the others; its error is raised once they are done."""
+        import multiprocessing
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        from bullet_transfer.sweep import THREAD_ENV, init_worker, worker_env
+
+        todo: dict[int, list[str]] = {}
+        for st in stages:
+            if self._done(st):
+                bar.update(1)
+            else:
+                todo.setdefault(int(st.name.split("/")[0].removeprefix("seed_")), []).append(st.name)
+        threads = self.cfg.learner.torch_threads
+        errors: list[tuple[int, BaseException]] = []
+        ctx = multiprocessing.get_context("spawn")  # pybullet and torch dislike fork
+        with worker_env({k: str(threads) for k in THREAD_ENV}), ProcessPoolExecutor(
+                max_workers=min(self.workers, max(1, len(todo))), mp_context=ctx,
+                initializer=init_worker, initargs=(threads,)) as pool:
+            futures = {pool.submit(_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir),
+                                   seed, names): seed for seed, names in todo.items()}
+            bar.set_description(f"run [seeds {', '.join(map(str, todo))} on {self.workers} workers]")
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    try:
+                        for name, seconds, at in fut.result():
+                            self._mark_done(name, seconds, at)
+                            bar.update(1)
+                    except Exception as exc:  # raised after the other seeds finish
+                        errors.append((futures[fut], exc))
+        for seed, exc in errors[1:]:
+            print(f"seed {seed} failed too: {type(exc).__name__}: {exc}", file=sys.stderr)
+        if errors:
+            raise errors[0][1]  # the worker's own exception (the CLI maps user errors to exit 2)
+
     def _report(self, run_dir: Path) -> Path:
         from bullet_transfer.report.build import build_report
 
@@ -172,19 +238,21 @@ class Runner:
             self._save_record()
             stages = self.stages()
             start = time.perf_counter()
-            bar = tqdm(stages, desc="run", unit="stage", disable=not self.progress, dynamic_ncols=True)
-            for stage in bar:
+            bar = tqdm(total=len(stages), desc="run", unit="stage", disable=not self.progress, dynamic_ncols=True)
+            if self.workers > 1 and len(self.seeds) > 1:
+                seeded = [st for st in stages if st.name.startswith("seed_")]
+                self._run_seeds_in_parallel(seeded, bar)
+                stages = [st for st in stages if not st.name.startswith("seed_")]
+            for stage in stages:
                 bar.set_description(f"run [{stage.name}]")
-                if stage.name != "report" and self._done(stage):
-                    continue
-                t0 = time.perf_counter()
-                stage.action(self.run_dir)
-                rec = self.record["stages"].setdefault(stage.name, {})
-                # The report is rebuilt every time (cheap; unchanged figures are not redrawn);
-                # its wall time is kept from the last real build.
-                rec.update({"config_hash": self.cfg.hash(), "seconds": round(time.perf_counter() - t0, 2),
-                            "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S")})
-                self._save_record()
+                if stage.name == "report" or not self._done(stage):
+                    t0 = time.perf_counter()
+                    stage.action(self.run_dir)
+                    # The report is rebuilt every time (cheap; unchanged figures are not
+                    # redrawn); its wall time is kept from the last real build.
+                    self._mark_done(stage.name, round(time.perf_counter() - t0, 2),
+                                    time.strftime("%Y-%m-%dT%H:%M:%S"))
+                bar.update(1)
             bar.close()
             self.record["last_run_seconds"] = round(time.perf_counter() - start, 2)
             self._save_record()

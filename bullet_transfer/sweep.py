@@ -100,7 +100,7 @@ def _attempt(config_dict: dict, source: str, seed: int, out: str) -> dict[str, A
                 "traceback": traceback.format_exc(), "seconds": round(time.perf_counter() - t0, 2)}
 
 
-def _init_worker(threads: int) -> None:
+def init_worker(threads: int) -> None:
     for name in THREAD_ENV:
         os.environ[name] = str(threads)
     import torch
@@ -110,7 +110,7 @@ def _init_worker(threads: int) -> None:
 
 # ----------------------------------------------------------------------------- backends
 @contextlib.contextmanager
-def _env(values: dict[str, str]) -> Iterator[None]:
+def worker_env(values: dict[str, str]) -> Iterator[None]:
     """Set environment variables while the pool spawns its workers (which inherit them)."""
     old = {k: os.environ.get(k) for k in values}
     os.environ.update(values)
@@ -139,7 +139,7 @@ class _LocalBackend:
         self._slot_of: dict[Any, int] = {}  # future -> slot
 
     def __enter__(self) -> "_LocalBackend":
-        self._env = _env({k: str(self.threads) for k in THREAD_ENV})
+        self._env = worker_env({k: str(self.threads) for k in THREAD_ENV})
         self._env.__enter__()
         return self
 
@@ -149,7 +149,7 @@ class _LocalBackend:
 
         if self._slots[i] is None:
             self._slots[i] = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=_init_worker, initargs=(self.threads,))
+                                                 initializer=init_worker, initargs=(self.threads,))
         return self._slots[i]
 
     def submit(self, args: tuple) -> Any:

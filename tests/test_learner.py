@@ -14,8 +14,8 @@ from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.evaluate import evaluate_cells
 from bullet_transfer.learn.latents import cell_latents
 from bullet_transfer.learn.checkpoint import CheckpointError, load_model, save_checkpoint
-from bullet_transfer.learn.networks import SkillModel
-from bullet_transfer.learn.ppo import Trainer, embedding_loss, grid_slots, model_spec, train
+from bullet_transfer.learn.networks import SkillModel, critic_input
+from bullet_transfer.learn.ppo import Trainer, embedding_loss, grid_slots, model_spec, stopping_check, train
 from bullet_transfer.learn.rollout import run_episodes
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.seeding import seed_everything
@@ -173,3 +173,116 @@ def test_evaluation_is_deterministic_for_a_seed(smoke):
     a, b, c = evaluate_cells(*args, seed=5), evaluate_cells(*args, seed=5), evaluate_cells(*args, seed=6)
     np.testing.assert_array_equal(a.final_distance, b.final_distance)
     assert not np.array_equal(a.final_distance, c.final_distance)
+
+
+# --------------------------------------------------------------------------- stopping rule
+class _ScriptedTrainer:
+    """Stands in for Trainer in stopping_check: evaluate() returns scripted success rates."""
+
+    def __init__(self, cfg, screen, confirm=None):
+        self.cfg, self.eval_env_steps = cfg, 0
+        self._answers = [np.asarray(screen, float)] + ([np.asarray(confirm, float)] if confirm is not None else [])
+        self.calls = []
+
+    def evaluate(self, episodes, seed, cells=None):
+        self.calls.append((episodes, None if cells is None else cells.copy()))
+        self.eval_env_steps += episodes
+        return self._answers[len(self.calls) - 1]
+
+
+@pytest.fixture
+def rule_cfg(smoke):
+    # target 0.9, margin 0.02: pass at >= 0.92 on screen, confirm band [0.88, 0.92), pooled >= 0.91
+    return with_overrides(smoke, {"learner.eval_margin": 0.02, "learner.eval_episodes": 100,
+                                  "learner.eval_confirm_episodes": 400})
+
+
+def test_stopping_rule_screen_pass_needs_no_confirmation(rule_cfg):
+    tr = _ScriptedTrainer(rule_cfg, [[0.95, 0.92], [1.0, 0.93]])
+    out = stopping_check(tr, seed=1)
+    assert out["solved"] and len(tr.calls) == 1 and "eval_confirmed_cells" not in out
+
+
+def test_stopping_rule_confirms_only_the_doubtful_cells(rule_cfg):
+    screen = [[0.95, 0.89], [1.0, 0.90]]
+    # pooled = (0.89 * 100 + 0.92 * 400) / 500 = 0.914 and (0.90 * 100 + 0.93 * 400) / 500 = 0.924
+    tr = _ScriptedTrainer(rule_cfg, screen, confirm=[[np.nan, 0.92], [np.nan, 0.93]])
+    out = stopping_check(tr, seed=1)
+    episodes, cells = tr.calls[1]
+    assert episodes == 400 and cells.tolist() == [[False, True], [False, True]]
+    assert out["solved"] and out["eval_confirmed_cells"] == 2
+    assert out["eval_confirmed_min"] == pytest.approx(0.914)
+    assert out["eval_env_steps"] == 500
+
+
+def test_stopping_rule_rejects_a_weak_pooled_cell_and_skips_hopeless_screens(rule_cfg):
+    tr = _ScriptedTrainer(rule_cfg, [[0.95, 0.89], [1.0, 0.95]], confirm=[[np.nan, 0.90], [np.nan, np.nan]])
+    out = stopping_check(tr, seed=1)  # pooled (89 + 360) / 500 = 0.898 < 0.91
+    assert not out["solved"] and out["eval_confirmed_min"] == pytest.approx(0.898)
+    tr = _ScriptedTrainer(rule_cfg, [[0.95, 0.87], [1.0, 0.95]])  # 0.87 < target - margin: no confirmation
+    out = stopping_check(tr, seed=1)
+    assert not out["solved"] and len(tr.calls) == 1
+    off = with_overrides(rule_cfg, {"learner.eval_confirm_episodes": 0})
+    tr = _ScriptedTrainer(off, [[0.95, 0.91], [1.0, 0.95]])
+    assert not stopping_check(tr, seed=1)["solved"] and len(tr.calls) == 1
+
+
+def test_trainer_evaluates_a_subset_of_cells(smoke):
+    tr = _trainer(smoke)
+    try:
+        cells = np.array([[False, True], [False, False]])
+        rates = tr.evaluate(8, seed=3, cells=cells)
+        assert np.isnan(rates[~cells]).all() and 0.0 <= rates[0, 1] <= 1.0
+        assert tr.eval_env_steps == 8 * smoke.tasks[0].episode_length
+    finally:
+        tr.close()
+
+
+def test_learning_rate_anneals_linearly_over_the_budget(smoke):
+    cfg = with_overrides(smoke, {"learner.lr_final_fraction": 0.25})
+    tr = _trainer(cfg)
+    try:
+        row = tr.iterate()
+        progress = tr.env_steps / cfg.learner.max_env_steps
+        assert row["lr"] == pytest.approx(cfg.learner.lr * (1 - 0.75 * progress), abs=1e-6)  # logged to 6 places
+        assert row["lr"] < cfg.learner.lr - 1e-5
+    finally:
+        tr.close()
+    tr = _trainer(smoke)  # the default fraction 1.0 keeps lr constant
+    try:
+        assert tr.iterate()["lr"] == pytest.approx(smoke.learner.lr)
+    finally:
+        tr.close()
+
+
+def test_critic_sees_the_heading_only_on_grids_with_differential_robots(smoke):
+    assert not model_spec(smoke).critic_heading
+    mixed = load_config("mixed")
+    spec = model_spec(mixed)
+    assert spec.critic_heading
+    model = SkillModel(spec)
+    T, B = 3, 2
+    heading = torch.tensor([[0.0, np.pi / 2]] * T)
+    args = (torch.zeros(T, B, 2), torch.zeros(T, B, 1), torch.zeros(T, B, spec.grid_tasks),
+            torch.zeros(T, B, spec.grid_hardware), torch.zeros(T, B, spec.z_dim))
+    x = critic_input(*args, heading)
+    assert x.shape[-1] == model.critic[0].in_features
+    assert torch.allclose(x[..., -2:], torch.stack([torch.cos(heading), torch.sin(heading)], -1))
+    assert critic_input(*args).shape[-1] == x.shape[-1] - 2
+
+
+def test_cell_advantage_normalisation_standardises_each_cell(smoke):
+    from bullet_transfer.learn.ppo import normalise_within_groups
+
+    adv = torch.randn(6, 5) * torch.tensor([1.0, 1.0, 10.0, 10.0, 0.1, 0.1])[:, None] + 3.0
+    cells = torch.tensor([0, 0, 1, 1, 2, 2])
+    out = normalise_within_groups(adv, cells)
+    for c in range(3):
+        rows = out[cells == c]
+        assert rows.mean().abs() < 1e-5 and (rows.std(unbiased=False) - 1).abs() < 1e-4
+    tr = _trainer(with_overrides(smoke, {"learner.advantage_norm": "cell"}))
+    try:
+        row = tr.iterate()
+        assert np.isfinite(row["policy_loss"]) and np.isfinite(row["value_loss"])
+    finally:
+        tr.close()

@@ -15,10 +15,13 @@ import torch
 from bullet_transfer.aggregate import aggregate_run, expected_nearest
 from bullet_transfer.config import ConfigError, load_config, with_overrides
 from bullet_transfer.experiment import load_seed, run_evaluation, run_transfer
-from bullet_transfer.io import OutputError
+from bullet_transfer.io import OutputError, read_csv
 from bullet_transfer.learn.pretrain import pretrain_run
 from bullet_transfer.learn.transfer import transfer
 from bullet_transfer.runner import RunLock, Runner, parse_seeds
+
+
+TIMING = {"wall_seconds", "sim_seconds", "update_seconds"}
 
 
 @pytest.fixture(scope="module")
@@ -107,6 +110,29 @@ def test_bad_output_folder_is_a_clear_cli_error(tmp_path, kind):
     assert "Traceback" not in proc.stderr and "output folder" in proc.stderr
     if kind == "file":
         assert out.read_text() == "keep me"
+
+
+def test_pretrain_refuses_to_overwrite_a_checkpoint_without_resume(tmp_path):
+    (tmp_path / "checkpoint.pt").write_bytes(b"earlier work")
+    proc = subprocess.run([sys.executable, "-m", "bullet_transfer.cli", "pretrain", "smoke", "--out", str(tmp_path),
+                           "--quiet"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "--resume" in proc.stderr
+    assert (tmp_path / "checkpoint.pt").read_bytes() == b"earlier work"
+
+
+def test_run_seeds_in_parallel_workers_match_one_after_another(tmp_path, smoke):
+    seq, par = tmp_path / "seq", tmp_path / "par"
+    Runner(smoke, seq, seeds=(0, 1), progress=False, workers=1).run()
+    record = Runner(smoke, par, seeds=(0, 1), progress=False, workers=2).run()
+    assert {f"seed_{s}/{st}" for s in (0, 1) for st in ("pretrain", "evaluate", "identify")} <= set(record["stages"])
+    for s in (0, 1):
+        a = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(seq / f"seed_{s}" / "metrics.csv")]
+        b = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(par / f"seed_{s}" / "metrics.csv")]
+        assert a == b
+        ea = np.load(seq / f"seed_{s}" / "evaluation" / "cells.npz")
+        eb = np.load(par / f"seed_{s}" / "evaluation" / "cells.npz")
+        assert all(np.array_equal(ea[k], eb[k]) for k in ea.files)
+    assert (par / "index.html").exists()
 
 
 def test_unfinished_or_missing_checkpoint_is_a_clear_error(tmp_path):

@@ -207,6 +207,8 @@ class Trainer:
                                    heading)
             values = m.value(crit_in)
         adv, returns = gae(shaped, values, L.gamma, L.gae_lambda)
+        if L.advantage_norm == "cell":
+            adv = normalise_within_groups(adv.T, self.cell).T  # (B, T) rows grouped by cell
 
         progress = min(1.0, self.env_steps / L.max_env_steps)
         for group in self.opt.param_groups:  # linear annealing (constant when the fraction is 1)
@@ -233,7 +235,8 @@ class Trainer:
                 dist = m.action_dist(obs[idx], zf[idx])  # the z actually used, never its mean
                 logp = dist.log_prob(act[idx]).sum(-1)
                 a = advf[idx]
-                a = (a - a.mean()) / (a.std() + 1e-8)
+                if L.advantage_norm == "batch":
+                    a = (a - a.mean()) / (a.std() + 1e-8)
                 ratio = torch.exp(logp - logp_old[idx])
                 pg_loss = -torch.min(ratio * a, ratio.clamp(1 - L.clip, 1 + L.clip) * a).mean()
                 v_loss = ((m.value(cin[idx]) - retf[idx]) ** 2).mean()

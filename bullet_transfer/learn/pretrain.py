@@ -9,7 +9,7 @@ from typing import Any
 from tqdm import tqdm
 
 from bullet_transfer.config import Config
-from bullet_transfer.io import prepare_output_dir, read_csv, write_csv
+from bullet_transfer.io import OutputError, prepare_output_dir, read_csv, write_csv
 from bullet_transfer.learn.checkpoint import CheckpointError, load_payload, save_checkpoint
 from bullet_transfer.learn.ppo import Trainer, train
 from bullet_transfer.provenance import provenance
@@ -31,6 +31,9 @@ def pretrain_run(cfg: Config, out: Path, seed: int, resume: bool = False, progre
     trainer = Trainer(cfg, seed, rng)
     rows: list[dict[str, Any]] = []
     ckpt = out / CHECKPOINT
+    if not resume and ckpt.exists():
+        raise OutputError(f"{out} already holds a pretraining checkpoint; pass --resume to continue it, "
+                          f"or choose another --out (nothing was overwritten)")
     if resume and ckpt.exists():
         payload = load_payload(ckpt)
         if payload.get("provenance", {}).get("config_hash") != cfg.hash() or payload.get("seed") != seed:
