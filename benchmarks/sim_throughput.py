@@ -8,7 +8,8 @@ env-steps/s = N * control_steps / seconds. Three loops over the same bodies and 
 - bare: the same PyBullet calls issued directly (setJointMotorControlArray, stepSimulation,
   getJointStates / getBasePositionAndOrientation, and raw joint/base resets at every episode
   end) with minimal Python around them.
-The ratio is vector env / bare (target >= 0.8).
+The ratio is vector env / bare (target >= 0.8). The three loops are timed in turn, in
+several short windows each, and the median rate of each is reported.
 
     python benchmarks/sim_throughput.py --seconds 2
 """
@@ -61,7 +62,7 @@ def _worlds(drive: str, n: int) -> list[BatchedWorld]:
     return [BatchedWorld(drive, min(per, n - start)) for start in range(0, n, per)]
 
 
-def bench_world(drive: str, n: int, seconds: float, seed: int = 0) -> float:
+def make_world_loop(drive: str, n: int, seed: int = 0):
     worlds = _worlds(drive, n)
     bounds = np.cumsum([0] + [w.n for w in worlds])
     parts = [(w, slice(a, b)) for w, a, b in zip(worlds, bounds[:-1], bounds[1:])]
@@ -78,14 +79,10 @@ def bench_world(drive: str, n: int, seconds: float, seed: int = 0) -> float:
             w.step()
             w.poses()
 
-    try:
-        return _rate(one, _commands(drive, n, np.random.default_rng(seed)), n, seconds)
-    finally:
-        for w in worlds:
-            w.close()
+    return one, _commands(drive, n, np.random.default_rng(seed)), lambda: [w.close() for w in worlds]
 
 
-def bench_vector_env(drive: str, n: int, seconds: float, seed: int = 0) -> float:
+def make_vector_env_loop(drive: str, n: int, seed: int = 0):
     import gymnasium as gym
 
     import bullet_transfer  # noqa: F401  (registers the env)
@@ -95,13 +92,10 @@ def bench_vector_env(drive: str, n: int, seconds: float, seed: int = 0) -> float
     envs = gym.make_vec("BulletTransfer/Nav-v0", num_envs=n, config=config, hardware=hw)
     envs.reset(seed=seed)
     actions = np.random.default_rng(seed).uniform(-1, 1, size=(64, n, 2)).astype(np.float32)
-    try:
-        return _rate(envs.step, actions, n, seconds)
-    finally:
-        envs.close()
+    return envs.step, actions, envs.close
 
 
-def bench_bare(drive: str, n: int, seconds: float, seed: int = 0, episode_length: int = EPISODE_LENGTH) -> float:
+def make_bare_loop(drive: str, n: int, seed: int = 0, episode_length: int = EPISODE_LENGTH):
     """Same bodies and physics (built by a BatchedWorld), stepped with raw pybullet calls.
 
     Like the env, it runs episodes: every ``episode_length`` control steps all robots are put
@@ -156,16 +150,28 @@ def bench_bare(drive: str, n: int, seconds: float, seed: int = 0, episode_length
                 step(physicsClientId=cid)
         return [read() for read in reads]
 
+    return one, cmds, lambda: [w.close() for w in worlds]
+
+
+def measure(drive: str, n: int, seconds: float, rounds: int) -> tuple[float, float, float]:
+    """Median env-steps/s of the three loops, timed in turn (``rounds`` windows each of
+    ``seconds / rounds``), so a slow patch of the machine hits all three alike."""
+    loops = [make_vector_env_loop(drive, n), make_world_loop(drive, n), make_bare_loop(drive, n)]
     try:
-        return _rate(one, cmds, n, seconds)
+        rates = [[] for _ in loops]
+        for _ in range(rounds):
+            for (one, cmds, _), out in zip(loops, rates):
+                out.append(_rate(one, cmds, n, seconds / rounds))
+        return tuple(float(np.median(r)) for r in rates)
     finally:
-        for w in worlds:
-            w.close()
+        for _, _, close in loops:
+            close()
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seconds", type=float, default=2.0, help="seconds per measurement")
+    ap.add_argument("--seconds", type=float, default=2.0, help="seconds per loop and (drive, N)")
+    ap.add_argument("--rounds", type=int, default=5, help="timing windows per loop (median reported)")
     ap.add_argument("--drives", nargs="+", default=["holonomic", "differential"])
     ap.add_argument("--ns", nargs="+", type=int, default=[1, 16, 64, 256])
     args = ap.parse_args(argv)
@@ -178,9 +184,7 @@ def main(argv=None) -> None:
     for drive in args.drives:
         dt, sub = DEFAULT_PHYSICS[drive]
         for n in args.ns:
-            vec = bench_vector_env(drive, n, args.seconds)
-            bw = bench_world(drive, n, args.seconds)
-            bare = bench_bare(drive, n, args.seconds)
+            vec, bw, bare = measure(drive, n, args.seconds, args.rounds)
             print(f"| {drive} | {n} | {dt} x {sub} | {vec:,.0f} | {bw:,.0f} | {bare:,.0f} | {vec / bare:.2f} |",
                   flush=True)
 

@@ -30,14 +30,26 @@ transfer:
   zero_shot_tasks: [1, 2, 3]
 learner:
   success_target: 0.9
+  # Tuned here, one pretraining each on the hardest seeds (benchmarks/RESULTS.md, mixed drives).
+  # The hardware latent carries the drive type as well as the bias: 3 dimensions, not 2.
+  z_hw_dim: 3
+  hidden: [128, 128]
   lr: 0.003
   # Linear decay to 0.1 x lr over the budget: at a constant 3e-3 the worst differential cell
   # kept oscillating between 0.1 and 0.8 for millions of steps.
   lr_final_fraction: 0.1
+  # Every cell pulls on the policy equally; the differential cells with goals behind the robot
+  # (tasks 1, 2) otherwise stayed at 0 success for millions of steps on some seeds.
+  advantage_norm: cell
+  # 10x the paper's entropy bonus: the action std fell from 0.3 to 0.09 within 1.4M steps, and
+  # with it the exploration those cells need to find the turn.
+  alpha3: 0.01
   # 16 episodes per cell and iteration, as the paper grid has (24 cells here).
   episodes_per_iter: 384
   # An evaluation of all 24 cells costs 96k env steps (6 iterations): screen only when training
-  # success is near the target, and every 10 iterations.
+  # success is near the target, and every 10 iterations. Margin 0.04: pass at 0.94 on the
+  # screen or 0.92 pooled over 500 episodes, so the final 500-episode evaluation clears 0.9.
   eval_every: 10
   eval_min_train_success: 0.85
+  eval_margin: 0.04
   max_env_steps: 6000000

@@ -25,13 +25,13 @@ __all__ = ["BatchedWorld", "direct_client", "DEFAULT_PHYSICS", "DEFAULT_SOLVER_I
 #   6 m/s in 0.1 s); measured displacement error 0.0 % for 0.1x1, 0.05x2 and 0.025x4, so
 #   one substep is the fastest exact choice.
 # differential (0.05, 2): wheel/caster-ground contacts, the costly part of every mixed-grid
-#   rollout. Measured at N = 64 (random commands, resets every 40 steps): 0.025x4 10.6k,
-#   0.05x2 20.0k, 0.1x1 35.7k env-steps/s; 5 instead of 10 solver iterations gained only
-#   ~12 %. Against a 0.0025x40 reference 0.05x2 errs 2.7 cm on 1 m/s straight for 2 s
-#   (0.025x4: 0.4 cm), 0.13 rad on a spin in place (0.03) and 0.9 rad on a 2 m/s arc (0.4),
-#   and pitches up to 0.045 rad under random commands. It passes every motion and stability
-#   test in tests/test_sim.py, and the learner needs consistent, stable dynamics more than
-#   reference accuracy, so the 2x speed wins.
+#   rollout. benchmarks/differential_physics.py (table in benchmarks/RESULTS.md): 0.05x2 runs
+#   ~2x faster than 0.025x4; against a 0.0025x40 reference it errs 2.7 cm on a 2 m straight
+#   (0.025x4: 0.3 cm) and ~0.3 m / 0.3 rad on a 2 s arc (0.15 / 0.14) and keeps roll and pitch
+#   under 0.06 rad. Halving the solver iterations instead costs more accuracy for less speed,
+#   and 0.1x1 lets the chassis tip (0.65 rad). 0.05x2 passes every motion and stability test in
+#   tests/test_sim.py, and the learner needs consistent, stable dynamics more than reference
+#   accuracy, so the 2x speed wins.
 DEFAULT_PHYSICS: Dict[str, Tuple[float, int]] = {
     "holonomic": (0.1, 1),
     "differential": (0.05, 2),
