@@ -127,6 +127,10 @@ class TransferConfig:
     max_env_steps: int = field(default=50_000, metadata=_rng(1, None))
     episodes_per_iter: int = field(default=256, metadata=_rng(1, 100_000))
     embedding_lr: float = field(default=0.05, metadata=_rng(1e-6, 10.0))
+    # Train p_rho for at least this many iterations even when its starting point (the
+    # centroid of the same drive's pretrained latents) already solves the training task:
+    # solving task 0 there does not mean the latent fits the new robot on the other tasks.
+    min_iterations: int = field(default=1, metadata=_rng(1, 10_000))
 
 
 @dataclass(frozen=True)

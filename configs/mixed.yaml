@@ -28,6 +28,9 @@ transfer:
   also_hardware: [holo_new]
   task: 0
   zero_shot_tasks: [1, 2, 3]
+  # The same-drive centroid p_rho starts from often solves task 0 already; train it anyway
+  # (3 iterations = 38,400 env steps) so that it fits the new robot, not just task 0.
+  min_iterations: 3
 learner:
   success_target: 0.9
   # Tuned here, one pretraining each on the hardest seeds (benchmarks/RESULTS.md, mixed drives).
@@ -47,9 +50,11 @@ learner:
   # 16 episodes per cell and iteration, as the paper grid has (24 cells here).
   episodes_per_iter: 384
   # An evaluation of all 24 cells costs 96k env steps (6 iterations): screen only when training
-  # success is near the target, and every 10 iterations. Margin 0.04: pass at 0.94 on the
-  # screen or 0.92 pooled over 500 episodes, so the final 500-episode evaluation clears 0.9.
+  # success is near the target, and every 10 iterations. Margin 0.06: pass at 0.96 on the
+  # screen or 0.93 pooled over 500 episodes. At 0.04 (0.92 pooled) seed 0 stopped 0.6M steps
+  # earlier and its embedding carried holo_new to only 0.70 on task 2 (0.935 after the
+  # longer training, with transfer.min_iterations 3).
   eval_every: 10
   eval_min_train_success: 0.85
-  eval_margin: 0.04
+  eval_margin: 0.06
   max_env_steps: 6000000

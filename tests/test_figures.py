@@ -87,6 +87,22 @@ def test_embedding_ellipses_and_limits(ax):
     assert [t.get_text() for t in out["labels"]] == ["a", "b", "c", "d", "new"]
 
 
+def test_embedding_of_three_dimensions_is_drawn_on_its_principal_axes(ax):
+    # Points spread along x and z only: the projection keeps their pairwise distances.
+    means = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [0.0, 0.0, 2.0], [4.0, 0.0, 2.0]])
+    stds = np.full((4, 3), 0.3)
+    extra = [(np.array([2.0, 0.0, 1.0]), np.array([0.1, 0.5, 0.1]), "new")]
+    m2, s2, ex2, projected = F.project_embedding(means, stds, extra)
+    assert projected and m2.shape == (4, 2) and s2.shape == (4, 2)
+    d3 = np.linalg.norm(means[:, None] - means[None], axis=-1)
+    d2 = np.linalg.norm(m2[:, None] - m2[None], axis=-1)
+    assert np.allclose(d2, d3)
+    assert np.allclose(s2, 0.3)  # an isotropic std stays itself on any unit axis
+    assert np.allclose(ex2[0][0], 0.0, atol=1e-9)  # the centre of the four points
+    out = F.draw_embedding(ax, means, stds, ["a", "b", "c", "d"], extra=extra)
+    assert len(out["ellipses"]) == 5 and ax.get_xlabel() == "principal axis 1"
+
+
 def test_embedding_rejects_mismatch(ax):
     with pytest.raises(ValueError):
         F.draw_embedding(ax, np.zeros((2, 2)), np.ones((3, 2)), ["a", "b"])

@@ -119,7 +119,7 @@ def transfer(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int
             result.history.append(row)
             if progress is not None:
                 progress(row)
-            if probe_success >= L.success_target or not trainable:
+            if (probe_success >= L.success_target and len(result.history) >= tc.min_iterations) or not trainable:
                 result.solved = probe_success >= L.success_target
                 break
     finally:

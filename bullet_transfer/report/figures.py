@@ -28,6 +28,7 @@ __all__ = [
     "draw_trajectory_cell",
     "trajectory_grid",
     "draw_embedding",
+    "project_embedding",
     "draw_learning_curves",
     "draw_success_heatmap",
     "draw_transfer_map",
@@ -131,13 +132,37 @@ def trajectory_grid(
 
 
 # ----------------------------------------------------------------------------- embeddings
+def project_embedding(means, stds, extra=()) -> tuple[np.ndarray, np.ndarray, list, bool]:
+    """Gaussian embeddings of any dimension as 2-D ones, for drawing.
+
+    2-D: unchanged. 1-D: a zero second axis. More: the first two principal axes of ``means``
+    (centred); a diagonal Gaussian with stds s projects onto a unit axis v with std
+    sqrt(sum v_i^2 s_i^2). ``extra`` entries are projected on the same axes. Returns means,
+    stds, extra and whether a projection was made."""
+    means, stds = np.atleast_2d(np.asarray(means, float)), np.atleast_2d(np.asarray(stds, float))
+    if means.shape != stds.shape:
+        raise ValueError("means and stds must have the same shape (K, dim)")
+    dim = means.shape[1]
+    if dim == 2:
+        return means, stds, list(extra), False
+    if dim < 2:
+        pad = lambda a: np.concatenate([np.atleast_2d(a), np.zeros((len(np.atleast_2d(a)), 2 - dim))], 1)  # noqa: E731
+        return pad(means), pad(stds), [(pad(m)[0], pad(s)[0], lab) for m, s, lab in extra], False
+    centre = means.mean(0)
+    _, _, vt = np.linalg.svd(means - centre, full_matrices=False)
+    axes = vt[:2].T  # (dim, 2)
+    proj = lambda m: (np.asarray(m, float) - centre) @ axes  # noqa: E731
+    proj_std = lambda s: np.sqrt((np.asarray(s, float) ** 2) @ axes ** 2)  # noqa: E731
+    return proj(means), proj_std(stds), [(proj(m), proj_std(s), lab) for m, s, lab in extra], True
+
+
 def draw_embedding(ax, means, stds, labels: Sequence[str], extra=(), title: str = "") -> dict:
-    """2-D Gaussian embeddings: a point per id + an axis-aligned ±1 std ellipse
-    (width 2*std_x, height 2*std_y). ``extra`` = [(mean, std, label)] drawn hatched in a
-    distinct colour (e.g. the inferred embedding of a new sensor setting)."""
-    means = np.asarray(means, dtype=float).reshape(-1, 2)
-    stds = np.asarray(stds, dtype=float).reshape(-1, 2)
-    if means.shape != stds.shape or len(labels) != len(means):
+    """Gaussian embeddings: a point per id + an axis-aligned ±1 std ellipse (width 2*std_x,
+    height 2*std_y); more than 2 dimensions are drawn on their first two principal axes
+    (:func:`project_embedding`). ``extra`` = [(mean, std, label)] drawn hatched in a distinct
+    colour (e.g. the inferred embedding of a new sensor setting)."""
+    means, stds, extra, projected = project_embedding(means, stds, extra)
+    if len(labels) != len(means):
         raise ValueError("means, stds and labels must describe the same K ids")
     out = {"ellipses": [], "points": [], "labels": []}
     items = [(m, s, lab, _color(i), None) for i, (m, s, lab) in enumerate(zip(means, stds, labels))]
@@ -156,8 +181,8 @@ def draw_embedding(ax, means, stds, labels: Sequence[str], extra=(), title: str 
         lo = np.min([m - np.abs(s) for m, s, *_ in items], axis=0)
         hi = np.max([m + np.abs(s) for m, s, *_ in items], axis=0)
         _set_limits(ax, lo, hi)
-    ax.set_xlabel("dim 1")
-    ax.set_ylabel("dim 2")
+    ax.set_xlabel("principal axis 1" if projected else "dim 1")
+    ax.set_ylabel("principal axis 2" if projected else "dim 2")
     ax.set_title(title)
     return out
 
