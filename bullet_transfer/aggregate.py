@@ -83,6 +83,20 @@ def drive_cluster_margin(model, cfg: Config) -> float:
     return min(inter) - max(intra, default=0.0)
 
 
+def drive_linear_gap(model, cfg: Config) -> float:
+    """Gap between the drive types along the axis through their two centroids: the smallest
+    projection of one type's hardware means minus the largest of the other's (> 0: a plane
+    separates them). Weaker than ``drive_cluster_margin``, which also asks every bias
+    difference within a drive type to be smaller than the distance between the types."""
+    mean = model.hw_embedding.mean.detach().numpy()
+    drives = np.array([p.drive for p in cfg.pretrain_profiles])
+    kinds = sorted(set(drives))
+    a, b = (mean[drives == k] for k in kinds[:2])
+    axis = b.mean(0) - a.mean(0)
+    axis = axis / (np.linalg.norm(axis) + 1e-12)
+    return float((b @ axis).min() - (a @ axis).max())
+
+
 def separation_margins(model) -> dict[str, float]:
     """min over pairs of ids of |mean_i - mean_j| - (|std_i| + |std_j|), per embedding."""
     out = {}
@@ -156,6 +170,12 @@ def aggregate_run(run_dir: Path) -> dict[str, Any]:
                                 "types > max distance within one)", "value": min(margins), "low": None,
                        "high": None, "passed": bool(min(margins) > 0), "detail": f"margin per seed: "
                        f"{[round(m, 3) for m in margins]}"})
+        gaps = [drive_linear_gap(load_seed(sd)[0], cfg) for sd in seeds_dirs]
+        out["drive_linear_gap"] = gaps
+        claims.append({"claim": "the drive types are linearly separable in the hardware embedding (gap along "
+                                "the axis through their centroids > 0)", "value": min(gaps), "low": None,
+                       "high": None, "passed": bool(min(gaps) > 0),
+                       "detail": f"gap per seed: {[round(g, 3) for g in gaps]}"})
     out["claims"] = claims
     return out
 

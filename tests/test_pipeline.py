@@ -187,3 +187,23 @@ def test_sigkill_mid_pretraining_then_resume_gives_identical_metrics(tmp_path, k
     assert killed_rows >= kill_after_rows
     subprocess.run(_pretrain_cmd(run, "--resume"), check=True, capture_output=True, timeout=300)
     assert _metrics_without_timing(metrics) == _metrics_without_timing(tmp_path / "full" / "metrics.csv")
+
+
+def test_drive_type_cluster_measures():
+    from types import SimpleNamespace
+
+    from bullet_transfer.aggregate import drive_cluster_margin, drive_linear_gap
+
+    cfg = load_config("mixed")  # pretrain grid: holo0-2, diff0-2
+    def model(means):
+        return SimpleNamespace(hw_embedding=SimpleNamespace(mean=torch.tensor(means, dtype=torch.float32)))
+    # Two tight clusters 10 apart: both measures positive.
+    tight = model([[0, 0], [0, 1], [1, 0], [10, 0], [10, 1], [11, 0]])
+    assert drive_cluster_margin(tight, cfg) == pytest.approx(9.0 - np.sqrt(2), abs=1e-5)
+    assert drive_linear_gap(tight, cfg) == pytest.approx(9.0, abs=1e-5)
+    # Long clusters side by side: separable by a plane, but not "clusters" by distance.
+    long = model([[0, 0], [0, 5], [0, 10], [2, 0], [2, 5], [2, 10]])
+    assert drive_cluster_margin(long, cfg) < 0 < drive_linear_gap(long, cfg)
+    # Interleaved: neither.
+    mixed = model([[0, 0], [2, 0], [4, 0], [1, 0], [3, 0], [5, 0]])
+    assert drive_linear_gap(mixed, cfg) < 0
