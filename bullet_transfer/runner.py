@@ -110,6 +110,22 @@ def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int,
     return done
 
 
+def _init_seed_worker(threads: int) -> None:
+    """Worker set-up: thread limits, and on Linux die with the parent. A worker that outlived
+    a killed ``run`` would keep writing its seed folder while the rerun works on it too."""
+    from bullet_transfer.sweep import init_worker
+
+    init_worker(threads)
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        if os.getppid() == 1:  # the parent died before the call took effect
+            os._exit(1)
+
+
 class Runner:
     def __init__(self, cfg: Config, run_dir: Path, seeds: Sequence[int] | None = None,
                  baselines: bool = False, transfer_map: bool = False, progress: bool = True,
@@ -191,7 +207,7 @@ class Runner:
         import multiprocessing
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        from bullet_transfer.sweep import THREAD_ENV, init_worker, worker_env
+        from bullet_transfer.sweep import THREAD_ENV, worker_env
 
         todo: dict[int, list[str]] = {}
         for st in stages:
@@ -204,7 +220,7 @@ class Runner:
         ctx = multiprocessing.get_context("spawn")  # pybullet and torch dislike fork
         with worker_env({k: str(threads) for k in THREAD_ENV}), ProcessPoolExecutor(
                 max_workers=min(self.workers, max(1, len(todo))), mp_context=ctx,
-                initializer=init_worker, initargs=(threads,)) as pool:
+                initializer=_init_seed_worker, initargs=(threads,)) as pool:
             futures = {pool.submit(_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir),
                                    seed, names): seed for seed, names in todo.items()}
             bar.set_description(f"run [seeds {', '.join(map(str, todo))} on {self.workers} workers]")

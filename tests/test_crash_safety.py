@@ -218,3 +218,41 @@ def test_non_finite_reward_stops_pretraining_and_keeps_last_good_checkpoint(tmp_
     with open(tmp_path / "metrics.csv", newline="") as fh:
         assert [int(r["iteration"]) for r in csv.DictReader(fh)] == [1, 2]
     _check_folder(tmp_path)
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        kids += [int(k) for k in (task / "children").read_text().split()]
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False
+    return "\nState:\tZ" not in status  # a zombie waiting to be reaped has stopped running
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs /proc and PR_SET_PDEATHSIG")
+def test_sigkilled_parallel_run_leaves_no_worker_behind_and_reruns(tmp_path, reference):
+    out = tmp_path / "run"
+    cmd = [*_run_cmd(out), "--seeds", "0,1", "--workers", "2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (out / "seed_0" / "checkpoint.pt").exists():
+        assert proc.poll() is None and time.time() < deadline, proc.stderr.read() if proc.poll() else "timeout"
+        time.sleep(0.05)
+    workers = [k for k in _children(proc.pid) if "python" in Path(f"/proc/{k}/cmdline").read_text()]
+    assert workers, "the run should have spawned worker processes"
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait(timeout=30) == -9
+    deadline = time.time() + 10
+    while any(_alive(w) for w in workers) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers), "a worker outlived the killed run"
+    rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    assert _metrics(out) == _metrics(reference)  # seed 0, as one uninterrupted single-seed run
+    _check_folder(out)
