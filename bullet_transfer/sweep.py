@@ -48,9 +48,12 @@ def available_cpus() -> int:
         return os.cpu_count() or 1
 
 
-def threads_per_worker(workers: int, cpus: int | None = None) -> int:
-    """Torch threads of each local worker: the cores shared out, at least 1 (config max 64)."""
-    return min(64, max(1, (cpus or available_cpus()) // max(1, workers)))
+def threads_per_worker(workers: int, cpus: int | None = None, wanted: int = 1) -> int:
+    """Torch threads of each local worker: the config's ``wanted`` count, lowered to the
+    cores shared out (at least 1) so that the workers never oversubscribe the machine. With
+    the default of 1 a run gets the same thread count, hence the same numbers, whatever
+    ``--workers`` is (torch results can differ in the last bits between thread counts)."""
+    return min(64, wanted, max(1, (cpus or available_cpus()) // max(1, workers)))
 
 
 # ----------------------------------------------------------------------------- the run
@@ -328,7 +331,7 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
     if cpus_per_run < 1:
         raise ConfigError(f"--cpus-per-run {cpus_per_run}: must be at least 1")
     if backend == "local":
-        threads = threads_per_worker(workers, cpus)
+        threads = threads_per_worker(workers, cpus, cfg.learner.torch_threads)
         impl: Any = _LocalBackend(min(workers, len(seeds)), threads)
     else:
         address = address if address is not None else (os.environ.get("RAY_ADDRESS") or None)

@@ -132,9 +132,11 @@ def test_ray_backend_without_ray_is_a_clear_error(tmp_path, monkeypatch, capsys)
 
 def test_threads_share_out_the_cores():
     assert sw.threads_per_worker(2, 2) == 1
-    assert sw.threads_per_worker(4, 16) == 4
-    assert sw.threads_per_worker(32, 16) == 1
-    assert sw.threads_per_worker(1, 256) == 64  # the config's maximum
+    assert sw.threads_per_worker(1, 16) == 1  # the config's count (default 1), not all cores
+    assert sw.threads_per_worker(4, 16, wanted=8) == 4  # lowered so 4 workers fit 16 cores
+    assert sw.threads_per_worker(4, 16, wanted=2) == 2
+    assert sw.threads_per_worker(32, 16, wanted=4) == 1
+    assert sw.threads_per_worker(1, 256, wanted=64) == 64  # the config's maximum
 
 
 def test_bad_arguments_are_user_errors(tmp_path, capsys):
