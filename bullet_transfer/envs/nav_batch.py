@@ -113,7 +113,9 @@ class NavBatch:
         return self.observation()
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Advance every slot one control step. Returns obs, reward, truncated, info."""
+        """Advance every slot one control step. Returns obs, reward, truncated, info; info has
+        the true position and heading, the observed position, the true distance to the goal
+        and success (true distance below the radius), one entry per slot."""
         a = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
         cmd = np.minimum(np.maximum(a, -1.0), 1.0) * self._command_scale
         for world, part in self._world_parts:
