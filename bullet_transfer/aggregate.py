@@ -123,12 +123,13 @@ def expected_nearest(cfg: Config, hardware: str) -> str | None:
 
 def aggregate_run(run_dir: Path) -> dict[str, Any]:
     seeds_dirs = seed_dirs(run_dir)
-    _, cfg, _ = load_seed(seeds_dirs[0])
+    loaded = [load_seed(sd) for sd in seeds_dirs]  # each checkpoint read once
+    models, cfg = [m for m, _, _ in loaded], loaded[0][1]
     ev = cfg.evaluation
     rng = np.random.default_rng(0)
     target = cfg.learner.success_target
     data = [np.load(sd / "evaluation" / "cells.npz") for sd in seeds_dirs]
-    seeds = [load_seed(sd)[2] for sd in seeds_dirs]
+    seeds = [s for _, _, s in loaded]
     out: dict[str, Any] = {"config": cfg.name, "config_hash": cfg.hash(), "seeds": seeds, "target": target,
                            "tasks": [cfg.tasks[t].name for t in cfg.pretrain.tasks],
                            "pretrain_hardware": list(cfg.pretrain.hardware)}
@@ -148,7 +149,7 @@ def aggregate_run(run_dir: Path) -> dict[str, Any]:
                "high": out["pretrain"]["high"][worst[0]][worst[1]], "passed": bool(rate.min() >= target),
                "detail": f"worst cell: {out['tasks'][worst[0]]} x {out['pretrain_hardware'][worst[1]]}"}]
 
-    margins = [separation_margins(load_seed(sd)[0]) for sd in seeds_dirs]
+    margins = [separation_margins(m) for m in models]
     out["embedding_separation"] = margins
     for kind, label in (("task", "tasks"), ("hw", "sensor settings")):
         worst = min(m[kind] for m in margins)
@@ -164,13 +165,13 @@ def aggregate_run(run_dir: Path) -> dict[str, Any]:
                 out["transfer_extra"].append(section)
     drives = {p.drive for p in cfg.pretrain_profiles}
     if len(drives) > 1:
-        margins = [drive_cluster_margin(load_seed(sd)[0], cfg) for sd in seeds_dirs]
+        margins = [drive_cluster_margin(m, cfg) for m in models]
         out["drive_cluster_margin"] = margins
         claims.append({"claim": "the hardware embedding clusters by drive type (min distance across drive "
                                 "types > max distance within one)", "value": min(margins), "low": None,
                        "high": None, "passed": bool(min(margins) > 0), "detail": f"margin per seed: "
                        f"{[round(m, 3) for m in margins]}"})
-        gaps = [drive_linear_gap(load_seed(sd)[0], cfg) for sd in seeds_dirs]
+        gaps = [drive_linear_gap(m, cfg) for m in models]
         out["drive_linear_gap"] = gaps
         claims.append({"claim": "the drive types are linearly separable in the hardware embedding (gap along "
                                 "the axis through their centroids > 0)", "value": min(gaps), "low": None,

@@ -127,9 +127,8 @@ class TransferConfig:
     max_env_steps: int = field(default=50_000, metadata=_rng(1, None))
     episodes_per_iter: int = field(default=256, metadata=_rng(1, 100_000))
     embedding_lr: float = field(default=0.05, metadata=_rng(1e-6, 10.0))
-    # Train p_rho for at least this many iterations even when its starting point (the
-    # centroid of the same drive's pretrained latents) already solves the training task:
-    # solving task 0 there does not mean the latent fits the new robot on the other tasks.
+    # Train p_rho this many iterations even if its start (the same-drive centroid) already
+    # solves the training task: that does not mean it fits the new robot on the other tasks.
     min_iterations: int = field(default=1, metadata=_rng(1, 10_000))
 
 
@@ -145,9 +144,8 @@ class LearnerConfig:
     # sample learned ~2x faster per env step than 1024 episodes per iteration.
     episodes_per_iter: int = field(default=256, metadata=_rng(1, 100_000))
     lr: float = field(default=2e-3, metadata=_rng(1e-7, 1.0))
-    # Policy/critic learning rate falls linearly from lr to lr * lr_final_fraction over
-    # max_env_steps (1.0: constant). A constant 3e-3 on the mixed grid kept the worst cell
-    # oscillating between 0.1 and 0.8 for millions of steps.
+    # Policy/critic lr falls linearly to lr * lr_final_fraction over max_env_steps (1.0:
+    # constant; at a constant 3e-3 the mixed grid's worst cell oscillated for millions of steps).
     lr_final_fraction: float = field(default=1.0, metadata=_rng(0.0, 1.0))
     embedding_lr: float = field(default=1e-2, metadata=_rng(1e-7, 10.0))
     inference_lr: float = field(default=1e-3, metadata=_rng(1e-7, 1.0))
@@ -155,9 +153,8 @@ class LearnerConfig:
     inference_epochs: int = field(default=2, metadata=_rng(1, 100))
     minibatch: int = field(default=2048, metadata=_rng(1, 10_000_000))
     clip: float = field(default=0.2, metadata=_rng(0.01, 1.0))
-    # PPO advantages normalised per minibatch ("batch") or per grid cell over the whole
-    # iteration ("cell"): with "cell" every (task, hardware) cell pulls on the policy equally,
-    # whatever the scale of its returns.
+    # PPO advantages normalised per minibatch ("batch") or per grid cell over the iteration
+    # ("cell": every cell pulls on the policy equally, whatever the scale of its returns).
     advantage_norm: str = field(default="batch", metadata={"choices": ("batch", "cell")})
     gamma: float = field(default=0.99, metadata=_rng(0.0, 1.0))
     gae_lambda: float = field(default=0.95, metadata=_rng(0.0, 1.0))

@@ -76,6 +76,7 @@ class Stage:
     name: str
     outputs: Callable[[Path], list[Path]]   # files that must exist for the stage to count as done
     action: Callable[[Path], Any]
+    seed: int | None = None                 # the seed a per-seed stage belongs to
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -108,22 +109,6 @@ def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int,
             stage.action(runner.run_dir)
             done.append((stage.name, round(time.perf_counter() - t0, 2), time.strftime("%Y-%m-%dT%H:%M:%S")))
     return done
-
-
-def _init_seed_worker(threads: int) -> None:
-    """Worker set-up: thread limits, and on Linux die with the parent. A worker that outlived
-    a killed ``run`` would keep writing its seed folder while the rerun works on it too."""
-    from bullet_transfer.sweep import init_worker
-
-    init_worker(threads)
-    if sys.platform.startswith("linux"):
-        import ctypes
-        import signal
-
-        PR_SET_PDEATHSIG = 1
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-        if os.getppid() == 1:  # the parent died before the call took effect
-            os._exit(1)
 
 
 class Runner:
@@ -169,18 +154,17 @@ class Runner:
         out: list[Stage] = []
         for s in self.seeds:
             sd = self.run_dir / f"seed_{s}"
-            out += [
-                Stage(f"seed_{s}/pretrain", lambda _, sd=sd: [sd / CHECKPOINT],
-                      lambda _, sd=sd, s=s: pretrain_run(self.cfg, sd, s, resume=True, progress=self.progress)),
-            ]
+            out.append(Stage(f"seed_{s}/pretrain", lambda _, sd=sd: [sd / CHECKPOINT],
+                             lambda _, sd=sd, s=s: pretrain_run(self.cfg, sd, s, resume=True,
+                                                                progress=self.progress), seed=s))
             out += [Stage(f"seed_{s}/transfer/{h}", lambda _, sd=sd, h=h: [sd / "transfer" / h / "result.json"],
-                          lambda _, sd=sd, h=h: ex.run_transfer(sd, h))
+                          lambda _, sd=sd, h=h: ex.run_transfer(sd, h), seed=s)
                     for h in (hw, *self.cfg.transfer.also_hardware)]
             out += [
                 Stage(f"seed_{s}/evaluate", lambda _, sd=sd: [sd / "evaluation" / "cells.npz"],
-                      lambda _, sd=sd: ex.run_evaluation(sd)),
+                      lambda _, sd=sd: ex.run_evaluation(sd), seed=s),
                 Stage(f"seed_{s}/identify", lambda _, sd=sd: [sd / "identification" / f"{hw}.json"],
-                      lambda _, sd=sd: ex.run_identification(sd)),
+                      lambda _, sd=sd: ex.run_identification(sd), seed=s),
             ]
         if self.baselines:
             from bullet_transfer.baselines import run_baselines
@@ -207,20 +191,20 @@ class Runner:
         import multiprocessing
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        from bullet_transfer.sweep import THREAD_ENV, worker_env
+        from bullet_transfer.sweep import THREAD_ENV, init_worker, worker_env
 
         todo: dict[int, list[str]] = {}
         for st in stages:
             if self._done(st):
                 bar.update(1)
             else:
-                todo.setdefault(int(st.name.split("/")[0].removeprefix("seed_")), []).append(st.name)
+                todo.setdefault(st.seed, []).append(st.name)
         threads = self.cfg.learner.torch_threads
         errors: list[tuple[int, BaseException]] = []
         ctx = multiprocessing.get_context("spawn")  # pybullet and torch dislike fork
         with worker_env({k: str(threads) for k in THREAD_ENV}), ProcessPoolExecutor(
                 max_workers=min(self.workers, max(1, len(todo))), mp_context=ctx,
-                initializer=_init_seed_worker, initargs=(threads,)) as pool:
+                initializer=init_worker, initargs=(threads,)) as pool:
             futures = {pool.submit(_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir),
                                    seed, names): seed for seed, names in todo.items()}
             bar.set_description(f"run [seeds {', '.join(map(str, todo))} on {self.workers} workers]")
@@ -256,9 +240,8 @@ class Runner:
             start = time.perf_counter()
             bar = tqdm(total=len(stages), desc="run", unit="stage", disable=not self.progress, dynamic_ncols=True)
             if self.workers > 1 and len(self.seeds) > 1:
-                seeded = [st for st in stages if st.name.startswith("seed_")]
-                self._run_seeds_in_parallel(seeded, bar)
-                stages = [st for st in stages if not st.name.startswith("seed_")]
+                self._run_seeds_in_parallel([st for st in stages if st.seed is not None], bar)
+                stages = [st for st in stages if st.seed is None]
             for stage in stages:
                 bar.set_description(f"run [{stage.name}]")
                 if stage.name == "report" or not self._done(stage):

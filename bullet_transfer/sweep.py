@@ -104,11 +104,22 @@ def _attempt(config_dict: dict, source: str, seed: int, out: str) -> dict[str, A
 
 
 def init_worker(threads: int) -> None:
+    """Set-up of every spawned worker (sweep and ``run``): thread limits, and on Linux die
+    with the parent. A worker that outlived a killed driver would keep writing its run folder
+    while a rerun works on it too."""
     for name in THREAD_ENV:
         os.environ[name] = str(threads)
     import torch
 
     torch.set_num_threads(threads)
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        if os.getppid() == 1:  # the parent died before the call took effect
+            os._exit(1)
 
 
 # ----------------------------------------------------------------------------- backends

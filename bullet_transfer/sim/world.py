@@ -130,7 +130,6 @@ class BatchedWorld:
         if drive == "holonomic":
             self._joint_ids = self.robots[0].motor_joints
             self._base_xy = np.array([r.base_xy for r in self.robots], dtype=np.float64)
-        self._wheel_speeds = self.robots[0].wheel_speeds if drive == "differential" else None
         self.reset(np.arange(self.n), np.zeros((self.n, 3)))
 
     # ------------------------------------------------------------------ properties
@@ -164,10 +163,10 @@ class BatchedWorld:
         cmd = np.asarray(cmd, dtype=np.float64)
         if cmd.shape != (self.n, 2):
             raise ValueError(f"expected commands of shape ({self.n}, 2), got {cmd.shape}")
-        if self._wheel_speeds is None:  # holonomic: (vx, vy), yaw held at zero velocity
+        if self.drive == "holonomic":  # (vx, vy), yaw held at zero velocity
             targets = np.column_stack([cmd, np.zeros(self.n)]).tolist()
-        else:
-            targets = np.column_stack(self._wheel_speeds(cmd[:, 0], cmd[:, 1])).tolist()
+        else:  # (v, omega) -> wheel speeds; every robot of a world has the same geometry
+            targets = np.column_stack(self.robots[0].wheel_speeds(cmd[:, 0], cmd[:, 1])).tolist()
         set_motors, mode, cid = pybullet.setJointMotorControlArray, pybullet.VELOCITY_CONTROL, self._cid
         for (body, joints, forces), tv in zip(self._motor_calls, targets):
             set_motors(body, joints, mode, targetVelocities=tv, forces=forces, physicsClientId=cid)
@@ -181,7 +180,7 @@ class BatchedWorld:
     def poses(self) -> np.ndarray:
         """True poses, (N, 3) float64 array of x, y, yaw (a fresh array)."""
         cid = self._cid
-        if self._wheel_speeds is None:
+        if self.drive == "holonomic":
             get, joints = pybullet.getJointStates, self._joint_ids
             states = [get(b, joints, physicsClientId=cid) for b in self._body_ids]
             out = np.array([(s[0][0], s[1][0], s[2][0]) for s in states], dtype=np.float64)
