@@ -1,40 +1,71 @@
 """Sweep benchmarks, each side by side in one run.
 
-    python benchmarks/sweep.py speedup [--seeds 0-3]      # 1 worker vs 2 workers, paper config
+    python benchmarks/sweep.py speedup [--seeds 0-3] [--repeats 3]   # 1 vs 2 workers, paper config
     python benchmarks/sweep.py grid                        # env steps to the target: 4x4 vs 8x8
 
 ``speedup`` runs the same local sweep (pretrain, transfer, evaluate, identify, report per
-seed) with 1 and with 2 workers and prints the wall times and their ratio (target >= 1.7x on
-2 cores). ``grid`` pretrains the paper's 4 x 4 grid and the 8 x 8 grid (configs/grid8.yaml:
-8 goals on a circle x 8 sensor biases) and prints the env steps each needed to reach the
-success target (target: 8 x 8 < 4x the 4 x 4's).
+seed) with 1 and with 2 workers, ``--repeats`` times in alternating order, and prints the
+wall times, where they went, and the ratios (target >= 1.7x on 2 cores). It checks that both
+sides pretrained every seed for the same env steps. ``grid`` pretrains the paper's 4 x 4 grid
+and the 8 x 8 grid (configs/grid8.yaml: 8 goals on a circle x 8 sensor biases) and prints the
+env steps each needed to reach the success target (target: 8 x 8 < 4x the 4 x 4's).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import statistics
 import tempfile
 import time
 from pathlib import Path
 
 from bullet_transfer.config import load_config, with_overrides
-from bullet_transfer.learn.pretrain import pretrain_run
-from bullet_transfer.runner import parse_seeds
-from bullet_transfer.sweep import run_sweep
+from bullet_transfer.io import read_csv
+from bullet_transfer.learn.pretrain import METRICS, pretrain_run
+from bullet_transfer.runner import RUN_FILE, parse_seeds
+from bullet_transfer.sweep import SWEEP_FILE, run_sweep
 
 
-def speedup(seeds: tuple[int, ...], episodes: int) -> None:
+def timeline(out: Path) -> tuple[list[str], dict[int, int]]:
+    """Where a sweep's wall time went (each run's span and stage seconds, the aggregate
+    report) and each seed's pretraining env steps (to check both sides did the same work)."""
+    rec = json.loads((out / SWEEP_FILE).read_text())
+    lines, steps = [], {}
+    for r in rec["runs"]:
+        run_dir = out / r["run_dir"]
+        stages = json.loads((run_dir / RUN_FILE).read_text())["stages"]
+        steps[r["seed"]] = int(read_csv(run_dir / f"seed_{r['seed']}" / METRICS)[-1]["env_steps"])
+        parts = ", ".join(f"{name.split('/', 1)[-1]} {st['seconds']:.1f}" for name, st in stages.items())
+        start, end = r["span_s"]
+        lines.append(f"  seed {r['seed']}: {start:6.1f} -> {end:6.1f} s ({end - start:.1f} s; "
+                     f"{steps[r['seed']]:,} pretraining env steps; stages: {parts})")
+    lines.append(f"  aggregate report {rec['report_seconds']:.1f} s")
+    return lines, steps
+
+
+def speedup(seeds: tuple[int, ...], episodes: int, repeats: int) -> None:
     # Fewer evaluation episodes than the default 500 keep the benchmark short; both sides equal.
     cfg = with_overrides(load_config("paper"), {"evaluation.episodes_per_cell": episodes})
-    walls = {}
-    for workers in (1, 2):
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            res = run_sweep(cfg, seeds, Path(tmp) / "sweep", backend="local", workers=workers, progress=False)
-            walls[workers] = time.perf_counter() - t0
-            assert res.ok, res.failed
-        print(f"{len(seeds)} seeds, {workers} worker(s): {walls[workers]:.1f} s", flush=True)
-    print(f"speed-up 2 workers vs 1: {walls[1] / walls[2]:.2f}x (target >= 1.7x)")
+    ratios, reference = [], None
+    for rep in range(repeats):
+        walls = {}
+        # Alternate the order, so that a drift of the machine's speed favours neither side.
+        for workers in ((1, 2) if rep % 2 == 0 else (2, 1)):
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                res = run_sweep(cfg, seeds, Path(tmp) / "sweep", backend="local", workers=workers, progress=False)
+                walls[workers] = time.perf_counter() - t0
+                assert res.ok, res.failed
+                lines, steps = timeline(Path(tmp) / "sweep")
+            reference = reference or steps
+            assert steps == reference, f"the runs differ between sweeps: {steps} vs {reference}"
+            print(f"repeat {rep + 1}: {len(seeds)} seeds, {workers} worker(s): {walls[workers]:.1f} s", flush=True)
+            print("\n".join(lines), flush=True)
+        ratios.append(walls[1] / walls[2])
+        print(f"repeat {rep + 1}: speed-up 2 workers vs 1: {ratios[-1]:.2f}x", flush=True)
+    print(f"speed-up over {repeats} repeat(s): median {statistics.median(ratios):.2f}x, "
+          f"min {min(ratios):.2f}x, max {max(ratios):.2f}x (target >= 1.7x)")
 
 
 def grid(seed: int) -> None:
@@ -59,9 +90,10 @@ def main() -> None:
     ap.add_argument("which", choices=["speedup", "grid"])
     ap.add_argument("--seeds", default="0-3")
     ap.add_argument("--episodes", type=int, default=100, help="evaluation episodes per cell (speedup)")
+    ap.add_argument("--repeats", type=int, default=3, help="1-vs-2-worker pairs, in alternating order (speedup)")
     args = ap.parse_args()
     if args.which == "speedup":
-        speedup(parse_seeds(args.seeds), args.episodes)
+        speedup(parse_seeds(args.seeds), args.episodes, args.repeats)
     else:
         grid(parse_seeds(args.seeds)[0])
 

@@ -261,10 +261,12 @@ class RunStatus:
     attempts: int = 0
     seconds: float = 0.0
     errors: list[str] = field(default_factory=list)
+    span: tuple[float, float] | None = None  # (start, end) of the last attempt, s after the sweep began
 
     def to_dict(self) -> dict[str, Any]:
         return {"seed": self.seed, "run_dir": self.run_dir, "status": self.status, "attempts": self.attempts,
-                "seconds": round(self.seconds, 2), "errors": self.errors}
+                "seconds": round(self.seconds, 2), "errors": self.errors,
+                "span_s": [round(t, 2) for t in self.span] if self.span else None}
 
 
 @dataclass
@@ -353,6 +355,7 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
     cfg_dict, source = cfg.to_dict(), cfg.source
     runs = {s: RunStatus(s, str(Path("runs") / f"seed_{s}")) for s in seeds}
     started_at, t_start = time.strftime("%Y-%m-%dT%H:%M:%S"), time.perf_counter()
+    report_seconds = 0.0
 
     def record(finished: bool = False) -> None:
         write_json(out / SWEEP_FILE, {
@@ -361,7 +364,8 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
             "torch_threads": threads, "ray_address": address if backend == "ray" else None,
             "started_at": started_at, "finished": finished, "seconds": round(time.perf_counter() - t_start, 2),
             "runs": [r.to_dict() for r in runs.values()],
-            "failed": [r.seed for r in runs.values() if r.status == "failed"]})
+            "failed": [r.seed for r in runs.values() if r.status == "failed"],
+            "report_seconds": report_seconds if finished else None})
 
     with RunLock(out):
         _check_layout(out, cfg, seeds)
@@ -390,6 +394,7 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
                     s, t0 = inflight.pop(handle)
                     res, run = impl.result(handle), runs[s]
                     run.seconds += time.perf_counter() - t0
+                    run.span = (t0 - t_start, time.perf_counter() - t_start)
                     if res.get("ok"):
                         run.status = "ok"
                         _link(out, s, True)
@@ -411,11 +416,12 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
                     record()
                     show()
         bar.close()
-        report = None
+        report, t_report = None, time.perf_counter()
         if any(r.status == "ok" for r in runs.values()):
             from bullet_transfer.report.build import build_report
 
             report = build_report(out)
+        report_seconds = round(time.perf_counter() - t_report, 2)
         record(finished=True)
     return SweepResult(out, list(runs.values()), report, round(time.perf_counter() - t_start, 2))
 
