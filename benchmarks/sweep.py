@@ -27,9 +27,10 @@ from bullet_transfer.runner import RUN_FILE, parse_seeds
 from bullet_transfer.sweep import SWEEP_FILE, run_sweep
 
 
-def timeline(out: Path) -> tuple[list[str], dict[int, int]]:
+def timeline(out: Path) -> tuple[list[str], dict[int, int], float]:
     """Where a sweep's wall time went (each run's span and stage seconds, the aggregate
-    report) and each seed's pretraining env steps (to check both sides did the same work)."""
+    report), each seed's pretraining env steps (to check both sides did the same work) and
+    the sum of the runs' seconds."""
     rec = json.loads((out / SWEEP_FILE).read_text())
     lines, steps = [], {}
     for r in rec["runs"]:
@@ -41,15 +42,15 @@ def timeline(out: Path) -> tuple[list[str], dict[int, int]]:
         lines.append(f"  seed {r['seed']}: {start:6.1f} -> {end:6.1f} s ({end - start:.1f} s; "
                      f"{steps[r['seed']]:,} pretraining env steps; stages: {parts})")
     lines.append(f"  aggregate report {rec['report_seconds']:.1f} s")
-    return lines, steps
+    return lines, steps, sum(r["seconds"] for r in rec["runs"])
 
 
 def speedup(seeds: tuple[int, ...], episodes: int, repeats: int) -> None:
     # Fewer evaluation episodes than the default 500 keep the benchmark short; both sides equal.
     cfg = with_overrides(load_config("paper"), {"evaluation.episodes_per_cell": episodes})
-    ratios, reference = [], None
+    ratios, corrected, reference = [], [], None
     for rep in range(repeats):
-        walls = {}
+        walls, busy = {}, {}
         # Alternate the order, so that a drift of the machine's speed favours neither side.
         for workers in ((1, 2) if rep % 2 == 0 else (2, 1)):
             with tempfile.TemporaryDirectory() as tmp:
@@ -57,15 +58,25 @@ def speedup(seeds: tuple[int, ...], episodes: int, repeats: int) -> None:
                 res = run_sweep(cfg, seeds, Path(tmp) / "sweep", backend="local", workers=workers, progress=False)
                 walls[workers] = time.perf_counter() - t0
                 assert res.ok, res.failed
-                lines, steps = timeline(Path(tmp) / "sweep")
+                lines, steps, busy[workers] = timeline(Path(tmp) / "sweep")
             reference = reference or steps
             assert steps == reference, f"the runs differ between sweeps: {steps} vs {reference}"
             print(f"repeat {rep + 1}: {len(seeds)} seeds, {workers} worker(s): {walls[workers]:.1f} s", flush=True)
             print("\n".join(lines), flush=True)
         ratios.append(walls[1] / walls[2])
-        print(f"repeat {rep + 1}: speed-up 2 workers vs 1: {ratios[-1]:.2f}x", flush=True)
-    print(f"speed-up over {repeats} repeat(s): median {statistics.median(ratios):.2f}x, "
-          f"min {min(ratios):.2f}x, max {max(ratios):.2f}x (target >= 1.7x)")
+        # The machine's speed drifts by tens of percent over minutes (shared host), so the same
+        # runs take longer in one sweep than in the other. run_speed = sum of run seconds with
+        # 2 workers / with 1 worker (> 1: the runs were slower in the 2-worker sweep, from drift
+        # or from contention between the two); the ratio times run_speed is the speed-up the
+        # sweep's scheduling gives at equal run speed (packing, start-up, serial report).
+        run_speed = busy[2] / busy[1]
+        corrected.append(ratios[-1] * run_speed)
+        print(f"repeat {rep + 1}: speed-up 2 workers vs 1: {ratios[-1]:.2f}x; run seconds 2 workers / 1 worker "
+              f"{run_speed:.3f}; packing {busy[2] / (2 * walls[2]):.3f}; at equal run speed {corrected[-1]:.2f}x",
+              flush=True)
+    print(f"speed-up over {repeats} repeat(s): median {statistics.median(ratios):.2f}x, min {min(ratios):.2f}x, "
+          f"max {max(ratios):.2f}x (target >= 1.7x); at equal run speed: median {statistics.median(corrected):.2f}x, "
+          f"min {min(corrected):.2f}x, max {max(corrected):.2f}x")
 
 
 def grid(seed: int) -> None:

@@ -64,6 +64,10 @@ def test_local_sweep_layout_and_retry(local_sweep):
         assert (out / "runs" / f"seed_{s}" / "index.html").exists()  # each run is a complete run folder
         assert (link / "checkpoint.pt").exists() and (link / "evaluation" / "cells.npz").exists()
         assert runs[s]["seconds"] > 0
+        start, end = runs[s]["span_s"]  # the last attempt's span, inside the sweep's wall time
+        assert 0 <= start < end <= rec["seconds"]
+    assert runs[1]["seconds"] > runs[1]["span_s"][1] - runs[1]["span_s"][0]  # seconds count both attempts
+    assert 0 < rec["report_seconds"] < rec["seconds"]
     assert (out / "index.html").exists()
     agg = aggregate_run(out)
     assert agg["seeds"] == [0, 1] and agg["config_hash"] == rec["config_hash"]
