@@ -39,6 +39,21 @@ def git_commit() -> str:
     return proc.stdout.strip() + ("-dirty" if dirty else "")
 
 
+@lru_cache(maxsize=1)
+def cpu_model() -> str:
+    """The CPU's model name. Part of provenance because torch's CPU kernels round differently
+    on different CPU types, so one seed's numbers are reproducible per CPU type (seen: 1.48M
+    pretraining env steps on an Intel Xeon, 1.69M on an AMD EPYC, same seed and config)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
 def provenance(cfg: Config, seed: int | None = None) -> dict[str, Any]:
     return {"config_name": cfg.name, "config_hash": cfg.hash(), "seed": seed,
-            "packages": package_versions(), "git_commit": git_commit(), "platform": platform.platform()}
+            "packages": package_versions(), "git_commit": git_commit(), "platform": platform.platform(),
+            "cpu": cpu_model()}

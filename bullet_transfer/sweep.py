@@ -6,7 +6,8 @@ run exactly the same code and give the same numbers for a seed. Layout of a swee
     DIR/runs/seed_<s>/            the complete run folder of seed s (Runner with seeds=(s,))
     DIR/seed_<s> -> runs/seed_<s>/seed_<s>   relative symlink, so build_report(DIR) aggregates
     DIR/index.html, figures/, summary.*      the aggregate report over every finished seed
-    DIR/config.yaml, DIR/sweep.json          the config, and per-run status/seconds/attempts
+    DIR/config.yaml, DIR/sweep.json          the config, and per run: status, attempts, seconds,
+                                             span in the sweep, host and CPU
 
 A run that fails (an exception in the run, or its worker dying) is reported and retried once
 by the sweep itself (not by the backend), so both backends behave the same; a run that fails
@@ -80,6 +81,7 @@ def run_one(config_dict: dict, source: str, seed: int, out: str) -> dict[str, An
     into the run folder ``out``; returns a small summary. Top-level, so it pickles by name
     for a spawned process or a Ray worker. Raises on failure. Resumes a partial folder."""
     from bullet_transfer.config import config_from_dict
+    from bullet_transfer.provenance import cpu_model
     from bullet_transfer.runner import Runner
 
     cfg = config_from_dict(config_dict, source)
@@ -89,7 +91,7 @@ def run_one(config_dict: dict, source: str, seed: int, out: str) -> dict[str, An
     record = Runner(cfg, run_dir, seeds=(seed,), baselines=False, progress=False).run()
     return {"seed": seed, "run_dir": str(run_dir), "config_hash": record.get("config_hash"),
             "seconds": round(time.perf_counter() - t0, 2), "pid": os.getpid(),
-            "host": os.uname().nodename}
+            "host": os.uname().nodename, "cpu": cpu_model()}
 
 
 def _attempt(config_dict: dict, source: str, seed: int, out: str) -> dict[str, Any]:
@@ -262,11 +264,14 @@ class RunStatus:
     seconds: float = 0.0
     errors: list[str] = field(default_factory=list)
     span: tuple[float, float] | None = None  # (start, end) of the last attempt, s after the sweep began
+    host: str | None = None  # where it ran, and on which CPU type (numbers reproduce per CPU type)
+    cpu: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"seed": self.seed, "run_dir": self.run_dir, "status": self.status, "attempts": self.attempts,
                 "seconds": round(self.seconds, 2), "errors": self.errors,
-                "span_s": [round(t, 2) for t in self.span] if self.span else None}
+                "span_s": [round(t, 2) for t in self.span] if self.span else None,
+                "host": self.host, "cpu": self.cpu}
 
 
 @dataclass
@@ -396,7 +401,7 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
                     run.seconds += time.perf_counter() - t0
                     run.span = (t0 - t_start, time.perf_counter() - t_start)
                     if res.get("ok"):
-                        run.status = "ok"
+                        run.status, run.host, run.cpu = "ok", res.get("host"), res.get("cpu")
                         _link(out, s, True)
                         bar.update(1)
                     else:
@@ -420,7 +425,7 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
         if any(r.status == "ok" for r in runs.values()):
             from bullet_transfer.report.build import build_report
 
-            report = build_report(out)
+            report = build_report(out, reuse_figures_from=[out / r.run_dir for r in runs.values() if r.status == "ok"])
         report_seconds = round(time.perf_counter() - t_report, 2)
         record(finished=True)
     return SweepResult(out, list(runs.values()), report, round(time.perf_counter() - t_start, 2))

@@ -135,6 +135,30 @@ def test_changed_input_rerenders_only_that_figure(run_dir, tmp_path):
     assert changed == {"transfer_map.png"}
 
 
+def test_figures_reused_from_another_report_only_when_inputs_match(run_dir, tmp_path):
+    from bullet_transfer.report import build as B
+
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    shutil.rmtree(copy / "figures")
+    (copy / "transfer_map" / "summary.json").write_text(json.dumps(
+        {"xs": [0.0, 0.5], "ys": [0.0], "success": [[0.25, 0.75]]}))
+    d = B.collect(copy)
+    present, drawn = B.render_figures(copy, d, reuse_from=[run_dir])
+    assert drawn == ["transfer_map.png"]  # its input differs from run_dir's; every other one is copied
+    for name in set(present) - {"transfer_map.png"}:
+        assert (copy / "figures" / name).read_bytes() == (run_dir / "figures" / name).read_bytes()
+    # A figure whose hash matches but whose file is gone is drawn, not copied from nowhere.
+    shutil.rmtree(copy / "figures")
+    png = run_dir / "figures" / "fig3_task_embedding.png"
+    png.rename(tmp_path / "moved.png")
+    try:
+        _, drawn = B.render_figures(copy, d, reuse_from=[run_dir])
+    finally:
+        (tmp_path / "moved.png").rename(png)
+    assert set(drawn) == {"transfer_map.png", "fig3_task_embedding.png"}
+
+
 def _browser_available() -> bool:
     return os.path.exists(CHROMIUM) and os.path.exists(CHROMEDRIVER)
 

@@ -66,6 +66,7 @@ def test_local_sweep_layout_and_retry(local_sweep):
         assert runs[s]["seconds"] > 0
         start, end = runs[s]["span_s"]  # the last attempt's span, inside the sweep's wall time
         assert 0 <= start < end <= rec["seconds"]
+        assert runs[s]["host"] == os.uname().nodename and runs[s]["cpu"]
     assert runs[1]["seconds"] > runs[1]["span_s"][1] - runs[1]["span_s"][0]  # seconds count both attempts
     assert 0 < rec["report_seconds"] < rec["seconds"]
     assert (out / "index.html").exists()

@@ -18,14 +18,14 @@ import hashlib
 import json
 import math
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from bullet_transfer.aggregate import aggregate_run
 from bullet_transfer.experiment import load_seed, seed_dirs
-from bullet_transfer.io import read_csv, write_csv, write_json, write_text
+from bullet_transfer.io import atomic_write, read_csv, write_csv, write_json, write_text
 from bullet_transfer.provenance import git_commit, package_versions
 from bullet_transfer.report import figures as F
 from bullet_transfer.report.html import render_page
@@ -402,17 +402,29 @@ def figure_specs(d: dict) -> dict[str, tuple[Any, Callable[[], Figure]]]:
     return {k: v for k, v in specs.items() if v is not None}
 
 
-def render_figures(run_dir: Path, d: dict) -> tuple[list[str], list[str]]:
-    """Write the figures whose inputs changed; returns (figure names present, names redrawn)."""
+def _hashes(report_dir: Path) -> dict[str, str]:
+    found = _read_json(report_dir / FIGURES_DIR / HASHES)
+    return found if isinstance(found, dict) else {}
+
+
+def render_figures(run_dir: Path, d: dict, reuse_from: Sequence[Path] = ()) -> tuple[list[str], list[str]]:
+    """Write the figures whose inputs changed; returns (figure names present, names redrawn).
+    A figure that another report folder in ``reuse_from`` already drew from the same inputs
+    (same input hash, drawing code included) is copied from there instead of redrawn."""
     fdir = run_dir / FIGURES_DIR
-    old = _read_json(fdir / HASHES)
-    old = old if isinstance(old, dict) else {}
+    old = _hashes(run_dir)
+    others = [(Path(r) / FIGURES_DIR, _hashes(Path(r))) for r in reuse_from]
     new, present, drawn = {}, [], []
     for name, (inputs, draw) in figure_specs(d).items():
         h = input_hash(inputs)
         if old.get(name) != h or not (fdir / name).is_file():
-            F.save(draw(), fdir / name)
-            drawn.append(name)
+            src = next((o / name for o, hashes in others if hashes.get(name) == h and (o / name).is_file()), None)
+            if src is not None:
+                png = src.read_bytes()
+                atomic_write(fdir / name, lambda fh: fh.write(png))
+            else:
+                F.save(draw(), fdir / name)
+                drawn.append(name)
         new[name] = h
         present.append(name)
     if new != old:
@@ -445,11 +457,13 @@ def summary_rows(d: dict) -> list[dict[str, Any]]:
     return rows
 
 
-def build_report(run_dir: Path) -> Path:
-    """Write index.html, figures/*.png, summary.json and summary.csv; return the index path."""
+def build_report(run_dir: Path, reuse_figures_from: Sequence[Path] = ()) -> Path:
+    """Write index.html, figures/*.png, summary.json and summary.csv; return the index path.
+    ``reuse_figures_from``: report folders whose identical figures are copied, not redrawn
+    (a sweep's aggregate report takes the first-seed figures from that seed's own run)."""
     run_dir = Path(run_dir)
     d = collect(run_dir)
-    present, _ = render_figures(run_dir, d)
+    present, _ = render_figures(run_dir, d, reuse_figures_from)
     rows = summary_rows(d)
     agg, cfg = d["agg"], d["cfg"]
     write_json(run_dir / "summary.json", {

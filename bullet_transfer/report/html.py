@@ -186,7 +186,9 @@ def render_page(d: dict, rows: list[dict], figures: list[tuple[str, str]], repor
                   ["seeds", ", ".join(map(str, d["seeds"]))],
                   ["git commit (report)", report_prov.get("git_commit", "unknown")],
                   ["git commit (run)", prov.get("git_commit", "unknown")],
-                  ["platform (run)", prov.get("platform", "unknown")]]),
+                  ["platform (run)", prov.get("platform", "unknown")],
+                  # torch rounds differently per CPU type: a seed's numbers reproduce on this one
+                  ["CPU (run)", prov.get("cpu", "not recorded")]]),
               "<h3>Package versions (report / run)</h3>",
               table(["package", "report", "run"],
                     [[k, v, (prov.get("packages") or {}).get(k, "n/a")]
