@@ -228,7 +228,9 @@ class Runner:
 
         return build_report(run_dir)
 
-    def run(self) -> dict[str, Any]:
+    def run(self, pretrain_only: bool = False) -> dict[str, Any]:
+        """Every stage not done yet; with ``pretrain_only`` just the pretrainings (a sweep
+        schedules them apart from the short stages that follow; the report is not built)."""
         with RunLock(self.run_dir):
             self._load_record()
             cfg_file = self.run_dir / "config.yaml"
@@ -236,7 +238,7 @@ class Runner:
                 write_text(cfg_file, f"# config hash {self.cfg.hash()}\n" +
                            yaml.safe_dump(self.cfg.to_dict(), sort_keys=False))
             self._save_record()
-            stages = self.stages()
+            stages = [st for st in self.stages() if not pretrain_only or st.name.endswith("/pretrain")]
             start = time.perf_counter()
             bar = tqdm(total=len(stages), desc="run", unit="stage", disable=not self.progress, dynamic_ncols=True)
             if self.workers > 1 and len(self.seeds) > 1:

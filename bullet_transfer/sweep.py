@@ -31,6 +31,7 @@ from typing import Any
 
 BACKENDS = ("local", "ray")
 MAX_ATTEMPTS = 2  # the first try and one retry
+PHASES = ("pretrain", "rest")  # a run's two tasks, see run_sweep
 FAIL_ENV = "BULLET_TRANSFER_SWEEP_FAIL_SEEDS"  # test hook, see _injected_failure
 FAIL_MARKER = ".sweep_fail_injected"
 THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -76,10 +77,12 @@ def _injected_failure(seed: int, run_dir: Path) -> None:
             raise RuntimeError(f"injected failure for seed {seed} ({FAIL_ENV}={spec})")
 
 
-def run_one(config_dict: dict, source: str, seed: int, out: str) -> dict[str, Any]:
+def run_one(config_dict: dict, source: str, seed: int, out: str, phase: str = "all") -> dict[str, Any]:
     """One complete run (pretrain -> transfer -> evaluate -> identify -> report) of ``seed``
     into the run folder ``out``; returns a small summary. Top-level, so it pickles by name
-    for a spawned process or a Ray worker. Raises on failure. Resumes a partial folder."""
+    for a spawned process or a Ray worker. Raises on failure. Resumes a partial folder.
+    ``phase="pretrain"`` stops after the pretraining; ``"rest"`` (or ``"all"``) runs every
+    stage not done yet. Either way the run folder ends as a full run would leave it."""
     from bullet_transfer.config import config_from_dict
     from bullet_transfer.provenance import cpu_model
     from bullet_transfer.runner import Runner
@@ -88,17 +91,20 @@ def run_one(config_dict: dict, source: str, seed: int, out: str) -> dict[str, An
     run_dir = Path(out)
     _injected_failure(seed, run_dir)
     t0 = time.perf_counter()
-    record = Runner(cfg, run_dir, seeds=(seed,), baselines=False, progress=False).run()
+    if phase not in ("all", *PHASES):
+        raise ValueError(f"phase {phase!r}: expected 'all' or one of {PHASES}")
+    runner = Runner(cfg, run_dir, seeds=(seed,), baselines=False, progress=False)
+    record = runner.run(pretrain_only=phase == "pretrain")
     return {"seed": seed, "run_dir": str(run_dir), "config_hash": record.get("config_hash"),
             "seconds": round(time.perf_counter() - t0, 2), "pid": os.getpid(),
             "host": os.uname().nodename, "cpu": cpu_model()}
 
 
-def _attempt(config_dict: dict, source: str, seed: int, out: str) -> dict[str, Any]:
+def _attempt(config_dict: dict, source: str, seed: int, out: str, phase: str = "all") -> dict[str, Any]:
     """run_one, with its exception turned into a picklable result (what the backends run)."""
     t0 = time.perf_counter()
     try:
-        res = run_one(config_dict, source, seed, out)
+        res = run_one(config_dict, source, seed, out, phase)
         return {"ok": True, **res}
     except Exception as exc:  # reported and retried by the driver
         return {"ok": False, "seed": seed, "error": f"{type(exc).__name__}: {exc}",
@@ -259,11 +265,11 @@ class _RayBackend:
 class RunStatus:
     seed: int
     run_dir: str
-    status: str = "pending"  # pending | running | ok | failed
+    status: str = "pending"  # pending | running | retrying | ok | failed
     attempts: int = 0
     seconds: float = 0.0
     errors: list[str] = field(default_factory=list)
-    span: tuple[float, float] | None = None  # (start, end) of the last attempt, s after the sweep began
+    span: tuple[float, float] | None = None  # first task's start, last task's end: s after the sweep began
     host: str | None = None  # where it ran, and on which CPU type (numbers reproduce per CPU type)
     cpu: str | None = None
 
@@ -361,6 +367,7 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
     runs = {s: RunStatus(s, str(Path("runs") / f"seed_{s}")) for s in seeds}
     started_at, t_start = time.strftime("%Y-%m-%dT%H:%M:%S"), time.perf_counter()
     report_seconds = 0.0
+    submitted: list[str] = []  # "seed:phase" of every task, in the order handed to the backend
 
     def record(finished: bool = False) -> None:
         write_json(out / SWEEP_FILE, {
@@ -370,37 +377,50 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
             "started_at": started_at, "finished": finished, "seconds": round(time.perf_counter() - t_start, 2),
             "runs": [r.to_dict() for r in runs.values()],
             "failed": [r.seed for r in runs.values() if r.status == "failed"],
-            "report_seconds": report_seconds if finished else None})
+            "report_seconds": report_seconds if finished else None, "tasks": submitted})
 
     with RunLock(out):
         _check_layout(out, cfg, seeds)
         write_text(out / "config.yaml", f"# config hash {cfg.hash()}\n" + yaml.safe_dump(cfg_dict, sort_keys=False))
         record()
-        queue = list(seeds)
-        inflight: dict[Any, tuple[int, float]] = {}
+        # A run goes to the pool as two tasks: its pretraining (most of its time, and of unknown
+        # length), then the rest (transfer, evaluation, identification, its report: seconds),
+        # queued behind every pretraining still waiting. The long tasks start first and the
+        # short ones fill the time a worker would otherwise sit idle while the last
+        # pretraining finishes. Entries: (seed, phase, is a retry).
+        queue: list[tuple[int, str, bool]] = [(s, PHASES[0], False) for s in seeds]
+        inflight: dict[Any, tuple[int, str, float]] = {}
         bar = tqdm(total=len(seeds), desc=f"sweep [{backend}]", unit="run", disable=not progress,
                    dynamic_ncols=True)
 
         def show() -> None:
             bar.set_postfix(running=len(inflight), failed=sum(r.status == "failed" for r in runs.values()),
-                            retrying=sum(r.status == "pending" and r.attempts > 0 for r in runs.values()),
+                            retrying=sum(r.status == "retrying" for r in runs.values()),
                             refresh=True)
 
         with impl:
             while queue or inflight:
                 while queue and len(inflight) < impl.capacity:
-                    s = queue.pop(0)
+                    s, phase, retry = queue.pop(0)
                     run = runs[s]
-                    run.status, run.attempts = "running", run.attempts + 1
-                    handle = impl.submit((cfg_dict, source, s, str(out / run.run_dir)))
-                    inflight[handle] = (s, time.perf_counter())
+                    run.status = "running"
+                    if run.attempts == 0 or retry:  # both phases of one try are one attempt
+                        run.attempts += 1
+                    t_submit = time.perf_counter()
+                    handle = impl.submit((cfg_dict, source, s, str(out / run.run_dir), phase))
+                    inflight[handle] = (s, phase, t_submit)
+                    submitted.append(f"{s}:{phase}")
+                    run.span = run.span or (t_submit - t_start, t_submit - t_start)
                 show()
                 for handle in impl.wait(list(inflight)):
-                    s, t0 = inflight.pop(handle)
+                    s, phase, t0 = inflight.pop(handle)
                     res, run = impl.result(handle), runs[s]
                     run.seconds += time.perf_counter() - t0
-                    run.span = (t0 - t_start, time.perf_counter() - t_start)
-                    if res.get("ok"):
+                    run.span = (run.span[0], time.perf_counter() - t_start)
+                    if res.get("ok") and phase != PHASES[-1]:
+                        run.status = "pending"
+                        queue.append((s, PHASES[PHASES.index(phase) + 1], False))
+                    elif res.get("ok"):
                         run.status, run.host, run.cpu = "ok", res.get("host"), res.get("cpu")
                         _link(out, s, True)
                         bar.update(1)
@@ -412,8 +432,8 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
                         tb = res.get("traceback")
                         bar.write(msg + (f"\n{tb.rstrip()}" if tb and not again else ""), file=sys.stderr)
                         if again:
-                            run.status = "pending"
-                            queue.append(s)
+                            run.status = "retrying"
+                            queue.append((s, phase, True))
                         else:
                             run.status = "failed"
                             _link(out, s, False)

@@ -64,10 +64,9 @@ def test_local_sweep_layout_and_retry(local_sweep):
         assert (out / "runs" / f"seed_{s}" / "index.html").exists()  # each run is a complete run folder
         assert (link / "checkpoint.pt").exists() and (link / "evaluation" / "cells.npz").exists()
         assert runs[s]["seconds"] > 0
-        start, end = runs[s]["span_s"]  # the last attempt's span, inside the sweep's wall time
-        assert 0 <= start < end <= rec["seconds"]
+        start, end = runs[s]["span_s"]  # first task's start to last task's end, inside the sweep
+        assert 0 <= start < end <= rec["seconds"] and 0 < runs[s]["seconds"] <= end - start + 0.01
         assert runs[s]["host"] == os.uname().nodename and runs[s]["cpu"]
-    assert runs[1]["seconds"] > runs[1]["span_s"][1] - runs[1]["span_s"][0]  # seconds count both attempts
     assert 0 < rec["report_seconds"] < rec["seconds"]
     assert (out / "index.html").exists()
     agg = aggregate_run(out)
@@ -119,6 +118,10 @@ def test_always_failing_run_is_reported_and_exits_nonzero(local_sweep, tmp_path,
     for s in (5, 6):
         assert runs[s]["status"] == "failed" and runs[s]["attempts"] == 2 and len(runs[s]["errors"]) == 2
     assert runs[0]["status"] == "ok" and runs[0]["attempts"] == 1
+    # Pretrainings first: seed 6's starts before any run's short remaining stages, whichever
+    # task ends first (3 seeds, 2 workers); each run's stages after it come as a second task.
+    assert rec["tasks"][:3] == ["0:pretrain", "5:pretrain", "6:pretrain"], rec["tasks"]
+    assert rec["tasks"].count("0:rest") == 1 and "5:rest" not in rec["tasks"]
     for s in (5, 6):
         assert not (out / f"seed_{s}").exists() and not (out / f"seed_{s}").is_symlink()
     assert (out / "seed_0" / "evaluation" / "cells.npz").exists() and (out / "index.html").exists()
