@@ -39,7 +39,7 @@ def timeline(out: Path) -> tuple[list[str], dict[int, int], float]:
         steps[r["seed"]] = int(read_csv(run_dir / f"seed_{r['seed']}" / METRICS)[-1]["env_steps"])
         parts = ", ".join(f"{name.split('/', 1)[-1]} {st['seconds']:.1f}" for name, st in stages.items())
         start, end = r["span_s"]
-        lines.append(f"  seed {r['seed']}: {start:6.1f} -> {end:6.1f} s ({end - start:.1f} s; "
+        lines.append(f"  seed {r['seed']}: {start:6.1f} -> {end:6.1f} s ({r['seconds']:.1f} s busy; "
                      f"{steps[r['seed']]:,} pretraining env steps; stages: {parts})")
     lines.append(f"  aggregate report {rec['report_seconds']:.1f} s")
     return lines, steps, sum(r["seconds"] for r in rec["runs"])

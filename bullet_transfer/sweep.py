@@ -9,9 +9,11 @@ run exactly the same code and give the same numbers for a seed. Layout of a swee
     DIR/config.yaml, DIR/sweep.json          the config, and per run: status, attempts, seconds,
                                              span in the sweep, host and CPU
 
-A run that fails (an exception in the run, or its worker dying) is reported and retried once
-by the sweep itself (not by the backend), so both backends behave the same; a run that fails
-again is listed in the summary and :func:`run_sweep` reports ``ok=False``.
+A run is two tasks for the backend: its pretraining, then the rest, queued behind every
+waiting pretraining (see run_sweep). A run that fails (an exception in either task, or its
+worker dying) is reported and retried once by the sweep itself (not by the backend), so both
+backends behave the same; a run that fails again is listed in the summary and
+:func:`run_sweep` reports ``ok=False``.
 
 Do not import torch, numpy or the simulator at module level here: a spawned worker imports
 this module before its initializer limits the thread pools.
