@@ -89,12 +89,12 @@ def run_one(config_dict: dict, source: str, seed: int, out: str, phase: str = "a
     from bullet_transfer.provenance import cpu_model
     from bullet_transfer.runner import Runner
 
+    if phase not in ("all", *PHASES):
+        raise ValueError(f"phase {phase!r}: expected 'all' or one of {PHASES}")
     cfg = config_from_dict(config_dict, source)
     run_dir = Path(out)
     _injected_failure(seed, run_dir)
     t0 = time.perf_counter()
-    if phase not in ("all", *PHASES):
-        raise ValueError(f"phase {phase!r}: expected 'all' or one of {PHASES}")
     runner = Runner(cfg, run_dir, seeds=(seed,), baselines=False, progress=False)
     record = runner.run(pretrain_only=phase == "pretrain")
     return {"seed": seed, "run_dir": str(run_dir), "config_hash": record.get("config_hash"),
@@ -419,9 +419,9 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
                     res, run = impl.result(handle), runs[s]
                     run.seconds += time.perf_counter() - t0
                     run.span = (run.span[0], time.perf_counter() - t_start)
-                    if res.get("ok") and phase != PHASES[-1]:
+                    if res.get("ok") and phase == "pretrain":
                         run.status = "pending"
-                        queue.append((s, PHASES[PHASES.index(phase) + 1], False))
+                        queue.append((s, "rest", False))
                     elif res.get("ok"):
                         run.status, run.host, run.cpu = "ok", res.get("host"), res.get("cpu")
                         _link(out, s, True)

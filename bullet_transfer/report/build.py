@@ -413,11 +413,13 @@ def render_figures(run_dir: Path, d: dict, reuse_from: Sequence[Path] = ()) -> t
     (same input hash, drawing code included) is copied from there instead of redrawn."""
     fdir = run_dir / FIGURES_DIR
     old = _hashes(run_dir)
-    others = [(Path(r) / FIGURES_DIR, _hashes(Path(r))) for r in reuse_from]
+    others: list[tuple[Path, dict[str, str]]] | None = None  # read on the first figure to redraw
     new, present, drawn = {}, [], []
     for name, (inputs, draw) in figure_specs(d).items():
         h = input_hash(inputs)
         if old.get(name) != h or not (fdir / name).is_file():
+            if others is None:
+                others = [(Path(r) / FIGURES_DIR, _hashes(Path(r))) for r in reuse_from]
             src = next((o / name for o, hashes in others if hashes.get(name) == h and (o / name).is_file()), None)
             if src is not None:
                 png = src.read_bytes()
