@@ -1,12 +1,16 @@
 """Sweep benchmarks, each side by side in one run.
 
     python benchmarks/sweep.py speedup [--seeds 0-3] [--repeats 3]   # 1 vs 2 workers, paper config
+    python benchmarks/sweep.py contention [--seeds 1] [--repeats 3]   # one run alone vs two at once
     python benchmarks/sweep.py grid                        # env steps to the target: 4x4 vs 8x8
 
 ``speedup`` runs the same local sweep (pretrain, transfer, evaluate, identify, report per
 seed) with 1 and with 2 workers, ``--repeats`` times in alternating order, and prints the
 wall times, where they went, and the ratios (target >= 1.7x on 2 cores). It checks that both
-sides pretrained every seed for the same env steps. ``grid`` pretrains the paper's 4 x 4 grid
+sides pretrained every seed for the same env steps. ``contention`` times one pretraining
+alone and two copies of it at once (each in its own worker process, as a sweep runs them),
+alternating, and prints how much slower a run gets when both cores are busy: the part of a
+speed-up below 2x that no scheduling can recover. ``grid`` pretrains the paper's 4 x 4 grid
 and the 8 x 8 grid (configs/grid8.yaml: 8 goals on a circle x 8 sensor biases) and prints the
 env steps each needed to reach the success target (target: 8 x 8 < 4x the 4 x 4's).
 """
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import statistics
 import tempfile
 import time
@@ -24,7 +29,7 @@ from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.io import read_csv
 from bullet_transfer.learn.pretrain import METRICS, pretrain_run
 from bullet_transfer.runner import RUN_FILE, parse_seeds
-from bullet_transfer.sweep import SWEEP_FILE, run_sweep
+from bullet_transfer.sweep import SWEEP_FILE, init_worker, run_sweep
 
 
 def timeline(out: Path) -> tuple[list[str], dict[int, int], float]:
@@ -79,6 +84,43 @@ def speedup(seeds: tuple[int, ...], episodes: int, repeats: int) -> None:
           f"min {min(corrected):.2f}x, max {max(corrected):.2f}x")
 
 
+def _warm_up(_: int) -> None:
+    import bullet_transfer.learn.ppo  # noqa: F401  (the imports, out of the timed part)
+
+    time.sleep(1.0)  # long enough that each of the two workers gets one
+
+
+def _timed_pretraining(seed: int) -> tuple[float, int]:
+    cfg = load_config("paper")
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        last = pretrain_run(cfg, Path(tmp), seed, progress=False)
+        return time.perf_counter() - t0, last["env_steps"]
+
+
+def contention(seed: int, repeats: int) -> None:
+    from concurrent.futures import ProcessPoolExecutor
+
+    ratios = []
+    # Two spawned single-thread workers, as a local sweep with 2 workers has; started once and
+    # warmed up, so the figures hold pretraining only (no interpreter start, no imports).
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=init_worker, initargs=(1,)) as pool:
+        list(pool.map(_warm_up, [0, 1]))
+        for rep in range(repeats):
+            times: dict[str, list[float]] = {}
+            for mode in (("alone", "together") if rep % 2 == 0 else ("together", "alone")):
+                futs = [pool.submit(_timed_pretraining, seed) for _ in range(1 if mode == "alone" else 2)]
+                res = [f.result() for f in futs]  # "alone": the other worker idles meanwhile
+                assert len({steps for _, steps in res}) == 1, res
+                times[mode] = [t for t, _ in res]
+            ratios.append(statistics.mean(times["together"]) / times["alone"][0])
+            print(f"repeat {rep + 1}: seed {seed} pretraining alone {times['alone'][0]:.1f} s; two at once "
+                  f"{' and '.join(f'{t:.1f}' for t in times['together'])} s; ratio {ratios[-1]:.3f}", flush=True)
+    print(f"slow-down of a run with both cores busy over {repeats} repeat(s): median {statistics.median(ratios):.3f} "
+          f"(min {min(ratios):.3f}, max {max(ratios):.3f}); a 2-worker speed-up cannot exceed 2 / this")
+
+
 def grid(seed: int) -> None:
     steps = {}
     for name in ("paper", "grid8"):
@@ -98,15 +140,17 @@ def grid(seed: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("which", choices=["speedup", "grid"])
-    ap.add_argument("--seeds", default="0-3")
+    ap.add_argument("which", choices=["speedup", "contention", "grid"])
+    ap.add_argument("--seeds", default=None, help="default: 0-3 (speedup), 1 (contention), 0 (grid)")
     ap.add_argument("--episodes", type=int, default=100, help="evaluation episodes per cell (speedup)")
-    ap.add_argument("--repeats", type=int, default=3, help="1-vs-2-worker pairs, in alternating order (speedup)")
+    ap.add_argument("--repeats", type=int, default=3, help="pairs, in alternating order (speedup, contention)")
     args = ap.parse_args()
     if args.which == "speedup":
-        speedup(parse_seeds(args.seeds), args.episodes, args.repeats)
+        speedup(parse_seeds(args.seeds or "0-3"), args.episodes, args.repeats)
+    elif args.which == "contention":
+        contention(parse_seeds(args.seeds or "1")[0], args.repeats)
     else:
-        grid(parse_seeds(args.seeds)[0])
+        grid(parse_seeds(args.seeds or "0")[0])
 
 
 if __name__ == "__main__":
