@@ -1,6 +1,6 @@
 """Sweep benchmarks, each side by side in one run.
 
-    python benchmarks/sweep.py speedup [--seeds 0-3] [--repeats 3]   # 1 vs 2 workers, paper config
+    python benchmarks/sweep.py speedup [--seeds 0-3] [--repeats 3] [--episodes N]   # 1 vs 2 workers, paper config
     python benchmarks/sweep.py contention [--seeds 1] [--repeats 3]   # one run alone vs two at once
     python benchmarks/sweep.py grid                        # env steps to the target: 4x4 vs 8x8
 
@@ -50,9 +50,13 @@ def timeline(out: Path) -> tuple[list[str], dict[int, int], float]:
     return lines, steps, sum(r["seconds"] for r in rec["runs"])
 
 
-def speedup(seeds: tuple[int, ...], episodes: int, repeats: int) -> None:
-    # Fewer evaluation episodes than the default 500 keep the benchmark short; both sides equal.
-    cfg = with_overrides(load_config("paper"), {"evaluation.episodes_per_cell": episodes})
+def speedup(seeds: tuple[int, ...], episodes: int | None, repeats: int) -> None:
+    # The paper config as it is (500 evaluation episodes per cell) unless --episodes says
+    # otherwise (fewer keep the benchmark short; both sides get the same).
+    cfg = load_config("paper")
+    if episodes is not None:
+        cfg = with_overrides(cfg, {"evaluation.episodes_per_cell": episodes})
+    print(f"paper config, {cfg.evaluation.episodes_per_cell} evaluation episodes per cell", flush=True)
     ratios, corrected, reference = [], [], None
     for rep in range(repeats):
         walls, busy = {}, {}
@@ -142,7 +146,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("which", choices=["speedup", "contention", "grid"])
     ap.add_argument("--seeds", default=None, help="default: 0-3 (speedup), 1 (contention), 0 (grid)")
-    ap.add_argument("--episodes", type=int, default=100, help="evaluation episodes per cell (speedup)")
+    ap.add_argument("--episodes", type=int, default=None,
+                    help="evaluation episodes per cell (speedup; default: the config's own, 500)")
     ap.add_argument("--repeats", type=int, default=3, help="pairs, in alternating order (speedup, contention)")
     args = ap.parse_args()
     if args.which == "speedup":
