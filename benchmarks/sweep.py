@@ -122,7 +122,8 @@ def contention(seed: int, repeats: int) -> None:
             print(f"repeat {rep + 1}: seed {seed} pretraining alone {times['alone'][0]:.1f} s; two at once "
                   f"{' and '.join(f'{t:.1f}' for t in times['together'])} s; ratio {ratios[-1]:.3f}", flush=True)
     print(f"slow-down of a run with both cores busy over {repeats} repeat(s): median {statistics.median(ratios):.3f} "
-          f"(min {min(ratios):.3f}, max {max(ratios):.3f}); a 2-worker speed-up cannot exceed 2 / this")
+          f"(min {min(ratios):.3f}, max {max(ratios):.3f}); at steady machine speed a 2-worker speed-up "
+          f"cannot exceed 2 / this")
 
 
 def grid(seed: int) -> None:
