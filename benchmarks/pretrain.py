@@ -19,13 +19,13 @@ import time
 from pathlib import Path
 
 
-from bullet_transfer.aggregate import separation_margins
+from bullet_transfer.analysis.aggregate import separation_margins
 from bullet_transfer.config import load_config
-from bullet_transfer.evaluate import evaluate_cells
+from bullet_transfer.learn.evaluate import evaluate_cells
 from bullet_transfer.learn.checkpoint import load_model
 from bullet_transfer.learn.latents import cell_latents
-from bullet_transfer.learn.pretrain import pretrain_run
-from bullet_transfer.runner import parse_seeds
+from bullet_transfer.pipeline.pretrain import pretrain_run
+from bullet_transfer.run.runner import parse_seeds
 
 
 def main() -> None:

@@ -26,10 +26,11 @@ import time
 from pathlib import Path
 
 from bullet_transfer.config import load_config, with_overrides
-from bullet_transfer.io import read_csv
-from bullet_transfer.learn.pretrain import METRICS, pretrain_run
-from bullet_transfer.runner import RUN_FILE, parse_seeds
-from bullet_transfer.sweep import SWEEP_FILE, init_worker, run_sweep
+from bullet_transfer.core.io import read_csv
+from bullet_transfer.pipeline.pretrain import METRICS, pretrain_run
+from bullet_transfer.pipeline.layout import RunFolder
+from bullet_transfer.run.runner import parse_seeds
+from bullet_transfer.run.sweep import SWEEP_FILE, init_worker, run_sweep
 
 
 def timeline(out: Path) -> tuple[list[str], dict[int, int], float]:
@@ -40,7 +41,7 @@ def timeline(out: Path) -> tuple[list[str], dict[int, int], float]:
     lines, steps = [], {}
     for r in rec["runs"]:
         run_dir = out / r["run_dir"]
-        stages = json.loads((run_dir / RUN_FILE).read_text())["stages"]
+        stages = json.loads(RunFolder(run_dir).record.read_text())["stages"]
         steps[r["seed"]] = int(read_csv(run_dir / f"seed_{r['seed']}" / METRICS)[-1]["env_steps"])
         parts = ", ".join(f"{name.split('/', 1)[-1]} {st['seconds']:.1f}" for name, st in stages.items())
         start, end = r["span_s"]

@@ -18,9 +18,10 @@ import time
 from pathlib import Path
 
 from bullet_transfer.config import load_config
-from bullet_transfer.experiment import run_evaluation, run_transfer
-from bullet_transfer.learn.pretrain import pretrain_run
-from bullet_transfer.sb3_baseline import from_scratch
+from bullet_transfer.pipeline.evaluate import run_evaluation
+from bullet_transfer.pipeline.transfer import run_transfer
+from bullet_transfer.pipeline.pretrain import pretrain_run
+from bullet_transfer.pipeline.baselines.sb3 import from_scratch
 
 
 def main() -> None:

@@ -7,14 +7,35 @@ exit with status 2; no traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-import yaml
 
-from bullet_transfer.config import MAX_SEED, ConfigError, load_config, with_overrides
-from bullet_transfer.io import OutputError
-from bullet_transfer.learn.checkpoint import CheckpointError
+def _import_pybullet_quietly() -> None:
+    """PyBullet's C module prints its build time to stderr when first imported; that line would
+    precede every CLI message. The CLI imports it first, with fd 2 pointed at /dev/null (a
+    library import of bullet_transfer leaves PyBullet's output alone)."""
+    if "pybullet" in sys.modules:
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            import pybullet  # noqa: F401
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+_import_pybullet_quietly()
+
+import yaml  # noqa: E402
+
+from bullet_transfer.config import MAX_SEED, ConfigError, load_config, with_overrides  # noqa: E402
+from bullet_transfer.core.io import OutputError  # noqa: E402
+from bullet_transfer.learn.checkpoint import CheckpointError  # noqa: E402
 
 USER_ERRORS = (ConfigError, CheckpointError, OutputError)
 
@@ -40,7 +61,7 @@ def _load(args: argparse.Namespace):
 
 
 def _pretrain(args: argparse.Namespace) -> int:
-    from bullet_transfer.learn.pretrain import pretrain_run
+    from bullet_transfer.pipeline.pretrain import pretrain_run
 
     cfg = _load(args)
     seed = cfg.seeds[0] if args.seed is None else args.seed
@@ -60,9 +81,10 @@ def _run_dir(path: str) -> Path:
 
 
 def _transfer(args: argparse.Namespace) -> int:
-    from bullet_transfer.experiment import load_seed, run_transfer, seed_dirs
+    from bullet_transfer.pipeline.artifacts import load_seed, seed_folders
+    from bullet_transfer.pipeline.transfer import run_transfer
 
-    for sd in seed_dirs(_run_dir(args.run_dir)):
+    for sd in seed_folders(_run_dir(args.run_dir)):
         _, cfg, _ = load_seed(sd)
         if args.hardware is not None and args.hardware not in [h.name for h in cfg.hardware]:
             raise ConfigError(f"--hardware {args.hardware!r}: unknown profile; defined: "
@@ -76,22 +98,23 @@ def _transfer(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from bullet_transfer.aggregate import aggregate_run, format_summary
-    from bullet_transfer.experiment import run_evaluation, seed_dirs
+    from bullet_transfer.analysis.aggregate import aggregate_run, format_summary
+    from bullet_transfer.pipeline.artifacts import seed_folders
+    from bullet_transfer.pipeline.evaluate import run_evaluation
 
     run_dir = _run_dir(args.run_dir)
-    for sd in seed_dirs(run_dir):
+    for sd in seed_folders(run_dir):
         run_evaluation(sd, episodes=args.episodes)
     print(format_summary(aggregate_run(run_dir)))
     return 0
 
 
 def _run(args: argparse.Namespace) -> int:
-    from bullet_transfer.runner import Runner, parse_seeds
+    from bullet_transfer.run.runner import Runner, parse_seeds
 
     cfg = _load(args)
     seeds = parse_seeds(args.seeds) if args.seeds else None
-    from bullet_transfer.sweep import available_cpus
+    from bullet_transfer.run.workers import available_cpus
 
     n_seeds = len(seeds or cfg.seeds)
     workers = args.workers if args.workers is not None else min(n_seeds, available_cpus())
@@ -112,8 +135,8 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from bullet_transfer.runner import parse_seeds
-    from bullet_transfer.sweep import RayNotInstalled, format_summary, run_sweep
+    from bullet_transfer.run.runner import parse_seeds
+    from bullet_transfer.run.sweep import RayNotInstalled, format_summary, run_sweep
 
     cfg = _load(args)
     seeds = parse_seeds(args.seeds) if args.seeds else cfg.seeds

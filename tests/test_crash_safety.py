@@ -181,7 +181,7 @@ def smoke():
 @pytest.mark.parametrize("net", ["policy", "critic"])
 def test_nan_weight_raises_non_finite_error_naming_the_iteration(smoke, net):
     from bullet_transfer.learn.ppo import NonFiniteError, Trainer
-    from bullet_transfer.seeding import seed_everything
+    from bullet_transfer.core.seeds import seed_everything
 
     trainer = Trainer(smoke, 0, seed_everything(0, smoke.learner.torch_threads))
     try:
@@ -196,7 +196,7 @@ def test_nan_weight_raises_non_finite_error_naming_the_iteration(smoke, net):
 
 def test_non_finite_reward_stops_pretraining_and_keeps_last_good_checkpoint(tmp_path, smoke, monkeypatch):
     from bullet_transfer.learn import ppo
-    from bullet_transfer.learn.pretrain import pretrain_run
+    from bullet_transfer.pipeline.pretrain import pretrain_run
 
     real, calls = ppo.run_episodes, []
 

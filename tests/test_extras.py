@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from bullet_transfer.config import load_config, with_overrides
-from bullet_transfer.runner import Runner
+from bullet_transfer.run.runner import Runner
 
 
 def test_sb3_from_scratch_runs_on_the_batched_pybullet_env():
     pytest.importorskip("stable_baselines3")
-    from bullet_transfer.sb3_baseline import NavBatchVecEnv, from_scratch
+    from bullet_transfer.pipeline.baselines.sb3 import NavBatchVecEnv, from_scratch
 
     cfg = load_config("smoke")
     env = NavBatchVecEnv(cfg, cfg.profile("new"), 8, seed=0)
@@ -26,7 +26,11 @@ def test_sb3_from_scratch_runs_on_the_batched_pybullet_env():
     assert done.all() and "terminal_observation" in infos[0]
     env.close()
     res = from_scratch(cfg, cfg.profile("new"), seed=0, budget=4000, check_every=2000, n_envs=64, eval_episodes=8)
-    assert len(res["history"]) == 2 and res["history"][-1]["env_steps"] >= 4000
+    # one entry per check until solved (then solved_at is set) or the budget is spent
+    if res["solved_at"] is None:
+        assert len(res["history"]) == 2 and res["history"][-1]["env_steps"] >= 4000
+    else:
+        assert res["solved_at"] == res["history"][-1]["env_steps"] and len(res["history"]) <= 2
     assert all(0.0 <= s <= 1.0 for s in res["history"][-1]["success"])
 
 

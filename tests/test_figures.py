@@ -1,4 +1,6 @@
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -20,10 +22,15 @@ def _traj(rng, goal, T=20):
     return t * np.asarray(goal) + rng.normal(0, 0.05, size=(T + 1, 2))
 
 
-def test_backend_is_agg():
-    import matplotlib
-
-    assert matplotlib.get_backend().lower() == "agg"
+def test_import_selects_no_backend_and_draws_headless(tmp_path):
+    """Importing the report's figure code leaves the user's backend alone and still writes PNGs."""
+    code = ("import matplotlib; matplotlib.use('svg'); import bullet_transfer.report.figures as F; "
+            "from matplotlib.figure import Figure; f = Figure(); f.add_subplot().plot([0, 1]); "
+            f"F.save(f, {str(tmp_path / 'x.png')!r}); print(matplotlib.get_backend())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "svg"
+    assert (tmp_path / "x.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_trajectory_cell_counts(ax):

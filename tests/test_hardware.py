@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bullet_transfer.config import HardwareProfile, SensorConfig
-from bullet_transfer.hardware import SensorArray, covariance_factor
+from bullet_transfer.envs.sensors import SensorArray, covariance_factor
 
 N_READINGS = 20_000
 

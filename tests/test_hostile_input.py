@@ -24,10 +24,10 @@ import yaml
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from bullet_transfer import io as bt_io
+from bullet_transfer.core import io as bt_io
 from bullet_transfer.cli import main as cli_main
 from bullet_transfer.config import Config, ConfigError, config_from_dict, load_config
-from bullet_transfer.io import OutputError, atomic_write, prepare_output_dir, write_text
+from bullet_transfer.core.io import OutputError, atomic_write, prepare_output_dir, write_text
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE_TEXT = (ROOT / "configs" / "smoke.yaml").read_text()

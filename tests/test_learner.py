@@ -11,14 +11,16 @@ import pytest
 import torch
 
 from bullet_transfer.config import load_config, with_overrides
-from bullet_transfer.evaluate import evaluate_cells
+from bullet_transfer.learn.evaluate import evaluate_cells
 from bullet_transfer.learn.latents import cell_latents
 from bullet_transfer.learn.checkpoint import CheckpointError, load_model, save_checkpoint
 from bullet_transfer.learn.networks import SkillModel, critic_input
-from bullet_transfer.learn.ppo import Trainer, embedding_loss, grid_slots, model_spec, stopping_check, train
+from bullet_transfer.learn.losses import embedding_loss
+from bullet_transfer.learn.ppo import Trainer, grid_slots, model_spec, train
+from bullet_transfer.learn.stopping import stopping_check
 from bullet_transfer.learn.rollout import run_episodes
 from bullet_transfer.envs.nav_batch import NavBatch
-from bullet_transfer.seeding import seed_everything
+from bullet_transfer.core.seeds import seed_everything
 
 TIMING = {"wall_seconds", "sim_seconds", "update_seconds"}
 
@@ -105,11 +107,11 @@ def test_policy_is_trained_on_the_sampled_latent_not_its_mean(smoke, monkeypatch
     monkeypatch.setattr(SkillModel, "action_dist", spy)
     trainer.iterate()
     trainer.close()
-    T, B = smoke.episode_length, len(trainer.task_idx)
+    T, B = smoke.episode_length, len(trainer.grid.task_idx)
     acting = torch.stack(seen[:T])  # one call per rollout step, then the PPO minibatches
     assert torch.equal(acting[0], acting[-1])  # z held for the whole episode
-    means = torch.cat([trainer.model.task_embedding.mean[trainer.task_idx],
-                       trainer.model.hw_embedding.mean[trainer.hw_idx]], -1).detach()
+    means = torch.cat([trainer.model.task_embedding.mean[trainer.grid.task_idx],
+                       trainer.model.hw_embedding.mean[trainer.grid.hw_idx]], -1).detach()
     assert not torch.allclose(acting[0], means, atol=1e-3)
     sampled = set(map(tuple, acting[0].numpy().round(6).tolist()))
     for z in seen[T:]:
@@ -122,7 +124,7 @@ def test_same_seed_gives_identical_metrics(smoke):
     def metrics():
         tr = _trainer(cfg, seed=3)
         rows = []
-        train(tr, lambda row, _: rows.append({k: v for k, v in row.items() if k not in TIMING}))
+        train(tr, [lambda row, _: rows.append({k: v for k, v in row.items() if k not in TIMING})])
         tr.close()
         return rows
 
@@ -272,7 +274,7 @@ def test_critic_sees_the_heading_only_on_grids_with_differential_robots(smoke):
 
 
 def test_cell_advantage_normalisation_standardises_each_cell(smoke):
-    from bullet_transfer.learn.ppo import normalise_within_groups
+    from bullet_transfer.learn.losses import normalise_within_groups
 
     adv = torch.randn(6, 5) * torch.tensor([1.0, 1.0, 10.0, 10.0, 0.1, 0.1])[:, None] + 3.0
     cells = torch.tensor([0, 0, 1, 1, 2, 2])

@@ -18,7 +18,7 @@ from bullet_transfer.sim.robots import urdf_path
 from bullet_transfer.sim.world import BatchedWorld
 paths = [urdf_path("holonomic.urdf"), urdf_path("differential.urdf")]
 for drive in ("holonomic", "differential"):
-    BatchedWorld(drive, 2).close()
+    BatchedWorld(drive, 2, timestep=0.05, substeps=2, solver_iterations=10).close()
 print(json.dumps({"module": bullet_transfer.__file__, "urdfs": paths,
                   "configs": [load_config(n).name for n in ("paper", "smoke", "mixed")]}))
 """

@@ -12,13 +12,15 @@ import numpy as np
 import pytest
 import torch
 
-from bullet_transfer.aggregate import aggregate_run, expected_nearest
+from bullet_transfer.analysis.aggregate import aggregate_run, expected_nearest
 from bullet_transfer.config import ConfigError, load_config, with_overrides
-from bullet_transfer.experiment import load_seed, run_evaluation, run_transfer
-from bullet_transfer.io import OutputError, read_csv
-from bullet_transfer.learn.pretrain import pretrain_run
+from bullet_transfer.pipeline.artifacts import load_seed
+from bullet_transfer.pipeline.evaluate import run_evaluation
+from bullet_transfer.pipeline.transfer import run_transfer
+from bullet_transfer.core.io import OutputError, read_csv
+from bullet_transfer.pipeline.pretrain import pretrain_run
 from bullet_transfer.learn.transfer import transfer
-from bullet_transfer.runner import RunLock, Runner, parse_seeds
+from bullet_transfer.run.runner import RunLock, Runner, parse_seeds
 
 
 TIMING = {"wall_seconds", "sim_seconds", "update_seconds"}
@@ -192,7 +194,7 @@ def test_sigkill_mid_pretraining_then_resume_gives_identical_metrics(tmp_path, k
 def test_drive_type_cluster_measures():
     from types import SimpleNamespace
 
-    from bullet_transfer.aggregate import drive_cluster_margin, drive_linear_gap
+    from bullet_transfer.analysis.aggregate import drive_cluster_margin, drive_linear_gap
 
     cfg = load_config("mixed")  # pretrain grid: holo0-2, diff0-2
     def model(means):

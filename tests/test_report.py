@@ -13,8 +13,10 @@ from pathlib import Path
 import pytest
 
 from bullet_transfer.config import load_config, with_overrides
-from bullet_transfer.experiment import run_evaluation, run_identification, run_transfer
-from bullet_transfer.learn.pretrain import pretrain_run
+from bullet_transfer.pipeline.evaluate import run_evaluation
+from bullet_transfer.pipeline.identify import run_identification
+from bullet_transfer.pipeline.transfer import run_transfer
+from bullet_transfer.pipeline.pretrain import pretrain_run
 from bullet_transfer.report.build import FIGURES, build_report
 
 EVIL = "<script>alert(1)</script>"

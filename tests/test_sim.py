@@ -12,11 +12,20 @@ import numpy as np
 import pybullet
 import pytest
 
-from bullet_transfer.sim import BatchedWorld, DEFAULT_PHYSICS, DifferentialRobot, HolonomicRobot, urdf_path
+from bullet_transfer.config import PhysicsConfig
+from bullet_transfer.sim import BatchedWorld, DifferentialRobot, HolonomicRobot, urdf_path
 from bullet_transfer.sim.robots import joint_name_map
-from bullet_transfer.sim.world import direct_client
+from bullet_transfer.sim.client import direct_client
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+PHYSICS = PhysicsConfig()  # the config's defaults: the one home of the physics settings
+
+
+def world(drive: str, n: int) -> BatchedWorld:
+    return BatchedWorld(drive, n, timestep=PHYSICS.timestep(drive), substeps=PHYSICS.substeps(drive),
+                        solver_iterations=PHYSICS.solver_iterations)
 
 
 def wrap(a):
@@ -85,7 +94,7 @@ def test_joint_name_maps():
 # --------------------------------------------------------------------------- holonomic
 @pytest.mark.parametrize("cmd", [(3.0, -2.0), (-1.0, 0.5), (6.0, 0.0)])
 def test_holonomic_constant_velocity(cmd):
-    w = BatchedWorld("holonomic", 2)
+    w = world("holonomic", 2)
     try:
         w.reset(np.arange(2), np.array([[0.0, 0.0, 0.0], [1.0, -2.0, 0.0]]))
         k = 10
@@ -100,7 +109,7 @@ def test_holonomic_constant_velocity(cmd):
 
 
 def test_holonomic_reaches_speed_in_one_step():
-    w = BatchedWorld("holonomic", 1)
+    w = world("holonomic", 1)
     try:
         p = run_const(w, (6.0, 0.0), 1)
         assert p[0, 0] == pytest.approx(6.0 * w.control_dt, rel=0.05)
@@ -111,7 +120,7 @@ def test_holonomic_reaches_speed_in_one_step():
 # --------------------------------------------------------------------------- differential
 @pytest.fixture(scope="module")
 def diff_world():
-    w = BatchedWorld("differential", 2)
+    w = world("differential", 2)
     yield w
     w.close()
 
@@ -161,7 +170,7 @@ def test_differential_wheel_speeds_match_kinematics(diff_world):
 
 def test_reset_sets_pose_exactly():
     for drive in ("holonomic", "differential"):
-        w = BatchedWorld(drive, 3)
+        w = world(drive, 3)
         try:
             poses = np.array([[1.0, 2.0, 0.3], [-1.0, 0.5, -2.0], [0.0, 0.0, math.pi / 2]])
             w.reset(np.array([2, 0, 1]), poses)
@@ -176,7 +185,7 @@ def test_reset_sets_pose_exactly():
 def test_stability_random_commands(drive):
     rng = np.random.default_rng(1234)
     n = 4
-    w = BatchedWorld(drive, n)
+    w = world(drive, n)
     try:
         hi = np.array([5.0, 5.0]) if drive == "holonomic" else np.array([5.0, 3.0])
         max_rp = 0.0
@@ -192,7 +201,7 @@ def test_stability_random_commands(drive):
                     max_rp = max(max_rp, abs(roll), abs(pitch))
                     max_dz = max(max_dz, abs(pos[2] - r.rest_height))
         if drive == "differential":
-            # measured with DEFAULT_PHYSICS: |roll|,|pitch| < 0.04 rad, |dz| < 2 mm
+            # measured with the default PhysicsConfig: |roll|,|pitch| < 0.04 rad, |dz| < 2 mm
             assert max_rp < 0.15, max_rp
             assert max_dz < 0.02, max_dz
         else:
@@ -206,7 +215,7 @@ def test_stability_random_commands(drive):
 def test_determinism(drive):
     rng = np.random.default_rng(7)
     cmds = rng.uniform(-3, 3, size=(60, 3, 2))
-    worlds = [BatchedWorld(drive, 3), BatchedWorld(drive, 3)]
+    worlds = [world(drive, 3), world(drive, 3)]
     try:
         out = []
         for w in worlds:
@@ -225,20 +234,20 @@ def test_determinism(drive):
 
 # --------------------------------------------------------------------------- misc
 def test_close_idempotent():
-    w = BatchedWorld("differential", 2)
+    w = world("differential", 2)
     assert not w.closed
     w.close()
     assert w.closed
     w.close()
     w.__del__()
-    with BatchedWorld("holonomic", 1) as w2:
+    with world("holonomic", 1) as w2:
         pass
     assert w2.closed
 
 
 def test_world_defaults_and_validation():
-    for drive, (dt, sub) in DEFAULT_PHYSICS.items():
-        w = BatchedWorld(drive, 1)
+    for drive, (dt, sub) in {"holonomic": (0.1, 1), "differential": (0.05, 2)}.items():
+        w = world(drive, 1)
         try:
             assert w.timestep == dt and w.substeps == sub
             assert w.control_dt == pytest.approx(0.1)
@@ -253,12 +262,12 @@ def test_world_defaults_and_validation():
     finally:
         w.close()
     with pytest.raises(ValueError):
-        BatchedWorld("tank", 1)
+        BatchedWorld("tank", 1, timestep=0.1, substeps=1, solver_iterations=10)
 
 
 def test_robot_robot_collisions_off():
     # two differential robots at the same spot do not push each other
-    w = BatchedWorld("differential", 2)
+    w = world("differential", 2)
     try:
         p = run_const(w, (0.0, 0.0), 10)
         np.testing.assert_allclose(p, 0.0, atol=1e-3)

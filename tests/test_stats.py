@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from bullet_transfer.stats import (
+from bullet_transfer.analysis.stats import (
     aggregate,
     bootstrap_ci_1d,
     iqm,

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from bullet_transfer import sweep as sw
-from bullet_transfer.aggregate import aggregate_run
+from bullet_transfer.run import sweep as sw
+from bullet_transfer.analysis.aggregate import aggregate_run
 from bullet_transfer.cli import main
 
 TIMING = {"wall_seconds", "sim_seconds", "update_seconds"}

@@ -59,8 +59,7 @@ class NavEnv(gym.Env):
         super().reset(seed=seed)
         if options and "task" in options:
             self.task = int(options["task"])
-        self._batch.rng = self.np_random
-        obs = self._batch.reset([self.task])
+        obs = self._batch.reset([self.task], seed=self.np_random)
         return obs[0], {"task": self.task, "hardware": self.profile.name}
 
     def step(self, action):
@@ -102,9 +101,8 @@ class NavVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        self._batch.rng = self.np_random
         self._needs_reset[:] = False
-        return self._batch.reset(self.env_tasks), {}
+        return self._batch.reset(self.env_tasks, seed=self.np_random), {}
 
     def step(self, actions):
         done_before = self._needs_reset.copy()

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from bullet_transfer.config import Config, HardwareProfile, TaskConfig
-from bullet_transfer.hardware import SensorArray
+from bullet_transfer.envs.sensors import SensorArray
 from bullet_transfer.sim.world import BatchedWorld
 
 FRAME = 4  # x, y, cos h, sin h
@@ -34,7 +34,9 @@ def observation_size(window: int) -> int:
 
 
 class NavBatch:
-    """A batch of goal-reaching episodes; all randomness comes from ``self.rng``."""
+    """A batch of goal-reaching episodes; all randomness (sensor noise and faults) comes from
+    its own generator ``np_random``: the ``rng`` given at construction, or one made from
+    ``reset(seed=...)`` as in Gymnasium."""
 
     def __init__(self, cfg: Config, profiles: Sequence[HardwareProfile],
                  tasks: Sequence[TaskConfig] | None = None, rng: np.random.Generator | None = None):
@@ -45,7 +47,7 @@ class NavBatch:
         self.window = cfg.observation_window
         self.episode_length = self.tasks[0].episode_length
         self.obs_size = observation_size(self.window)
-        self.rng = rng if rng is not None else np.random.default_rng()
+        self.np_random = rng if rng is not None else np.random.default_rng()
         self.sensors = SensorArray(self.profiles)
         self._set_actuators()
 
@@ -57,8 +59,8 @@ class NavBatch:
             substeps = phys.substeps(drive)
             for start in range(0, len(slots), phys.bodies_per_client):
                 chunk = slots[start:start + phys.bodies_per_client]
-                world = BatchedWorld(drive, len(chunk), timestep=phys.control_dt / substeps,
-                                     substeps=substeps, solver_iterations=phys.solver_iterations)
+                world = BatchedWorld(drive, len(chunk), timestep=phys.timestep(drive),
+                                     substeps=phys.substeps(drive), solver_iterations=phys.solver_iterations)
                 self.worlds.append((world, chunk))
 
         self._world_parts = [(world, _as_slice(chunk)) for world, chunk in self.worlds]
@@ -92,8 +94,15 @@ class NavBatch:
         self._set_actuators()
 
     # ------------------------------------------------------------------ episode control
-    def reset(self, task_ids: Sequence[int] | np.ndarray, slots: np.ndarray | None = None) -> np.ndarray:
-        """Start episodes in ``slots`` (default all) on the given task indices; returns all obs."""
+    def reset(self, task_ids: Sequence[int] | np.ndarray, slots: np.ndarray | None = None, *,
+              seed: int | Sequence[int] | np.random.Generator | None = None) -> np.ndarray:
+        """Start episodes in ``slots`` (default all) on the given task indices; returns all obs.
+
+        ``seed``: a new generator for this and every later draw (an int or int sequence for
+        ``np.random.default_rng``, or a Generator to draw from, e.g. a Gymnasium env's
+        ``np_random``); None keeps the current one."""
+        if seed is not None:
+            self.np_random = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         slots = np.arange(self.n) if slots is None else np.asarray(slots, dtype=np.int64)
         task_ids = np.broadcast_to(np.asarray(task_ids, dtype=np.int64), slots.shape)
         for world, chunk in self.worlds:
@@ -106,7 +115,7 @@ class NavBatch:
         self.radius[slots] = [self.tasks[t].success_radius for t in task_ids]
         self.t[slots] = 0
         self.true_pose[slots] = 0.0
-        first = self.sensors.reset(slots, self.true_pose[slots], self.rng)
+        first = self.sensors.reset(slots, self.true_pose[slots], self.np_random)
         self.reading[slots] = first
         self._obs[slots, :-1] = np.tile(_frame(first), self.window)
         self._obs[slots, -1] = 0.0
@@ -122,7 +131,7 @@ class NavBatch:
             world.apply_commands(cmd[part])
             world.step()
             self.true_pose[part] = world.poses()
-        self.reading = self.sensors.read(self.true_pose, self.rng)
+        self.reading = self.sensors.read(self.true_pose, self.np_random)
         self.t += 1
         last = FRAME * (self.window - 1)
         self._obs[:, :last] = self._obs[:, FRAME:last + FRAME].copy()

@@ -12,7 +12,7 @@ from typing import Any
 
 import torch
 
-from bullet_transfer.io import atomic_write
+from bullet_transfer.core.io import atomic_write
 from bullet_transfer.learn.networks import GaussianEmbedding, ModelSpec, SkillModel
 
 FORMAT = "bullet-transfer/skill-model"
@@ -80,6 +80,6 @@ def load_embedding(path: str | Path) -> tuple[GaussianEmbedding, dict[str, Any]]
         raise CheckpointError(f"{path}: not a readable embedding ({type(exc).__name__}: {exc})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT + "/embedding":
         raise CheckpointError(f"{path}: not a bullet-transfer embedding")
-    emb = GaussianEmbedding(int(payload["num_ids"]), int(payload["dim"]))
+    emb = GaussianEmbedding(int(payload["num_ids"]), int(payload["dim"]), init_log_std=0.0, init_scale=0.0)
     emb.load_state_dict(payload["state"])
     return emb, payload

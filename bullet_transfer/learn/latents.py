@@ -17,9 +17,6 @@ import torch
 from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.learn.networks import LOG_STD_MIN, ModelSpec, SkillModel
 
-VARIANTS = ("separate", "combined", "no_hardware", "oracle")
-
-
 def spec_for_variant(variant: str, obs_size: int, n_tasks: int, n_hw: int, z_task_dim: int, z_hw_dim: int,
                      **kw) -> ModelSpec:
     if variant == "combined":

@@ -40,7 +40,7 @@ class GaussianEmbedding(nn.Module):
     """One-hot id -> diagonal Gaussian; a linear layer on the one-hot is exactly a per-id
     table of means and log-stds, which is what is stored."""
 
-    def __init__(self, num_ids: int, dim: int, init_log_std: float = 0.0, init_scale: float = 0.1):
+    def __init__(self, num_ids: int, dim: int, *, init_log_std: float, init_scale: float):
         super().__init__()
         self.mean = nn.Parameter(init_scale * torch.randn(num_ids, dim))
         self.log_std = nn.Parameter(torch.full((num_ids, dim), float(init_log_std)))
@@ -65,8 +65,8 @@ class ModelSpec:
     hidden: tuple[int, ...]
     inference_window: int
     init_log_std: float
-    embedding_init_spread: float = 0.1
-    embedding_init_std: float = 1.0
+    embedding_init_spread: float   # config learner.embedding_init_spread
+    embedding_init_std: float      # config learner.embedding_init_std
     variant: str = "separate"      # see learn.latents
     grid_tasks: int = 0            # size of the pretraining grid (critic one-hots); 0: num_tasks
     grid_hardware: int = 0
@@ -101,9 +101,9 @@ class SkillModel(nn.Module):
         super().__init__()
         self.spec = spec
         h = list(spec.hidden)
-        emb_args = (math.log(spec.embedding_init_std), spec.embedding_init_spread)
-        self.task_embedding = GaussianEmbedding(spec.num_tasks, spec.z_task_dim, *emb_args)
-        self.hw_embedding = GaussianEmbedding(spec.num_hardware, spec.z_hw_dim, *emb_args)
+        emb_args = {"init_log_std": math.log(spec.embedding_init_std), "init_scale": spec.embedding_init_spread}
+        self.task_embedding = GaussianEmbedding(spec.num_tasks, spec.z_task_dim, **emb_args)
+        self.hw_embedding = GaussianEmbedding(spec.num_hardware, spec.z_hw_dim, **emb_args)
         self.policy = mlp([spec.obs_size + spec.z_dim] + h, 2)
         self.policy_log_std = nn.Parameter(torch.full((2,), float(spec.init_log_std)))
         self.inference = mlp([spec.inference_size] + h, 2 * spec.z_dim)

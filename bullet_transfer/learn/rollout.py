@@ -38,10 +38,12 @@ class Rollout:
 
 @torch.no_grad()
 def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: torch.Tensor,
-                 deterministic: bool = False) -> Rollout:
+                 deterministic: bool = False, seed: int | list[int] | None = None) -> Rollout:
+    """One episode per slot acting with latent ``z[slot]``; ``seed`` reseeds the batch's
+    generator first (None: it continues its stream)."""
     T, B = batch.episode_length, batch.n
     window = model.spec.inference_window
-    obs_np = batch.reset(task_ids)
+    obs_np = batch.reset(task_ids, seed=seed)
     obs_buf = torch.empty(T, B, batch.obs_size)
     act_buf = torch.empty(T, B, 2)
     logp_buf = torch.empty(T, B)

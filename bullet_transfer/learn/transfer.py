@@ -2,19 +2,14 @@
 
 Every pretrained network (policy, inference, critic, both embeddings) is frozen; the only
 trainable parameters are p_rho's mean and log-std. Each iteration runs B episodes on the new
-robot: ``probe`` of them act with p_rho's mean (their success is the stopping test), the
-others sample z_e ~ p_rho and give the episode-level clipped policy gradient (the same
-``embedding_loss`` as in pretraining). Every env step on the new robot counts toward the
-budget, probes included.
-
-Also here: identification without gradient training, as success vs env steps spent:
-``identify_by_inference`` (q pooled over K probe episodes) and ``identify_by_cem`` (a
-cross-entropy search over z_e on the training task's return).
+robot: ``transfer.probe_episodes`` of them act with p_rho's mean (their success is the
+stopping test), the others sample z_e ~ p_rho and give the episode-level clipped policy
+gradient (the same ``embedding_loss`` as in pretraining). Every env step on the new robot
+counts toward the budget, probes included. Identification without training: identify.py.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from collections.abc import Sequence
 from typing import Any
@@ -23,13 +18,12 @@ import numpy as np
 import torch
 
 from bullet_transfer.config import Config, HardwareProfile
+from bullet_transfer.core import seeds
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.latents import cell_latents, embedding_ids, grid_task_index, oracle_latent
+from bullet_transfer.learn.losses import embedding_loss
 from bullet_transfer.learn.networks import LOG_STD_MIN, GaussianEmbedding, SkillModel
-from bullet_transfer.learn.ppo import embedding_loss
 from bullet_transfer.learn.rollout import run_episodes
-
-EMBEDDING_EPOCHS = 4
 
 
 @dataclass
@@ -49,7 +43,8 @@ def same_drive_rows(latents: torch.Tensor, pretrained: Sequence[HardwareProfile]
 
 
 def new_embedding(model: SkillModel, profile: HardwareProfile, task_pos: int = 0,
-                  pretrained: Sequence[HardwareProfile] | None = None) -> GaussianEmbedding:
+                  pretrained: Sequence[HardwareProfile] | None = None,
+                  std_floor: float = 0.05) -> GaussianEmbedding:
     """p_rho starts at the centroid of the pretrained hardware latents on the training task
     (grid position ``task_pos``), with their spread as its std, so its first samples explore
     the region the policy knows. ``pretrained`` (the grid's profiles, in grid order) narrows
@@ -60,39 +55,54 @@ def new_embedding(model: SkillModel, profile: HardwareProfile, task_pos: int = 0
     cells. (Oracle: the true bias.)"""
     with torch.no_grad():
         if model.spec.variant == "oracle":
-            emb = GaussianEmbedding(1, 2)
+            emb = _blank_embedding(2)
             emb.mean.copy_(oracle_latent(profile)[None])
             emb.log_std.fill_(LOG_STD_MIN)
             return emb
         means = cell_latents(model, model.spec.grid_tasks)[task_pos, :, model.spec.z_task_dim:]
         if pretrained is not None:
             means = same_drive_rows(means, pretrained, profile)
-        emb = GaussianEmbedding(1, means.shape[1])
+        emb = _blank_embedding(means.shape[1])
         emb.mean.copy_(means.mean(0, keepdim=True))
         many = means.shape[0] > 1 and means.shape[1] > 0  # no_hardware: a 0-dim latent
         spread = means.std(0, unbiased=False) if many else torch.ones(means.shape[1])
-        emb.log_std.copy_(spread.clamp_min(0.05).log()[None])
+        emb.log_std.copy_(spread.clamp_min(std_floor).log()[None])
     return emb
 
 
-def _task_z(model: SkillModel, cfg: Config, task: int, n: int) -> torch.Tensor:
+def _blank_embedding(dim: int) -> GaussianEmbedding:
+    """One id, to be overwritten by the caller. Its constructor's random init is still drawn:
+    the seeded torch stream that then samples z_e is the one every recorded run used."""
+    return GaussianEmbedding(1, dim, init_log_std=0.0, init_scale=0.1)
+
+
+def task_latent(model: SkillModel, cfg: Config, task: int, n: int) -> torch.Tensor:
     ti, _ = embedding_ids(model.spec, torch.tensor([grid_task_index(cfg, task)]), torch.tensor([0]))
     return model.task_embedding.mean.detach()[ti[0]].expand(n, -1)
 
 
 def transfer(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int, seed: int,
-             probe: int = 64, progress=None) -> TransferResult:
+             progress=None) -> TransferResult:
+    """Train p_rho for ``profile`` on ``task``; torch draws from its own stream seeded with
+    ``seed`` (the caller's torch generator state is restored afterwards)."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        return _transfer(model, cfg, profile, task, seed, progress)
+
+
+def _transfer(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int, seed: int,
+              progress) -> TransferResult:
     tc, L = cfg.transfer, cfg.learner
+    probe = tc.probe_episodes
     model.requires_grad_(False)
-    torch.manual_seed(seed)
-    emb = new_embedding(model, profile, grid_task_index(cfg, task), cfg.pretrain_profiles)
+    emb = new_embedding(model, profile, grid_task_index(cfg, task), cfg.pretrain_profiles, tc.init_std_floor)
     # Without a learnable hardware latent (oracle: the bias is given; no_hardware: there is
     # none) transfer is only the probe evaluation of the first iteration.
     trainable = model.spec.variant not in ("oracle", "no_hardware")
     opt = torch.optim.Adam(emb.parameters(), lr=tc.embedding_lr) if trainable else None
     n = tc.episodes_per_iter + probe
-    batch = NavBatch(cfg, [profile] * n, rng=np.random.default_rng([seed, 1]))
-    zt = _task_z(model, cfg, task, n)
+    batch = NavBatch(cfg, [profile] * n, rng=np.random.default_rng(seeds.transfer_rollouts(seed)))
+    zt = task_latent(model, cfg, task, n)
     ids = torch.zeros(n - probe, dtype=torch.long)
     result = TransferResult(emb, 0, False)
     try:
@@ -107,7 +117,7 @@ def transfer(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int
             ret = ro.rewards[:, probe:].sum(0)
             adv = (ret - ret.mean()) / (ret.std(unbiased=False) + 1e-8)
             z_full = torch.cat([zt[probe:], ze[probe:]], -1)
-            for _ in range(EMBEDDING_EPOCHS if trainable else 0):
+            for _ in range(tc.embedding_epochs if trainable else 0):
                 loss = embedding_loss(None, emb, ids, ids, z_full, old_logp, adv, L.clip, L.alpha1)
                 opt.zero_grad()
                 loss.backward()
@@ -125,57 +135,3 @@ def transfer(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int
     finally:
         batch.close()
     return result
-
-
-def identify_by_inference(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int, seed: int,
-                          probes_per_round: int = 16, rounds: int = 6) -> list[tuple[int, torch.Tensor]]:
-    """z_e from q, no gradient step: each round runs K probe episodes acting with the current
-    estimate (first round: the centroid of the pretrained z_e of the same drive type) and takes q's z_e estimate at
-    the last step of each episode (most history seen), averaged over the K episodes. Acting
-    with the estimate moves the probes toward the behaviour q was trained on, so the estimate
-    sharpens round by round. Returns (cumulative env steps, estimate) after each round."""
-    k = probes_per_round
-    batch = NavBatch(cfg, [profile] * k, rng=np.random.default_rng([seed, 2]))
-    estimate = same_drive_rows(model.hw_embedding.mean.detach(), cfg.pretrain_profiles, profile).mean(0)
-    zt = _task_z(model, cfg, task, k)
-    out, steps = [], 0
-    try:
-        for _ in range(rounds):
-            ro = run_episodes(model, batch, np.full(k, task), torch.cat([zt, estimate.expand(k, -1)], -1),
-                              deterministic=True)
-            steps += ro.env_steps
-            with torch.no_grad():
-                estimate = model.inference_dist(ro.q_input[-1]).mean[:, model.spec.z_task_dim:].mean(0)
-            out.append((steps, estimate))
-    finally:
-        batch.close()
-    return out
-
-
-def identify_by_cem(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int, seed: int,
-                    iterations: int = 6, population: int = 32, episodes_per_candidate: int = 4,
-                    elite_frac: float = 0.25) -> list[tuple[int, torch.Tensor]]:
-    """Cross-entropy search over z_e on the task's mean return; returns (env steps, mean z_e)
-    after each generation."""
-    rng = np.random.default_rng([seed, 3])
-    means = same_drive_rows(model.hw_embedding.mean.detach(), cfg.pretrain_profiles, profile)
-    mu = means.mean(0).numpy().astype(np.float64)
-    sigma = np.maximum(means.std(0, unbiased=False).numpy(), 0.1) * 1.5
-    n = population * episodes_per_candidate
-    batch = NavBatch(cfg, [profile] * n, rng=np.random.default_rng([seed, 4]))
-    zt = _task_z(model, cfg, task, n)
-    out, steps = [], 0
-    n_elite = max(1, math.ceil(elite_frac * population))
-    try:
-        for _ in range(iterations):
-            cand = mu + sigma * rng.standard_normal((population, len(mu)))
-            ze = torch.from_numpy(np.repeat(cand, episodes_per_candidate, axis=0)).float()
-            ro = run_episodes(model, batch, np.full(n, task), torch.cat([zt, ze], -1), deterministic=True)
-            steps += ro.env_steps
-            score = ro.rewards.sum(0).numpy().reshape(population, episodes_per_candidate).mean(1)
-            elite = cand[np.argsort(score)[-n_elite:]]
-            mu, sigma = elite.mean(0), np.maximum(elite.std(0), 0.02)
-            out.append((steps, torch.from_numpy(mu).float()))
-    finally:
-        batch.close()
-    return out

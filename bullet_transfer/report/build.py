@@ -23,17 +23,19 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
-from bullet_transfer.aggregate import aggregate_run
-from bullet_transfer.experiment import load_seed, seed_dirs
-from bullet_transfer.io import atomic_write, read_csv, write_csv, write_json, write_text
-from bullet_transfer.provenance import git_commit, package_versions
+from bullet_transfer.analysis.aggregate import aggregate_run
+from bullet_transfer.learn.metrics import train_success_column
+from bullet_transfer.pipeline.artifacts import load_seed, seed_folders
+from bullet_transfer.pipeline.layout import RunFolder
+from bullet_transfer.core.io import atomic_write, read_csv, write_csv, write_json, write_text
+from bullet_transfer.pipeline.provenance import git_commit, package_versions
 from bullet_transfer.report import figures as F
 from bullet_transfer.report.html import render_page
 
 __all__ = ["build_report", "FIGURES", "collect"]
 
-FIGURES_DIR = "figures"
-HASHES = ".hashes.json"
+FIGURES_DIR = RunFolder.FIGURES
+HASHES = RunFolder.FIGURE_HASHES
 # Figure file names, in page order (a file is only written when its inputs exist).
 FIGURES = {
     "fig2_pretrain_trajectories.png": "Fig. 2: trajectories after pretraining, every task x sensor cell (first seed)",
@@ -139,7 +141,8 @@ def _stack_curves(per_seed: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.nda
 def collect(run_dir: Path) -> dict[str, Any]:
     """Everything the report needs, read from the run folder's artifacts."""
     run_dir = Path(run_dir)
-    sdirs = seed_dirs(run_dir)
+    sdirs = seed_folders(run_dir)
+    run = RunFolder(run_dir)
     model, cfg, seed0 = load_seed(sdirs[0])
     agg = aggregate_run(run_dir)
     tasks = list(cfg.pretrain.tasks)
@@ -153,17 +156,17 @@ def collect(run_dir: Path) -> dict[str, Any]:
                      model.task_embedding.log_std.detach().exp().numpy().astype(float))
     d["hw_emb"] = (model.hw_embedding.mean.detach().numpy().astype(float),
                    model.hw_embedding.log_std.detach().exp().numpy().astype(float))
-    with np.load(sdirs[0] / "evaluation" / "cells.npz") as z:
+    with np.load(sdirs[0].cells) as z:
         d["cells0"] = {k: z[k] for k in z.files}
-    d["results"] = [_read_json(sd / "transfer" / thw / "result.json") for sd in sdirs]
-    d["metrics"] = [read_csv(sd / "metrics.csv") if (sd / "metrics.csv").exists() else [] for sd in sdirs]
-    d["identification"] = [_read_json(sd / "identification" / f"{thw}.json") for sd in sdirs]
-    d["baselines"] = _read_json(run_dir / "baselines" / "summary.json")
-    d["transfer_map"] = _read_json(run_dir / "transfer_map" / "summary.json")
-    d["run_json"] = _read_json(run_dir / "run.json")
+    d["results"] = [_read_json(sd.transfer_result(thw)) for sd in sdirs]
+    d["metrics"] = [read_csv(sd.metrics) if sd.metrics.exists() else [] for sd in sdirs]
+    d["identification"] = [_read_json(sd.identification(thw)) for sd in sdirs]
+    d["baselines"] = _read_json(run.baselines_summary)
+    d["transfer_map"] = _read_json(run.transfer_map_summary)
+    d["run_json"] = _read_json(run.record)
     # Provenance stored by the run itself (first artifact that has it).
     run_prov = None
-    for p in [sdirs[0] / "evaluation" / "summary.json", sdirs[0] / "transfer" / thw / "result.json"]:
+    for p in [sdirs[0].evaluation_summary, sdirs[0].transfer_result(thw)]:
         j = _read_json(p)
         if isinstance(j, dict) and isinstance(j.get("provenance"), dict):
             run_prov = j["provenance"]
@@ -221,7 +224,7 @@ def _fig_learning_curves(d: dict):
     curves = {}
     for i, t in enumerate(d["tasks"]):
         for j, h in enumerate(d["hardware"]):
-            col = f"train_success_t{i}_h{j}"
+            col = train_success_column(i, j)
             st = _stack_curves([(_floats(m, "env_steps"), _floats(m, col)) for m in metrics
                                 if m and col in m[0]])
             if st is not None:

@@ -4,24 +4,22 @@ Every ``draw_*`` function draws on an axes it is given and returns a dict of the
 it created (``{"lines": [...], ...}``), so callers can compose panels freely and tests can
 count what was drawn. ``trajectory_grid`` builds a whole figure; ``save`` writes it.
 Figures are built with ``matplotlib.figure.Figure`` (not pyplot) so long experiment runs
-do not accumulate figures in pyplot's global registry.
+do not accumulate figures in pyplot's global registry, and importing this module selects no
+backend: a bare Figure renders its PNG through Agg whatever the user's backend is.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 from typing import Mapping, Sequence
 
 import matplotlib
-
-matplotlib.use("Agg")  # headless: figures are only ever written to files
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Ellipse
 
-from bullet_transfer.io import atomic_write  # noqa: E402
-from matplotlib.patches import Circle, Ellipse  # noqa: E402
+from bullet_transfer.core.io import atomic_write
 
 __all__ = [
     "save",
@@ -41,7 +39,7 @@ EXTRA_COLOR = "darkorange"
 
 
 def _color(i: int):
-    return plt.get_cmap("tab10")(i % 10)
+    return matplotlib.colormaps["tab10"](i % 10)
 
 
 def save(fig: Figure, path: str | os.PathLike) -> str:
@@ -49,7 +47,11 @@ def save(fig: Figure, path: str | os.PathLike) -> str:
     try:
         atomic_write(path, lambda fh: fig.savefig(fh, format="png"))
     finally:
-        plt.close(fig)  # no-op for non-pyplot figures, frees pyplot ones
+        # A bare Figure renders through Agg by itself (no backend to select, none changed);
+        # a pyplot figure is also released from pyplot's registry.
+        pyplot = sys.modules.get("matplotlib.pyplot")
+        if pyplot is not None:
+            pyplot.close(fig)
     return os.fspath(path)
 
 

@@ -7,24 +7,22 @@ only with the ground plane; holonomic robots collide with nothing.
 
 from __future__ import annotations
 
-import os
-from typing import Dict, Tuple
-
 import numpy as np
 import pybullet
-from pybullet_utils import bullet_client
 
+from .client import direct_client
 from .robots import DifferentialRobot, HolonomicRobot
 
-__all__ = ["BatchedWorld", "direct_client", "DEFAULT_PHYSICS", "DEFAULT_SOLVER_ITERATIONS", "GROUND_FRICTION", "ROBOT_CLASSES"]
+__all__ = ["BatchedWorld", "GROUND_FRICTION", "ROBOT_CLASSES"]
 
-# (timestep, substeps) per drive; control_dt = timestep * substeps = 0.1 s for both
-# (5 m/s max speed -> 0.5 m per control step).
-# holonomic (0.1, 1): no contacts, only joint velocity motors, which the implicit
+# Timestep and substeps come from the config (PhysicsConfig: control_dt and substeps per
+# drive; control_dt = timestep * substeps = 0.1 s for both, so 5 m/s max speed -> 0.5 m per
+# control step). Why its defaults are what they are:
+# holonomic (0.1 s x 1): no contacts, only joint velocity motors, which the implicit
 #   Featherstone solver meets exactly in one step (effort 5000 N >> the ~600 N needed for
 #   6 m/s in 0.1 s); measured displacement error 0.0 % for 0.1x1, 0.05x2 and 0.025x4, so
 #   one substep is the fastest exact choice.
-# differential (0.05, 2): wheel/caster-ground contacts, the costly part of every mixed-grid
+# differential (0.05 s x 2): wheel/caster-ground contacts, the costly part of every mixed-grid
 #   rollout. benchmarks/differential_physics.py (table in benchmarks/RESULTS.md): 0.05x2 runs
 #   ~2x faster than 0.025x4; against a 0.0025x40 reference it errs 2.7 cm on a 2 m straight
 #   (0.025x4: 0.3 cm) and ~0.3 m / 0.3 rad on a 2 s arc (0.15 / 0.14) and keeps roll and pitch
@@ -32,11 +30,6 @@ __all__ = ["BatchedWorld", "direct_client", "DEFAULT_PHYSICS", "DEFAULT_SOLVER_I
 #   and 0.1x1 lets the chassis tip (0.65 rad). 0.05x2 passes every motion and stability test in
 #   tests/test_sim.py, and the learner needs consistent, stable dynamics more than reference
 #   accuracy, so the 2x speed wins.
-DEFAULT_PHYSICS: Dict[str, Tuple[float, int]] = {
-    "holonomic": (0.1, 1),
-    "differential": (0.05, 2),
-}
-DEFAULT_SOLVER_ITERATIONS = 10
 GROUND_FRICTION = 1.0
 
 ROBOT_CLASSES = {"holonomic": HolonomicRobot, "differential": DifferentialRobot}
@@ -47,50 +40,26 @@ _GROUND_GROUP = 1
 _ROBOT_GROUP = 2
 
 
-def direct_client() -> bullet_client.BulletClient:
-    """A ``BulletClient`` connected in DIRECT mode.
-
-    Equivalent to ``BulletClient(pybullet.DIRECT)`` but connects without the ``options``
-    argument, which makes PyBullet print a stray ``argv[0]=`` line on every connect.
-    """
-    c = bullet_client.BulletClient.__new__(bullet_client.BulletClient)
-    c._shapes = {}
-    c._pid = os.getpid()
-    c._client = -1
-    c._client = pybullet.connect(pybullet.DIRECT)
-    if c._client < 0:
-        raise RuntimeError("pybullet.connect(DIRECT) failed")
-    return c
-
-
 class BatchedWorld:
     """N robots of one drive type in one PyBullet DIRECT client.
 
     Args:
         drive: "holonomic" or "differential".
         n: number of robots.
-        timestep: physics timestep in seconds (None: ``DEFAULT_PHYSICS[drive][0]``).
-        substeps: stepSimulation calls per control step (None: ``DEFAULT_PHYSICS[drive][1]``).
+        timestep: physics timestep in seconds.
+        substeps: stepSimulation calls per control step.
         solver_iterations: constraint-solver iterations.
     """
 
-    def __init__(
-        self,
-        drive: str,
-        n: int,
-        timestep: float | None = None,
-        substeps: int | None = None,
-        solver_iterations: int = DEFAULT_SOLVER_ITERATIONS,
-    ):
+    def __init__(self, drive: str, n: int, *, timestep: float, substeps: int, solver_iterations: int):
         if drive not in ROBOT_CLASSES:
             raise ValueError(f"unknown drive {drive!r}; expected one of {sorted(ROBOT_CLASSES)}")
         if int(n) < 1:
             raise ValueError("n must be >= 1")
-        dt0, sub0 = DEFAULT_PHYSICS[drive]
         self.drive = drive
         self.n = int(n)
-        self.timestep = float(dt0 if timestep is None else timestep)
-        self.substeps = int(sub0 if substeps is None else substeps)
+        self.timestep = float(timestep)
+        self.substeps = int(substeps)
         if self.timestep <= 0 or self.substeps < 1:
             raise ValueError("timestep must be > 0 and substeps >= 1")
         self.solver_iterations = int(solver_iterations)

@@ -21,43 +21,28 @@ this module before its initializer limits the thread pools.
 
 from __future__ import annotations
 
-import contextlib
 import os
 import sys
 import time
 import traceback
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from bullet_transfer.run.workers import THREAD_ENV, available_cpus, init_worker, threads_per_worker, worker_env
 
 BACKENDS = ("local", "ray")
 MAX_ATTEMPTS = 2  # the first try and one retry
 PHASES = ("pretrain", "rest")  # a run's two tasks, see run_sweep
 FAIL_ENV = "BULLET_TRANSFER_SWEEP_FAIL_SEEDS"  # test hook, see _injected_failure
 FAIL_MARKER = ".sweep_fail_injected"
-THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 SWEEP_FILE = "sweep.json"
 RAY_HINT = "the ray backend needs Ray: pip install 'bullet-transfer[ray]'"
 
 
 class RayNotInstalled(ImportError):
     """``--backend ray`` without Ray installed (the CLI turns it into exit status 2)."""
-
-
-def available_cpus() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
-def threads_per_worker(workers: int, cpus: int | None = None, wanted: int = 1) -> int:
-    """Torch threads of each local worker: the config's ``wanted`` count, lowered to the
-    cores shared out (at least 1) so that the workers never oversubscribe the machine. With
-    the default of 1 a run gets the same thread count, hence the same numbers, whatever
-    ``--workers`` is (torch results can differ in the last bits between thread counts)."""
-    return min(64, wanted, max(1, (cpus or available_cpus()) // max(1, workers)))
 
 
 # ----------------------------------------------------------------------------- the run
@@ -86,8 +71,8 @@ def run_one(config_dict: dict, source: str, seed: int, out: str, phase: str = "a
     ``phase="pretrain"`` stops after the pretraining; ``"rest"`` (or ``"all"``) runs every
     stage not done yet. Either way the run folder ends as a full run would leave it."""
     from bullet_transfer.config import config_from_dict
-    from bullet_transfer.provenance import cpu_model
-    from bullet_transfer.runner import Runner
+    from bullet_transfer.pipeline.provenance import cpu_model
+    from bullet_transfer.run.runner import Runner
 
     if phase not in ("all", *PHASES):
         raise ValueError(f"phase {phase!r}: expected 'all' or one of {PHASES}")
@@ -113,41 +98,7 @@ def _attempt(config_dict: dict, source: str, seed: int, out: str, phase: str = "
                 "traceback": traceback.format_exc(), "seconds": round(time.perf_counter() - t0, 2)}
 
 
-def init_worker(threads: int) -> None:
-    """Set-up of every spawned worker (sweep and ``run``): thread limits, and on Linux die
-    with the parent. A worker that outlived a killed driver would keep writing its run folder
-    while a rerun works on it too."""
-    for name in THREAD_ENV:
-        os.environ[name] = str(threads)
-    import torch
-
-    torch.set_num_threads(threads)
-    if sys.platform.startswith("linux"):
-        import ctypes
-        import signal
-
-        PR_SET_PDEATHSIG = 1
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-        if os.getppid() == 1:  # the parent died before the call took effect
-            os._exit(1)
-
-
 # ----------------------------------------------------------------------------- backends
-@contextlib.contextmanager
-def worker_env(values: dict[str, str]) -> Iterator[None]:
-    """Set environment variables while the pool spawns its workers (which inherit them)."""
-    old = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
 class _LocalBackend:
     """``workers`` spawned worker processes (pybullet and torch dislike fork), one
     single-worker ProcessPoolExecutor each: a worker that dies (killed, out of memory,
@@ -304,7 +255,7 @@ def _check_layout(out: Path, cfg, seeds: Sequence[int]) -> None:
     import json
 
     from bullet_transfer.config import ConfigError
-    from bullet_transfer.io import OutputError
+    from bullet_transfer.core.io import OutputError
 
     for s in seeds:
         link = out / f"seed_{s}"
@@ -342,8 +293,8 @@ def run_sweep(cfg, seeds: Sequence[int], out: str | Path, backend: str = "local"
     from tqdm import tqdm
 
     from bullet_transfer.config import ConfigError, with_overrides
-    from bullet_transfer.io import write_json, write_text
-    from bullet_transfer.runner import RunLock
+    from bullet_transfer.core.io import write_json, write_text
+    from bullet_transfer.pipeline.lock import RunLock
 
     if backend not in BACKENDS:
         raise ConfigError(f"--backend {backend!r}: expected one of {BACKENDS}")

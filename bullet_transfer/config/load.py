@@ -1,37 +1,30 @@
-"""Experiment configuration: frozen dataclasses loaded from YAML and validated on load.
+"""Loading a config: YAML -> the frozen dataclasses of :mod:`.schema`, validated on load.
 
 Every value is checked when the file is read, so a bad config fails before any simulation
 starts. A failure raises :class:`ConfigError`, whose message names the file, the key (as a
 dotted path such as ``hardware[2].sensor.covariance``) and what is allowed; the CLI turns it
-into exit status 2 without a traceback.
-
-Each field declares its own constraint through ``field(metadata=...)``:
-``range=(lo, hi)`` (inclusive, ``None`` for unbounded), ``choices=(...)``. The generic
-:func:`_build` walks the type hints, so adding a field needs no loader code.
+into exit status 2 without a traceback. The generic :func:`_build` walks the schema's type
+hints and checks each field's ``range`` / ``choices`` metadata.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import math
 import reprlib
 import typing
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
-DRIVES = ("holonomic", "differential")
-MAX_SEED = 2**32 - 1
+from .schema import MAX_SEED, Config
 
 
 def _config_dir() -> Path:
     """configs/ of a checkout, or the copy installed as the package bullet_transfer.configs."""
-    repo = Path(__file__).resolve().parents[1] / "configs"
+    repo = Path(__file__).resolve().parents[2] / "configs"
     if repo.is_dir():
         return repo
     from importlib.util import find_spec
@@ -47,217 +40,6 @@ class ConfigError(ValueError):
     """A config file (or a value in it) is invalid. The message is meant for the user."""
 
 
-def _rng(lo: float | None, hi: float | None) -> dict[str, Any]:
-    return {"range": (lo, hi)}
-
-
-# ----------------------------------------------------------------------------- schema
-
-
-@dataclass(frozen=True)
-class PhysicsConfig:
-    # One control step lasts control_dt seconds for every drive, so max_speed means the same
-    # thing for both; each drive gets its own number of physics substeps (contacts of the
-    # differential robot need a finer timestep than the contact-free holonomic joints).
-    control_dt: float = field(default=0.1, metadata=_rng(1e-3, 1.0))
-    holonomic_substeps: int = field(default=1, metadata=_rng(1, 100))
-    differential_substeps: int = field(default=2, metadata=_rng(1, 100))  # see sim/world.py
-    solver_iterations: int = field(default=10, metadata=_rng(1, 200))
-    # ~35 MB of memory per PyBullet client whatever its size; 64 holonomic bodies per client
-    # stepped within 15% of the fastest size (16) in benchmarks/sim_throughput.py.
-    bodies_per_client: int = field(default=64, metadata=_rng(1, 1024))
-
-    def substeps(self, drive: str) -> int:
-        return self.holonomic_substeps if drive == "holonomic" else self.differential_substeps
-
-
-@dataclass(frozen=True)
-class SensorConfig:
-    bias: tuple[float, float] = field(default=(0.0, 0.0), metadata=_rng(-100.0, 100.0))
-    covariance: tuple[tuple[float, float], tuple[float, float]] = field(
-        default=((0.5, 0.0), (0.0, 0.5)), metadata=_rng(-100.0, 100.0)
-    )
-    heading_bias: float = field(default=0.0, metadata=_rng(-math.pi, math.pi))
-    heading_std: float = field(default=0.0, metadata=_rng(0.0, math.pi))
-    # Optional faults (all off by default).
-    scale_error: float = field(default=0.0, metadata=_rng(-0.5, 0.5))
-    drift_std: float = field(default=0.0, metadata=_rng(0.0, 1.0))
-    dropout: float = field(default=0.0, metadata=_rng(0.0, 0.95))
-    latency: int = field(default=0, metadata=_rng(0, 20))
-
-
-@dataclass(frozen=True)
-class ActuatorConfig:
-    max_speed: float = field(default=5.0, metadata=_rng(0.01, 20.0))  # m/s at |action| = 1
-    max_turn_rate: float = field(default=4.0, metadata=_rng(0.01, 20.0))  # rad/s, differential
-    gain: float = field(default=1.0, metadata=_rng(0.05, 5.0))
-
-
-@dataclass(frozen=True)
-class HardwareProfile:
-    name: str
-    drive: str = field(default="holonomic", metadata={"choices": DRIVES})
-    sensor: SensorConfig = SensorConfig()
-    actuator: ActuatorConfig = ActuatorConfig()
-
-
-@dataclass(frozen=True)
-class TaskConfig:
-    name: str
-    goal: tuple[float, float] = field(metadata=_rng(-50.0, 50.0))
-    success_radius: float = field(default=0.5, metadata=_rng(0.01, 10.0))
-    episode_length: int = field(default=40, metadata=_rng(1, 10000))
-
-
-@dataclass(frozen=True)
-class GridConfig:
-    """Which tasks (by index) and hardware profiles (by name) form a grid."""
-
-    tasks: tuple[int, ...]
-    hardware: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class TransferConfig:
-    hardware: str
-    task: int = field(default=0, metadata=_rng(0, None))
-    zero_shot_tasks: tuple[int, ...] = ()
-    # More held-out profiles, each transferred and evaluated like ``hardware``.
-    also_hardware: tuple[str, ...] = ()
-    max_env_steps: int = field(default=50_000, metadata=_rng(1, None))
-    episodes_per_iter: int = field(default=256, metadata=_rng(1, 100_000))
-    embedding_lr: float = field(default=0.05, metadata=_rng(1e-6, 10.0))
-    # Train p_rho this many iterations even if its start (the same-drive centroid) already
-    # solves the training task: that does not mean it fits the new robot on the other tasks.
-    min_iterations: int = field(default=1, metadata=_rng(1, 10_000))
-
-
-@dataclass(frozen=True)
-class LearnerConfig:
-    # separate (the method) | combined (one id per task-hardware pair) | no_hardware | oracle
-    variant: str = field(default="separate", metadata={"choices": ("separate", "combined", "no_hardware", "oracle")})
-    z_task_dim: int = field(default=2, metadata=_rng(1, 64))
-    z_hw_dim: int = field(default=2, metadata=_rng(1, 64))
-    hidden: tuple[int, ...] = field(default=(64, 64), metadata=_rng(1, 4096))
-    inference_window: int = field(default=5, metadata=_rng(1, 100))
-    # Small batches (16 episodes per cell of the paper grid) and many minibatch steps per
-    # sample learned ~2x faster per env step than 1024 episodes per iteration.
-    episodes_per_iter: int = field(default=256, metadata=_rng(1, 100_000))
-    lr: float = field(default=2e-3, metadata=_rng(1e-7, 1.0))
-    # Policy/critic lr falls linearly to lr * lr_final_fraction over max_env_steps (1.0:
-    # constant; at a constant 3e-3 the mixed grid's worst cell oscillated for millions of steps).
-    lr_final_fraction: float = field(default=1.0, metadata=_rng(0.0, 1.0))
-    embedding_lr: float = field(default=1e-2, metadata=_rng(1e-7, 10.0))
-    inference_lr: float = field(default=1e-3, metadata=_rng(1e-7, 1.0))
-    epochs: int = field(default=4, metadata=_rng(1, 100))
-    inference_epochs: int = field(default=2, metadata=_rng(1, 100))
-    minibatch: int = field(default=2048, metadata=_rng(1, 10_000_000))
-    clip: float = field(default=0.2, metadata=_rng(0.01, 1.0))
-    # PPO advantages normalised per minibatch ("batch") or per grid cell over the iteration
-    # ("cell": every cell pulls on the policy equally, whatever the scale of its returns).
-    advantage_norm: str = field(default="batch", metadata={"choices": ("batch", "cell")})
-    gamma: float = field(default=0.99, metadata=_rng(0.0, 1.0))
-    gae_lambda: float = field(default=0.95, metadata=_rng(0.0, 1.0))
-    alpha1: float = field(default=1e-2, metadata=_rng(0.0, 10.0))
-    alpha2: float = field(default=1e-2, metadata=_rng(0.0, 10.0))
-    alpha3: float = field(default=1e-3, metadata=_rng(0.0, 10.0))
-    log_q_clip: tuple[float, float] = field(default=(-10.0, 5.0), metadata=_rng(-1e3, 1e3))
-    init_log_std: float = field(default=-1.2, metadata=_rng(-5.0, 2.0))  # policy action noise
-    # Embeddings start as distinct, fairly tight Gaussians (means ~ N(0, spread^2)): ids the
-    # policy can tell apart from the first iteration, instead of waiting for the embedding
-    # gradient to pull overlapping priors apart.
-    embedding_init_spread: float = field(default=1.0, metadata=_rng(0.0, 10.0))
-    embedding_init_std: float = field(default=0.4, metadata=_rng(1e-3, 10.0))
-    max_grad_norm: float = field(default=0.5, metadata=_rng(1e-3, 1e3))
-    torch_threads: int = field(default=1, metadata=_rng(1, 64))
-    max_env_steps: int = field(default=3_000_000, metadata=_rng(1, None))
-    success_target: float = field(default=0.95, metadata=_rng(0.0, 1.0))
-    eval_every: int = field(default=5, metadata=_rng(1, 10_000))
-    eval_episodes: int = field(default=100, metadata=_rng(1, 100_000))
-    # Evaluations cost env steps too: skip them while training success is far from the target.
-    eval_min_train_success: float = field(default=0.8, metadata=_rng(0.0, 1.0))
-    # Stopping rule (ppo.stopping_check): a cell passes at >= target + margin on eval_episodes
-    # (the worst of 16 cells at 0.95 on 100 episodes was 0.936 on 500); cells between
-    # target - margin and target + margin get eval_confirm_episodes more and pass at
-    # >= target + margin / 2 pooled. 0 confirm episodes: screen only.
-    eval_margin: float = field(default=0.02, metadata=_rng(0.0, 1.0))
-    eval_confirm_episodes: int = field(default=400, metadata=_rng(0, 100_000))
-
-
-@dataclass(frozen=True)
-class EvaluationConfig:
-    episodes_per_cell: int = field(default=500, metadata=_rng(1, 1_000_000))
-    bootstrap_reps: int = field(default=2000, metadata=_rng(10, 1_000_000))
-    confidence: float = field(default=0.95, metadata=_rng(0.5, 0.999))
-    saved_trajectories: int = field(default=8, metadata=_rng(0, 10_000))
-
-
-@dataclass(frozen=True)
-class TransferMapConfig:
-    """A grid of unseen sensor biases mu in [low, high]^2 (step apart): transfer on the
-    transfer task at every point, zero-shot on the others."""
-
-    low: float = field(default=-0.5, metadata=_rng(-20.0, 20.0))
-    high: float = field(default=1.5, metadata=_rng(-20.0, 20.0))
-    step: float = field(default=0.25, metadata=_rng(0.01, 20.0))
-    episodes: int = field(default=100, metadata=_rng(1, 100_000))
-
-    def axis(self) -> list[float]:
-        n = int(round((self.high - self.low) / self.step)) + 1
-        return [round(self.low + i * self.step, 10) for i in range(max(n, 1))]
-
-
-@dataclass(frozen=True)
-class Config:
-    name: str
-    tasks: tuple[TaskConfig, ...]
-    hardware: tuple[HardwareProfile, ...]
-    pretrain: GridConfig
-    transfer: TransferConfig
-    seeds: tuple[int, ...] = (0,)
-    observation_window: int = field(default=5, metadata=_rng(1, 100))
-    reward_distance_scale: float = field(default=0.2, metadata=_rng(0.0, 100.0))
-    # Added for every step the robot is TRULY inside the goal radius. The distance term alone
-    # barely separates "near" from "inside" under the paper's noise, so PPO plateaued at ~0.9
-    # success; this makes holding position precisely worth learning.
-    reward_inside_bonus: float = field(default=0.5, metadata=_rng(0.0, 100.0))
-    physics: PhysicsConfig = PhysicsConfig()
-    learner: LearnerConfig = LearnerConfig()
-    evaluation: EvaluationConfig = EvaluationConfig()
-    transfer_map: TransferMapConfig = TransferMapConfig()
-    source: str = field(default="<memory>", compare=False)
-
-    # -- lookups used everywhere else
-    def profile(self, name: str) -> HardwareProfile:
-        for hw in self.hardware:
-            if hw.name == name:
-                return hw
-        raise KeyError(name)
-
-    @property
-    def pretrain_profiles(self) -> tuple[HardwareProfile, ...]:
-        return tuple(self.profile(n) for n in self.pretrain.hardware)
-
-    @property
-    def pretrain_tasks(self) -> tuple[TaskConfig, ...]:
-        return tuple(self.tasks[i] for i in self.pretrain.tasks)
-
-    @property
-    def episode_length(self) -> int:
-        return self.tasks[0].episode_length
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d.pop("source")
-        return d
-
-    def hash(self) -> str:
-        """Stable hash of the experiment (the file path is not part of it)."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-# ----------------------------------------------------------------------------- loader
 
 
 def _fail(src: str, key: str, msg: str) -> typing.NoReturn:

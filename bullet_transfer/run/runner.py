@@ -15,13 +15,10 @@ transfer map, report) run here.
 
 from __future__ import annotations
 
-import fcntl
 import json
-import os
 import sys
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,54 +26,13 @@ import yaml
 from tqdm import tqdm
 
 from bullet_transfer.config import MAX_SEED, Config, ConfigError, config_from_dict
-from bullet_transfer.io import OutputError, prepare_output_dir, write_json, write_text
-from bullet_transfer.learn.pretrain import CHECKPOINT, pretrain_run
-from bullet_transfer.provenance import provenance
+from bullet_transfer.core.io import OutputError, prepare_output_dir, write_json, write_text
+from bullet_transfer.pipeline.layout import RunFolder
+from bullet_transfer.pipeline.lock import RunLock
+from bullet_transfer.pipeline.stages import Stage, run_stages
+from bullet_transfer.pipeline.provenance import provenance
+from bullet_transfer.report.build import build_report
 
-RUN_FILE = "run.json"
-LOCK_FILE = ".lock"
-
-
-class RunLock:
-    """An exclusive flock on ``run_dir/.lock``: released by the kernel if the process dies,
-    so a crashed run never leaves the folder locked."""
-
-    def __init__(self, run_dir: Path):
-        self.path = run_dir / LOCK_FILE
-        self._fh = None
-
-    def __enter__(self) -> "RunLock":
-        prepare_output_dir(self.path.parent)
-        try:
-            fh = open(self.path, "a+")
-        except OSError as exc:
-            raise OutputError(f"cannot use output folder {self.path.parent}: {exc.strerror or exc}") from None
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.close()
-            raise OutputError(f"{self.path.parent} is in use by another bullet-transfer process "
-                              f"(lock {self.path}); wait for it or choose another --out") from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(f"{os.getpid()}\n")
-        fh.flush()
-        self._fh = fh
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        if self._fh is not None:
-            fcntl.flock(self._fh, fcntl.LOCK_UN)
-            self._fh.close()
-            self._fh = None
-
-
-@dataclass(frozen=True)
-class Stage:
-    name: str
-    outputs: Callable[[Path], list[Path]]   # files that must exist for the stage to count as done
-    action: Callable[[Path], Any]
-    seed: int | None = None                 # the seed a per-seed stage belongs to
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -106,7 +62,7 @@ def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int,
     for stage in runner.stages():
         if stage.name in names:
             t0 = time.perf_counter()
-            stage.action(runner.run_dir)
+            stage.action()
             done.append((stage.name, round(time.perf_counter() - t0, 2), time.strftime("%Y-%m-%dT%H:%M:%S")))
     return done
 
@@ -115,7 +71,7 @@ class Runner:
     def __init__(self, cfg: Config, run_dir: Path, seeds: Sequence[int] | None = None,
                  baselines: bool = False, transfer_map: bool = False, progress: bool = True,
                  workers: int = 1):
-        self.cfg, self.run_dir = cfg, run_dir
+        self.cfg, self.run_dir, self.folder = cfg, Path(run_dir), RunFolder(run_dir)
         self.seeds = tuple(seeds) if seeds else cfg.seeds
         self.baselines, self.transfer_map, self.progress = baselines, transfer_map, progress
         self.workers = max(1, int(workers))
@@ -123,7 +79,7 @@ class Runner:
 
     # ------------------------------------------------------------------ bookkeeping
     def _load_record(self) -> None:
-        path = self.run_dir / RUN_FILE
+        path = self.folder.record
         if not path.exists():
             self.record = {"config_hash": self.cfg.hash(), "config_name": self.cfg.name, "stages": {}}
             return
@@ -139,46 +95,17 @@ class Runner:
     def _save_record(self) -> None:
         self.record["provenance"] = provenance(self.cfg)
         self.record["seeds"] = sorted(set(self.record.get("seeds", [])) | set(self.seeds))
-        write_json(self.run_dir / RUN_FILE, self.record)
+        write_json(self.folder.record, self.record)
 
     def _done(self, stage: Stage) -> bool:
         rec = self.record["stages"].get(stage.name)
         return bool(rec and rec.get("config_hash") == self.cfg.hash()
-                    and all(p.exists() for p in stage.outputs(self.run_dir)))
+                    and stage.outputs_exist())
 
     # ------------------------------------------------------------------ stages
     def stages(self) -> list[Stage]:
-        from bullet_transfer import experiment as ex
-
-        hw = self.cfg.transfer.hardware
-        out: list[Stage] = []
-        for s in self.seeds:
-            sd = self.run_dir / f"seed_{s}"
-            out.append(Stage(f"seed_{s}/pretrain", lambda _, sd=sd: [sd / CHECKPOINT],
-                             lambda _, sd=sd, s=s: pretrain_run(self.cfg, sd, s, resume=True,
-                                                                progress=self.progress), seed=s))
-            out += [Stage(f"seed_{s}/transfer/{h}", lambda _, sd=sd, h=h: [sd / "transfer" / h / "result.json"],
-                          lambda _, sd=sd, h=h: ex.run_transfer(sd, h), seed=s)
-                    for h in (hw, *self.cfg.transfer.also_hardware)]
-            out += [
-                Stage(f"seed_{s}/evaluate", lambda _, sd=sd: [sd / "evaluation" / "cells.npz"],
-                      lambda _, sd=sd: ex.run_evaluation(sd), seed=s),
-                Stage(f"seed_{s}/identify", lambda _, sd=sd: [sd / "identification" / f"{hw}.json"],
-                      lambda _, sd=sd: ex.run_identification(sd), seed=s),
-            ]
-        if self.baselines:
-            from bullet_transfer.baselines import run_baselines
-
-            out.append(Stage("baselines", lambda d: [d / "baselines" / "summary.json"],
-                             lambda d: run_baselines(self.cfg, d, self.seeds, progress=self.progress)))
-        if self.transfer_map:
-            from bullet_transfer.transfer_map import run_transfer_map
-
-            first = self.run_dir / f"seed_{self.seeds[0]}"
-            out.append(Stage("transfer_map", lambda d: [d / "transfer_map" / "summary.json"],
-                             lambda d: run_transfer_map(first, d / "transfer_map", progress=self.progress)))
-        out.append(Stage("report", lambda d: [d / "index.html"], self._report))
-        return out
+        return run_stages(self.cfg, self.folder, self.seeds, self.baselines, self.transfer_map, self.progress,
+                          report=lambda: build_report(self.run_dir))
 
     def _mark_done(self, name: str, seconds: float, finished_at: str) -> None:
         self.record["stages"].setdefault(name, {}).update(
@@ -191,7 +118,7 @@ class Runner:
         import multiprocessing
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        from bullet_transfer.sweep import THREAD_ENV, init_worker, worker_env
+        from bullet_transfer.run.workers import THREAD_ENV, init_worker, worker_env
 
         todo: dict[int, list[str]] = {}
         for st in stages:
@@ -223,17 +150,12 @@ class Runner:
         if errors:
             raise errors[0][1]  # the worker's own exception (the CLI maps user errors to exit 2)
 
-    def _report(self, run_dir: Path) -> Path:
-        from bullet_transfer.report.build import build_report
-
-        return build_report(run_dir)
-
     def run(self, pretrain_only: bool = False) -> dict[str, Any]:
         """Every stage not done yet; with ``pretrain_only`` just the pretrainings (a sweep
         schedules them apart from the short stages that follow; the report is not built)."""
         with RunLock(self.run_dir):
             self._load_record()
-            cfg_file = self.run_dir / "config.yaml"
+            cfg_file = self.folder.config_file
             if not cfg_file.exists():
                 write_text(cfg_file, f"# config hash {self.cfg.hash()}\n" +
                            yaml.safe_dump(self.cfg.to_dict(), sort_keys=False))
@@ -248,7 +170,7 @@ class Runner:
                 bar.set_description(f"run [{stage.name}]")
                 if stage.name == "report" or not self._done(stage):
                     t0 = time.perf_counter()
-                    stage.action(self.run_dir)
+                    stage.action()
                     # The report is rebuilt every time (cheap; unchanged figures are not
                     # redrawn); its wall time is kept from the last real build.
                     self._mark_done(stage.name, round(time.perf_counter() - t0, 2),
@@ -258,14 +180,3 @@ class Runner:
             self.record["last_run_seconds"] = round(time.perf_counter() - start, 2)
             self._save_record()
         return self.record
-
-
-def load_run_config(run_dir: Path) -> Config:
-    path = run_dir / "config.yaml"
-    if not path.exists():
-        raise OutputError(f"{run_dir}: not a run folder (no config.yaml)")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
-    return config_from_dict(data, str(path))

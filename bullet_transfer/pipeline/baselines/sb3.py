@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 from bullet_transfer.config import Config, HardwareProfile
+from bullet_transfer.core import seeds
 from bullet_transfer.envs.nav_batch import NavBatch
 
 try:
@@ -27,8 +28,9 @@ class NavBatchVecEnv(VecEnv):
 
     def __init__(self, cfg: Config, profile: HardwareProfile, n: int, seed: int):
         self.tasks = list(cfg.pretrain.tasks)
-        self.batch = NavBatch(cfg, [profile] * n, rng=np.random.default_rng(seed))
-        self.task_rng = np.random.default_rng(seed + 1)
+        noise, tasks, _ = seeds.sb3_streams(seed)
+        self.batch = NavBatch(cfg, [profile] * n, rng=np.random.default_rng(noise))
+        self.task_rng = np.random.default_rng(tasks)
         size = self.batch.obs_size + len(self.tasks)
         obs_space = gym.spaces.Box(-np.inf, np.inf, (size,), np.float32)
         super().__init__(n, obs_space, gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
@@ -93,15 +95,17 @@ def from_scratch(cfg: Config, profile: HardwareProfile, seed: int, budget: int, 
                  n_envs: int = 256, eval_episodes: int = 100, progress=None) -> dict[str, Any]:
     """Train SB3 PPO until every task reaches the success target, or the budget runs out."""
     env = NavBatchVecEnv(cfg, profile, n_envs, seed)
-    model = PPO("MlpPolicy", env, n_steps=cfg.episode_length, batch_size=2048, n_epochs=4, learning_rate=2e-3,
-                gamma=0.99, gae_lambda=0.95, clip_range=0.2, seed=seed, verbose=0, device="cpu",
-                policy_kwargs={"net_arch": list(cfg.learner.hidden), "log_std_init": cfg.learner.init_log_std})
+    L = cfg.learner  # the method's own PPO settings, so the comparison is at equal tuning
+    model = PPO("MlpPolicy", env, n_steps=cfg.episode_length, batch_size=L.minibatch, n_epochs=L.epochs,
+                learning_rate=L.lr, gamma=L.gamma, gae_lambda=L.gae_lambda, clip_range=L.clip,
+                vf_coef=L.value_coef, max_grad_norm=L.max_grad_norm, seed=seed, verbose=0, device="cpu",
+                policy_kwargs={"net_arch": list(L.hidden), "log_std_init": L.init_log_std})
     history: list[dict[str, Any]] = []
     solved_at = None
     try:
         while model.num_timesteps < budget:
             model.learn(check_every, reset_num_timesteps=False)
-            success = evaluate_sb3(model, cfg, profile, eval_episodes, seed + 7)
+            success = evaluate_sb3(model, cfg, profile, eval_episodes, seeds.sb3_streams(seed)[2])
             history.append({"env_steps": int(model.num_timesteps), "success": success.tolist()})
             if progress:
                 progress(history[-1])

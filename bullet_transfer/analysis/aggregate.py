@@ -16,8 +16,10 @@ from typing import Any
 import numpy as np
 
 from bullet_transfer.config import Config
-from bullet_transfer.experiment import load_seed, seed_dirs
-from bullet_transfer.stats import aggregate, stratified_bootstrap_ci
+from bullet_transfer.core import seeds as seed_streams
+from bullet_transfer.pipeline.artifacts import load_seed, seed_folders
+from bullet_transfer.pipeline.layout import PRETRAIN_PREFIX, cells_key, transfer_prefix
+from bullet_transfer.analysis.stats import aggregate, stratified_bootstrap_ci
 
 
 def _cell_ci(success: np.ndarray, reps: int, conf: float, rng: np.random.Generator) -> tuple[float, float, float]:
@@ -38,13 +40,13 @@ def _matrix(success: np.ndarray, reps: int, conf: float, rng: np.random.Generato
 def _transfer_section(cfg: Config, hw: str, data, seeds_dirs, claims: list, rng) -> dict[str, Any] | None:
     """Success per task under a transferred profile (with CIs) and its claims."""
     ev, target = cfg.evaluation, cfg.learner.success_target
-    key = f"transfer_{hw}_success"
+    key = cells_key(transfer_prefix(hw), "success")
     if not all(key in d for d in data):
         return None
     tr = np.stack([d[key] for d in data])                         # (S, T, 1, n)
-    trd = np.stack([d[f"transfer_{hw}_distance"] for d in data])
+    trd = np.stack([d[cells_key(transfer_prefix(hw), "distance")] for d in data])
     m = _matrix(tr, ev.bootstrap_reps, ev.confidence, rng)
-    results = [json.loads((sd / "transfer" / hw / "result.json").read_text()) for sd in seeds_dirs]
+    results = [json.loads(sd.transfer_result(hw).read_text()) for sd in seeds_dirs]
     sec = {"hardware": hw, "trained_task": cfg.transfer.task, **m, "per_seed": tr.mean(-1)[..., 0].tolist(),
            "final_distance_mean": trd.mean((0, 3))[:, 0].tolist(),
            "env_steps": [r["env_steps"] for r in results],
@@ -122,20 +124,20 @@ def expected_nearest(cfg: Config, hardware: str) -> str | None:
 
 
 def aggregate_run(run_dir: Path) -> dict[str, Any]:
-    seeds_dirs = seed_dirs(run_dir)
+    seeds_dirs = seed_folders(run_dir)
     loaded = [load_seed(sd) for sd in seeds_dirs]  # each checkpoint read once
     models, cfg = [m for m, _, _ in loaded], loaded[0][1]
     ev = cfg.evaluation
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed_streams.BOOTSTRAP_SEED)
     target = cfg.learner.success_target
-    data = [np.load(sd / "evaluation" / "cells.npz") for sd in seeds_dirs]
+    data = [np.load(sd.cells) for sd in seeds_dirs]
     seeds = [s for _, _, s in loaded]
     out: dict[str, Any] = {"config": cfg.name, "config_hash": cfg.hash(), "seeds": seeds, "target": target,
                            "tasks": [cfg.tasks[t].name for t in cfg.pretrain.tasks],
                            "pretrain_hardware": list(cfg.pretrain.hardware)}
 
-    pre = np.stack([d["pretrain_success"] for d in data])            # (S, T, E, n)
-    dist = np.stack([d["pretrain_distance"] for d in data])
+    pre = np.stack([d[cells_key(PRETRAIN_PREFIX, "success")] for d in data])            # (S, T, E, n)
+    dist = np.stack([d[cells_key(PRETRAIN_PREFIX, "distance")] for d in data])
     out["pretrain"] = _matrix(pre, ev.bootstrap_reps, ev.confidence, rng)
     out["pretrain"]["per_seed"] = pre.mean(-1).tolist()
     out["pretrain"]["final_distance"] = {"mean": dist.mean((0, 3)).tolist(), "median": np.median(dist, (0, 3)).tolist(),

@@ -14,16 +14,20 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from bullet_transfer.evaluate import BatchPool, evaluate_cells
-from bullet_transfer.experiment import load_seed
-from bullet_transfer.io import write_json
+from bullet_transfer.core import seeds
+from bullet_transfer.core.io import write_json
+from bullet_transfer.learn.evaluate import BatchPool, evaluate_cells
 from bullet_transfer.learn.latents import cell_latents, grid_task_index
 from bullet_transfer.learn.transfer import transfer
-from bullet_transfer.provenance import provenance
+from bullet_transfer.pipeline.artifacts import load_seed
+from bullet_transfer.pipeline.layout import RunFolder, SeedFolder
+from bullet_transfer.pipeline.provenance import provenance
 
 
-def run_transfer_map(seed_dir: Path, out_dir: Path, progress: bool = True) -> dict[str, Any]:
-    model, cfg, seed = load_seed(seed_dir)
+def run_transfer_map(folder: SeedFolder | str | Path, run: RunFolder | str | Path, progress: bool = True) -> dict[str, Any]:
+    """Transfer map of ``folder``'s model, written to ``run``'s transfer_map/summary.json."""
+    folder, run = SeedFolder.of(folder), RunFolder.of(run)
+    model, cfg, seed = load_seed(folder)
     tm, base = cfg.transfer_map, cfg.profile(cfg.transfer.hardware)
     axis = tm.axis()
     tasks = list(cfg.pretrain.tasks)
@@ -38,9 +42,9 @@ def run_transfer_map(seed_dir: Path, out_dir: Path, progress: bool = True) -> di
             mu = (axis[ix], axis[iy])
             prof = dataclasses.replace(base, name=f"mu=({mu[0]:g},{mu[1]:g})",
                                        sensor=dataclasses.replace(base.sensor, bias=mu))
-            res = transfer(model, cfg, prof, cfg.transfer.task, seed=seed * 1000 + k)
+            res = transfer(model, cfg, prof, cfg.transfer.task, seed=seeds.transfer_map_point(seed, k))
             ev = evaluate_cells(model, cfg, tasks, [prof], cell_latents(model, len(tasks), res.embedding.mean.detach()),
-                                tm.episodes, seed=seed * 1000 + k, pool=pool)
+                                tm.episodes, seed=seeds.transfer_map_point(seed, k), pool=pool)
             rate = ev.success_rate[:, 0]
             zero_shot[iy, ix] = rate[others].mean() if others else np.nan
             trained_success[iy, ix], steps[iy, ix] = rate[trained], res.env_steps
@@ -50,5 +54,5 @@ def run_transfer_map(seed_dir: Path, out_dir: Path, progress: bool = True) -> di
                "transfer_env_steps": steps.tolist(), "episodes": tm.episodes,
                "pretrained_biases": [list(p.sensor.bias) for p in cfg.pretrain_profiles],
                "provenance": provenance(cfg, seed)}
-    write_json(out_dir / "summary.json", summary)
+    write_json(run.transfer_map_summary, summary)
     return summary

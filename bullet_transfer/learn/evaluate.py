@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from bullet_transfer.config import Config, HardwareProfile
+from bullet_transfer.core import seeds
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.networks import SkillModel
 from bullet_transfer.learn.rollout import run_episodes
@@ -57,8 +58,10 @@ class BatchPool:
 
 def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profiles: Sequence[HardwareProfile],
                    latents: torch.Tensor, episodes: int, seed: int, keep_paths: int = 0,
-                   pool: BatchPool | None = None, max_slots: int = 512) -> CellResults:
-    """Run ``episodes`` per cell; ``latents[i, j]`` is the full z for (tasks[i], profiles[j])."""
+                   pool: BatchPool | None = None) -> CellResults:
+    """Run ``episodes`` per cell; ``latents[i, j]`` is the full z for (tasks[i], profiles[j]).
+    Episodes are stepped ``cfg.evaluation.max_batch`` at a time; profile j's noise comes from
+    the stream ``seeds.profile_stream(seed, j)``."""
     own_pool = pool is None
     pool = pool or BatchPool(cfg)
     T, E = len(tasks), len(profiles)
@@ -67,18 +70,18 @@ def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profile
     res = CellResults(list(tasks), [p.name for p in profiles], success, dist)
     # All (task, episode) pairs of one profile, in chunks of at most max_slots episodes.
     pairs = np.repeat(np.arange(T), episodes)
-    chunk = min(len(pairs), max_slots)
+    chunk = min(len(pairs), cfg.evaluation.max_batch)
     try:
         for j, prof in enumerate(profiles):
             batch = pool.get(prof, chunk)
-            batch.rng = np.random.default_rng([seed, j])
             for start in range(0, len(pairs), chunk):
                 sel = pairs[start:start + chunk]
                 k = len(sel)
                 # Pad a short last chunk by repeating pairs; only the first k are recorded.
                 padded = np.resize(sel, chunk)
                 z = latents[padded, j]
-                ro = run_episodes(model, batch, np.asarray(tasks)[padded], z, deterministic=True)
+                ro = run_episodes(model, batch, np.asarray(tasks)[padded], z, deterministic=True,
+                                  seed=seeds.profile_stream(seed, j) if start == 0 else None)
                 ep = np.arange(start, start + k) % episodes
                 success[sel, j, ep] = ro.success[:k]
                 dist[sel, j, ep] = ro.final_distance[:k]

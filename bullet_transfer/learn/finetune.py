@@ -1,0 +1,46 @@
+"""The fine-tune-everything baseline's learner: PPO on one cell (the transfer task under the
+new hardware) starting from a pretrained model, every network trainable.
+
+It is a :class:`~bullet_transfer.learn.ppo.Trainer` with another model and a one-cell grid:
+the pretrained model plus a new hardware row (started where transfer starts p_rho) and a
+fresh critic (the critic is not part of the skill).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from bullet_transfer.config import Config
+from bullet_transfer.learn.latents import grid_task_index
+from bullet_transfer.learn.networks import SkillModel
+from bullet_transfer.learn.ppo import Trainer, TrainingGrid
+from bullet_transfer.learn.transfer import new_embedding
+
+
+def finetune_model(cfg: Config, pretrained: SkillModel) -> SkillModel:
+    """The pretrained model with one more hardware row for the new robot, critic re-initialised."""
+    src, E = pretrained, pretrained.spec.num_hardware
+    spec = dataclasses.replace(src.spec, num_hardware=E + 1, grid_hardware=E + 1)
+    model = SkillModel(spec)
+    state = {k: v for k, v in src.state_dict().items() if not k.startswith(("critic.", "hw_embedding."))}
+    model.load_state_dict(state, strict=False)
+    with torch.no_grad():
+        row = new_embedding(src, cfg.profile(cfg.transfer.hardware), grid_task_index(cfg, cfg.transfer.task),
+                            cfg.pretrain_profiles, cfg.transfer.init_std_floor)
+        model.hw_embedding.mean.copy_(torch.cat([src.hw_embedding.mean, row.mean]))
+        model.hw_embedding.log_std.copy_(torch.cat([src.hw_embedding.log_std, row.log_std]))
+    model.requires_grad_(True)
+    return model
+
+
+def finetune_trainer(cfg: Config, seed: int, rng: np.random.Generator, pretrained: SkillModel) -> Trainer:
+    """A Trainer whose every slot is (transfer task, new hardware), ``transfer.episodes_per_iter`` of them."""
+    model = finetune_model(cfg, pretrained)
+    n, new_hw = cfg.transfer.episodes_per_iter, model.spec.num_hardware - 1
+    grid = TrainingGrid.build(cfg, model.spec, rng, np.full(n, grid_task_index(cfg, cfg.transfer.task)),
+                              np.full(n, new_hw), np.zeros(n, dtype=np.int64),
+                              [cfg.profile(cfg.transfer.hardware)] * n)
+    return Trainer(cfg, seed, rng, model=model, grid=grid)

@@ -1,0 +1,272 @@
+"""The run folder: every path, file name and artifact key, in one place.
+
+A run folder (``bullet-transfer run --out DIR``)::
+
+    DIR/run.json, config.yaml, .lock       the run record, its config, the lock (run/)
+    DIR/seed_<s>/                          one SeedFolder per seed (below)
+    DIR/baselines/summary.json             --baselines; variants pretrain under baselines/<variant>/seed_<s>/
+    DIR/transfer_map/summary.json          --transfer-map
+    DIR/index.html, summary.json, summary.csv, figures/*.png, figures/.hashes.json   the report
+
+A seed folder (also what ``bullet-transfer pretrain --out`` makes)::
+
+    checkpoint.pt, metrics.csv                        pretraining
+    transfer/<hardware>/embedding.pt, history.csv, result.json
+    evaluation/cells.npz, summary.json                final evaluation
+    identification/<hardware>.json
+
+A sweep folder holds ``sweep.json``, ``config.yaml``, ``runs/seed_<s>/`` (a run folder per seed)
+and ``seed_<s>`` links to ``runs/seed_<s>/seed_<s>``, so it reads as a run folder too.
+
+Adding an artifact: declare it here (and in :meth:`RunFolder.expected_files`), write it in its
+stage. ``tests/test_layout.py`` checks a finished run folder against this module.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+# Version of this layout and of the artifacts in it, recorded in run.json. A folder written
+# by another version is refused with a message naming both (see pipeline/artifacts.py).
+LAYOUT_VERSION = 2
+
+# ----------------------------------------------------------------------------- cells.npz keys
+PRETRAIN_PREFIX = "pretrain"
+CELL_FIELDS = ("success", "distance", "true_paths", "observed_paths", "tasks", "hardware")
+
+
+def transfer_prefix(hardware: str) -> str:
+    """The cells.npz / evaluation summary prefix of a new profile."""
+    return f"transfer_{hardware}"
+
+
+def cells_key(prefix: str, what: str) -> str:
+    """cells.npz key: ``cells_key("pretrain", "success")`` -> ``pretrain_success``."""
+    if what not in CELL_FIELDS:
+        raise KeyError(f"unknown cells field {what!r}; one of {CELL_FIELDS}")
+    return f"{prefix}_{what}"
+
+
+def success_key(prefix: str) -> str:
+    """evaluation/summary.json key of the success matrix of ``prefix``."""
+    return f"{prefix}_success"
+
+
+# ----------------------------------------------------------------------------- seed folder
+class SeedFolder:
+    """The artifacts of one seed: pretraining, transfers, evaluation, identification."""
+
+    CHECKPOINT = "checkpoint.pt"
+    METRICS = "metrics.csv"
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    @classmethod
+    def of(cls, folder: "SeedFolder | str | Path") -> "SeedFolder":
+        return folder if isinstance(folder, SeedFolder) else cls(folder)
+
+    def __repr__(self) -> str:
+        return f"SeedFolder({str(self.path)!r})"
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+    def __fspath__(self) -> str:
+        return str(self.path)
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.path / self.CHECKPOINT
+
+    @property
+    def metrics(self) -> Path:
+        return self.path / self.METRICS
+
+    # transfer/<hardware>/
+    def transfer_dir(self, hardware: str) -> Path:
+        return self.path / "transfer" / hardware
+
+    def transfer_embedding(self, hardware: str) -> Path:
+        return self.transfer_dir(hardware) / "embedding.pt"
+
+    def transfer_history(self, hardware: str) -> Path:
+        return self.transfer_dir(hardware) / "history.csv"
+
+    def transfer_result(self, hardware: str) -> Path:
+        return self.transfer_dir(hardware) / "result.json"
+
+    def transferred(self, names: Iterable[str]) -> list[str]:
+        """Those of ``names`` (in order) whose transfer finished here. Only names the config
+        defines are looked up, so a stray folder under transfer/ is never read."""
+        return [h for h in names if self.transfer_embedding(h).is_file()]
+
+    # evaluation/
+    @property
+    def evaluation_dir(self) -> Path:
+        return self.path / "evaluation"
+
+    @property
+    def cells(self) -> Path:
+        return self.evaluation_dir / "cells.npz"
+
+    @property
+    def evaluation_summary(self) -> Path:
+        return self.evaluation_dir / "summary.json"
+
+    # identification/
+    def identification(self, hardware: str) -> Path:
+        return self.path / "identification" / f"{hardware}.json"
+
+    def expected_files(self, new_hardware: Sequence[str], identified: Sequence[str]) -> set[str]:
+        """Relative paths of every file a finished seed folder holds."""
+        out = {self.CHECKPOINT, self.METRICS, "evaluation/cells.npz", "evaluation/summary.json"}
+        for h in new_hardware:
+            out |= {f"transfer/{h}/{f}" for f in ("embedding.pt", "history.csv", "result.json")}
+        out |= {f"identification/{h}.json" for h in identified}
+        return out
+
+
+# ----------------------------------------------------------------------------- run folder
+_SEED_DIR = re.compile(r"seed_(\d+)$")
+
+
+class RunFolder:
+    """A run folder (or a sweep folder, which reads as one through its seed links)."""
+
+    RECORD = "run.json"
+    LOCK = ".lock"
+    CONFIG = "config.yaml"
+    INDEX = "index.html"
+    FIGURES = "figures"
+    FIGURE_HASHES = ".hashes.json"
+    SUMMARY_JSON = "summary.json"
+    SUMMARY_CSV = "summary.csv"
+    SWEEP_RECORD = "sweep.json"
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    @classmethod
+    def of(cls, folder: "RunFolder | str | Path") -> "RunFolder":
+        return folder if isinstance(folder, RunFolder) else cls(folder)
+
+    def __repr__(self) -> str:
+        return f"RunFolder({str(self.path)!r})"
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+    def __fspath__(self) -> str:
+        return str(self.path)
+
+    def file(self, name: str) -> Path:
+        return self.path / name
+
+    @property
+    def record(self) -> Path:
+        return self.path / self.RECORD
+
+    @property
+    def lock(self) -> Path:
+        return self.path / self.LOCK
+
+    @property
+    def config_file(self) -> Path:
+        return self.path / self.CONFIG
+
+    @property
+    def index(self) -> Path:
+        return self.path / self.INDEX
+
+    @property
+    def figures_dir(self) -> Path:
+        return self.path / self.FIGURES
+
+    @property
+    def figure_hashes(self) -> Path:
+        return self.figures_dir / self.FIGURE_HASHES
+
+    @property
+    def summary_json(self) -> Path:
+        return self.path / self.SUMMARY_JSON
+
+    @property
+    def summary_csv(self) -> Path:
+        return self.path / self.SUMMARY_CSV
+
+    # seeds
+    def seed(self, seed: int) -> SeedFolder:
+        return SeedFolder(self.path / f"seed_{seed}")
+
+    def seed_folders(self) -> list[SeedFolder]:
+        """The pretraining folders here, by seed: the folder itself when it is a seed folder
+        (``pretrain --out``), else its ``seed_<s>`` folders that hold a checkpoint."""
+        if (self.path / SeedFolder.CHECKPOINT).is_file():
+            return [SeedFolder(self.path)]
+        found = [(int(m.group(1)), p) for p in self.path.glob("seed_*")
+                 if (m := _SEED_DIR.match(p.name)) and (p / SeedFolder.CHECKPOINT).is_file()]
+        return [SeedFolder(p) for _, p in sorted(found)]
+
+    # optional stages
+    @property
+    def baselines_dir(self) -> Path:
+        return self.path / "baselines"
+
+    @property
+    def baselines_summary(self) -> Path:
+        return self.baselines_dir / "summary.json"
+
+    def baseline_seed(self, variant: str, seed: int) -> SeedFolder:
+        return SeedFolder(self.baselines_dir / variant / f"seed_{seed}")
+
+    @property
+    def transfer_map_dir(self) -> Path:
+        return self.path / "transfer_map"
+
+    @property
+    def transfer_map_summary(self) -> Path:
+        return self.transfer_map_dir / "summary.json"
+
+    # sweeps
+    @property
+    def sweep_record(self) -> Path:
+        return self.path / self.SWEEP_RECORD
+
+    def sweep_run(self, seed: int) -> "RunFolder":
+        """The complete run folder of one seed of a sweep."""
+        return RunFolder(self.path / "runs" / f"seed_{seed}")
+
+    def sweep_link(self, seed: int) -> Path:
+        """``seed_<s>`` -> ``runs/seed_<s>/seed_<s>``: the sweep folder then reads as a run folder."""
+        return self.path / f"seed_{seed}"
+
+    @staticmethod
+    def sweep_link_target(seed: int) -> Path:
+        return Path("runs") / f"seed_{seed}" / f"seed_{seed}"
+
+    def report_files(self, figures: Iterable[str]) -> set[str]:
+        """Relative paths of the report's files, given the figure names it drew."""
+        out = {self.INDEX, self.SUMMARY_JSON, self.SUMMARY_CSV}
+        figures = list(figures)
+        if figures:
+            out |= {f"{self.FIGURES}/{n}" for n in figures} | {f"{self.FIGURES}/{self.FIGURE_HASHES}"}
+        return out
+
+    def expected_files(self, seeds: Sequence[int], new_hardware: Sequence[str], identified: Sequence[str],
+                       figures: Iterable[str], baselines: Sequence[str] = (), transfer_map: bool = False) -> set[str]:
+        """Relative paths of every file a finished ``run`` leaves here (the lock included).
+        ``baselines``: the variants pretrained under baselines/ (empty: not run)."""
+        out = {self.RECORD, self.LOCK, self.CONFIG} | self.report_files(figures)
+        for s in seeds:
+            out |= {f"seed_{s}/{f}" for f in self.seed(s).expected_files(new_hardware, identified)}
+        if baselines:
+            out.add("baselines/summary.json")
+            for v in baselines:
+                for f in self.baseline_seed(v, seeds[0]).expected_files(new_hardware[:1], ()):
+                    out.add(f"baselines/{v}/seed_{seeds[0]}/{f}")
+        if transfer_map:
+            out.add("transfer_map/summary.json")
+        return out

@@ -1,0 +1,63 @@
+"""The stages of a run, in order, with the files that show each one done.
+
+``bullet-transfer run`` (run/runner.py) executes this list; a stage whose outputs exist and
+whose record carries the config hash is skipped. Per-seed stages depend only on the config
+and their seed, so they can run in parallel across seeds. To add a stage: write its module
+here in pipeline/, declare its files in layout.py, and append it below.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from bullet_transfer.config import Config
+from bullet_transfer.pipeline.layout import RunFolder
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    outputs: Callable[[], list[Path]]   # files that must exist for the stage to count as done
+    action: Callable[[], Any]
+    seed: int | None = None             # the seed a per-seed stage belongs to
+
+    def outputs_exist(self) -> bool:
+        return all(p.exists() for p in self.outputs())
+
+
+def seed_stages(cfg: Config, run: RunFolder, seed: int, progress: bool) -> list[Stage]:
+    """pretrain -> transfer (every new profile) -> evaluate -> identify, for one seed."""
+    from bullet_transfer.pipeline.evaluate import run_evaluation
+    from bullet_transfer.pipeline.identify import run_identification
+    from bullet_transfer.pipeline.pretrain import pretrain_run
+    from bullet_transfer.pipeline.transfer import run_transfer
+
+    sd, hw = run.seed(seed), cfg.transfer.hardware
+    out = [Stage(f"seed_{seed}/pretrain", lambda: [sd.checkpoint],
+                 lambda: pretrain_run(cfg, sd.path, seed, resume=True, progress=progress), seed=seed)]
+    out += [Stage(f"seed_{seed}/transfer/{h}", lambda h=h: [sd.transfer_result(h)],
+                  lambda h=h: run_transfer(sd, h), seed=seed) for h in cfg.new_hardware]
+    out += [Stage(f"seed_{seed}/evaluate", lambda: [sd.cells], lambda: run_evaluation(sd), seed=seed),
+            Stage(f"seed_{seed}/identify", lambda: [sd.identification(hw)], lambda: run_identification(sd), seed=seed)]
+    return out
+
+
+def run_stages(cfg: Config, run: RunFolder, seeds: tuple[int, ...], baselines: bool, transfer_map: bool,
+               progress: bool, report: Callable[[], Any]) -> list[Stage]:
+    """Every stage of a run: each seed's chain, then the optional stages, then the report."""
+    out = [st for s in seeds for st in seed_stages(cfg, run, s, progress)]
+    if baselines:
+        from bullet_transfer.pipeline.baselines.variants import run_baselines
+
+        out.append(Stage("baselines", lambda: [run.baselines_summary],
+                         lambda: run_baselines(cfg, run, seeds, progress=progress)))
+    if transfer_map:
+        from bullet_transfer.pipeline.transfer_map import run_transfer_map
+
+        out.append(Stage("transfer_map", lambda: [run.transfer_map_summary],
+                         lambda: run_transfer_map(run.seed(seeds[0]), run, progress=progress)))
+    out.append(Stage("report", lambda: [run.index], report))
+    return out

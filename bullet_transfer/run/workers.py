@@ -1,0 +1,64 @@
+"""The worker layer shared by ``run`` and ``sweep``: how many cores, how many torch threads
+per worker, and the set-up every spawned worker process gets.
+
+Do not import torch, numpy or the simulator at module level here: a spawned worker imports
+this module before its initializer limits the thread pools.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from collections.abc import Iterator
+
+THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def available_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def threads_per_worker(workers: int, cpus: int | None = None, wanted: int = 1) -> int:
+    """Torch threads of each local worker: the config's ``wanted`` count, lowered to the
+    cores shared out (at least 1) so that the workers never oversubscribe the machine. With
+    the default of 1 a run gets the same thread count, hence the same numbers, whatever
+    ``--workers`` is (torch results can differ in the last bits between thread counts)."""
+    return min(64, wanted, max(1, (cpus or available_cpus()) // max(1, workers)))
+
+
+def init_worker(threads: int) -> None:
+    """Set-up of every spawned worker (sweep and ``run``): thread limits, and on Linux die
+    with the parent. A worker that outlived a killed driver would keep writing its run folder
+    while a rerun works on it too."""
+    for name in THREAD_ENV:
+        os.environ[name] = str(threads)
+    import torch
+
+    torch.set_num_threads(threads)
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        if os.getppid() == 1:  # the parent died before the call took effect
+            os._exit(1)
+
+
+@contextlib.contextmanager
+def worker_env(values: dict[str, str]) -> Iterator[None]:
+    """Set environment variables while the pool spawns its workers (which inherit them)."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
