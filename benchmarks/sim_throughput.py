@@ -58,8 +58,9 @@ def _rate(one, cmds, n: int, seconds: float) -> float:
 
 def _worlds(drive: str, n: int) -> list[BatchedWorld]:
     """N robots split over clients of at most ``bodies_per_client``, as NavBatch splits them."""
-    per = DEFAULT_BODIES_PER_CLIENT
-    return [BatchedWorld(drive, min(per, n - start)) for start in range(0, n, per)]
+    per, phys = DEFAULT_BODIES_PER_CLIENT, PhysicsConfig()
+    return [BatchedWorld(drive, min(per, n - start), timestep=phys.timestep(drive), substeps=phys.substeps(drive),
+                         solver_iterations=phys.solver_iterations) for start in range(0, n, per)]
 
 
 def make_world_loop(drive: str, n: int, seed: int = 0):
@@ -176,13 +177,11 @@ def main(argv=None) -> None:
     ap.add_argument("--ns", nargs="+", type=int, default=[1, 16, 64, 256])
     args = ap.parse_args(argv)
 
-    from bullet_transfer.sim.world import DEFAULT_PHYSICS
-
     print("| drive | N | timestep x substeps | vector env env-steps/s | BatchedWorld env-steps/s "
           "| bare PyBullet env-steps/s | ratio vector env / bare |")
     print("|---|---:|---|---:|---:|---:|---:|")
     for drive in args.drives:
-        dt, sub = DEFAULT_PHYSICS[drive]
+        dt, sub = PhysicsConfig().timestep(drive), PhysicsConfig().substeps(drive)
         for n in args.ns:
             vec, bw, bare = measure(drive, n, args.seconds, args.rounds)
             print(f"| {drive} | {n} | {dt} x {sub} | {vec:,.0f} | {bw:,.0f} | {bare:,.0f} | {vec / bare:.2f} |",

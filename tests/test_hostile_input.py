@@ -28,6 +28,7 @@ from bullet_transfer.core import io as bt_io
 from bullet_transfer.cli import main as cli_main
 from bullet_transfer.config import Config, ConfigError, config_from_dict, load_config
 from bullet_transfer.core.io import OutputError, atomic_write, prepare_output_dir, write_text
+from bullet_transfer.learn.checkpoint import VERSION
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE_TEXT = (ROOT / "configs" / "smoke.yaml").read_text()
@@ -311,7 +312,8 @@ def _evil_run_dir(tmp_path: Path, raw: bool) -> tuple[Path, Path]:
 
     run, marker = tmp_path / "run", tmp_path / "PWNED"
     run.mkdir()
-    payload = {"format": "bullet-transfer/skill-model", "version": 1, "finished": True, "x": _Marker(str(marker))}
+    payload = {"format": "bullet-transfer/skill-model", "version": VERSION, "finished": True,
+               "x": _Marker(str(marker))}
     if raw:  # plain pickle (the legacy torch format)
         (run / "checkpoint.pt").write_bytes(pickle.dumps(payload))
     else:
@@ -372,7 +374,9 @@ def _bad_checkpoint(kind: str, path: Path, good: bytes) -> None:
     elif kind == "future-version":
         torch.save({"format": "bullet-transfer/skill-model", "version": 99}, path)
     elif kind == "spec-mismatch":
-        torch.save({"format": "bullet-transfer/skill-model", "version": 1, "spec": [1], "model": {}}, path)
+        torch.save({"format": "bullet-transfer/skill-model", "version": VERSION, "spec": [1], "model": {}}, path)
+    elif kind == "old-version":  # a folder written before the layered package (checkpoint version 1)
+        torch.save({"format": "bullet-transfer/skill-model", "version": 1, "spec": {}, "model": {}}, path)
     elif kind == "directory":
         path.mkdir()
     else:
@@ -384,7 +388,7 @@ BAD_CHECKPOINTS = {
     "one-byte-short": "not a readable checkpoint", "garbage": "checkpoint", "text": "not a readable checkpoint",
     "tensor": "not a bullet-transfer checkpoint", "other-format": "not a bullet-transfer checkpoint",
     "future-version": "version 99 is not supported", "spec-mismatch": "does not match the model",
-    "directory": "checkpoint",
+    "directory": "checkpoint", "old-version": "version 1 is not supported",
 }
 
 

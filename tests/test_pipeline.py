@@ -209,3 +209,51 @@ def test_drive_type_cluster_measures():
     # Interleaved: neither.
     mixed = model([[0, 0], [2, 0], [4, 0], [1, 0], [3, 0], [5, 0]])
     assert drive_linear_gap(mixed, cfg) < 0
+
+
+# --------------------------------------------------------------------------- layout and pinned numbers
+def test_finished_run_folder_holds_exactly_what_layout_declares(finished_run, smoke):
+    from bullet_transfer.pipeline.baselines.variants import VARIANT_BASELINES
+    from bullet_transfer.pipeline.layout import RunFolder
+    from bullet_transfer.report.build import FIGURES
+
+    drawn = set(FIGURES) - {"transfer_map.png"}  # everything but the optional transfer map
+    expected = RunFolder(finished_run).expected_files(
+        seeds=(0,), new_hardware=smoke.new_hardware, identified=[smoke.transfer.hardware], figures=drawn,
+        baselines=VARIANT_BASELINES)
+    actual = {str(p.relative_to(finished_run)) for p in finished_run.rglob("*") if p.is_file()}
+    assert actual == expected, {"undeclared": sorted(actual - expected), "missing": sorted(expected - actual)}
+
+
+PINNED = Path(__file__).with_name("pinned_numbers.json")
+
+
+def _numbers(doc, path=""):
+    """Every number and string of a summary, by its path (hashes and provenance left out)."""
+    if isinstance(doc, dict):
+        for k in sorted(doc):
+            if k not in ("config_hash", "provenance"):
+                yield from _numbers(doc[k], f"{path}.{k}")
+    elif isinstance(doc, list):
+        for i, v in enumerate(doc):
+            yield from _numbers(v, f"{path}[{i}]")
+    else:
+        yield path, doc
+
+
+def test_smoke_numbers_match_the_pinned_digest(finished_run):
+    """Refactors must not move numbers: the smoke run's summary and baselines numbers hash to the
+    digest recorded for this CPU type and torch version (torch's CPU kernels round per CPU type,
+    so a digest is valid on one type only; an unrecorded type is skipped with its digest)."""
+    import hashlib
+
+    from bullet_transfer.pipeline.provenance import cpu_model
+
+    docs = [json.loads((finished_run / name).read_text()) for name in ("summary.json", "baselines/summary.json")]
+    blob = json.dumps([list(_numbers(d)) for d in docs], sort_keys=True)
+    digest = hashlib.sha256(blob.encode()).hexdigest()[:16]
+    key = f"{cpu_model()} | torch {torch.__version__}"
+    pins = json.loads(PINNED.read_text())
+    if key not in pins:
+        pytest.skip(f"no digest pinned for {key!r}; this machine's is {digest}: add it to {PINNED.name}")
+    assert digest == pins[key], f"smoke numbers moved on {key!r}: digest {digest}, pinned {pins[key]}"

@@ -16,7 +16,9 @@ from bullet_transfer.core.io import atomic_write
 from bullet_transfer.learn.networks import GaussianEmbedding, ModelSpec, SkillModel
 
 FORMAT = "bullet-transfer/skill-model"
-VERSION = 1
+# 2: written by the layered package (ModelSpec stores every embedding-init setting; the stored
+# config has the identification section). Version 1 folders (before that) are refused.
+VERSION = 2
 
 
 class CheckpointError(ValueError):
@@ -47,7 +49,8 @@ def load_payload(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: not a bullet-transfer checkpoint")
     if payload.get("version") != VERSION:
         raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} is not supported "
-                              f"(expected {VERSION})")
+                              f"(this bullet-transfer reads version {VERSION}); re-run the experiment "
+                              f"into a new folder")
     return payload
 
 
