@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import statistics
 import tempfile
 import time
@@ -27,22 +26,23 @@ from pathlib import Path
 
 from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.core.io import read_csv
-from bullet_transfer.pipeline.pretrain import METRICS, pretrain_run
+from bullet_transfer.pipeline.pretrain import pretrain_run
 from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.run.runner import parse_seeds
-from bullet_transfer.run.sweep import SWEEP_FILE, init_worker, run_sweep
+from bullet_transfer.run.sweep import run_sweep
+from bullet_transfer.run.workers import process_pool
 
 
 def timeline(out: Path) -> tuple[list[str], dict[int, int], float]:
     """Where a sweep's wall time went (each run's span and stage seconds, the aggregate
     report), each seed's pretraining env steps (to check both sides did the same work) and
     the sum of the runs' seconds."""
-    rec = json.loads((out / SWEEP_FILE).read_text())
+    rec = json.loads(RunFolder(out).sweep_record.read_text())
     lines, steps = [], {}
     for r in rec["runs"]:
         run_dir = out / r["run_dir"]
         stages = json.loads(RunFolder(run_dir).record.read_text())["stages"]
-        steps[r["seed"]] = int(read_csv(run_dir / f"seed_{r['seed']}" / METRICS)[-1]["env_steps"])
+        steps[r["seed"]] = int(read_csv(RunFolder(run_dir).seed(r['seed']).metrics)[-1]["env_steps"])
         parts = ", ".join(f"{name.split('/', 1)[-1]} {st['seconds']:.1f}" for name, st in stages.items())
         start, end = r["span_s"]
         lines.append(f"  seed {r['seed']}: {start:6.1f} -> {end:6.1f} s ({r['seconds']:.1f} s busy; "
@@ -104,13 +104,10 @@ def _timed_pretraining(seed: int) -> tuple[float, int]:
 
 
 def contention(seed: int, repeats: int) -> None:
-    from concurrent.futures import ProcessPoolExecutor
-
     ratios = []
     # Two spawned single-thread workers, as a local sweep with 2 workers has; started once and
     # warmed up, so the figures hold pretraining only (no interpreter start, no imports).
-    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=init_worker, initargs=(1,)) as pool:
+    with process_pool(2, threads=1) as pool:
         list(pool.map(_warm_up, [0, 1]))
         for rep in range(repeats):
             times: dict[str, list[float]] = {}

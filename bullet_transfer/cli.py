@@ -110,19 +110,19 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from bullet_transfer.pipeline.layout import RunFolder
     from bullet_transfer.run.runner import Runner, parse_seeds
+    from bullet_transfer.run.workers import available_cpus
 
     cfg = _load(args)
     seeds = parse_seeds(args.seeds) if args.seeds else None
-    from bullet_transfer.run.workers import available_cpus
-
     n_seeds = len(seeds or cfg.seeds)
     workers = args.workers if args.workers is not None else min(n_seeds, available_cpus())
     if workers < 1:
         raise ConfigError(f"--workers {workers}: must be at least 1")
     record = Runner(cfg, Path(args.out), seeds, baselines=args.baselines, transfer_map=args.transfer_map,
                     progress=not args.quiet, workers=workers).run()
-    print(f"run {cfg.name}: report at {Path(args.out) / 'index.html'} "
+    print(f"run {cfg.name}: report at {RunFolder(args.out).index} "
           f"({record['last_run_seconds']:.0f} s this invocation)")
     return 0
 

@@ -54,7 +54,7 @@ def test_run_writes_every_stage_and_claims(finished_run):
             "report"} <= set(record["stages"])
     assert (finished_run / "index.html").exists()
     agg = aggregate_run(finished_run)
-    names = [c["claim"] for c in agg["claims"]]
+    names = [c.claim for c in agg.claims]
     assert any("pretraining cells" in n for n in names) and any("zero-shot" in n for n in names)
     res = json.loads((finished_run / "seed_0" / "transfer" / "new" / "result.json").read_text())
     assert res["pretrained_frozen"] and set(res["distance_to_pretrained"]) == {"clean", "shifted"}

@@ -1,9 +1,10 @@
+"""Statistics of analysis/stats.py: IQM, the stratified bootstrap, aggregate scores, Wilson intervals."""
+
 import numpy as np
 import pytest
 
-from bullet_transfer.analysis.stats import (
+from bullet_transfer.core.stats import (
     aggregate,
-    bootstrap_ci_1d,
     iqm,
     stratified_bootstrap_ci,
     wilson_interval,
@@ -56,16 +57,12 @@ def test_validation_others():
         stratified_bootstrap_ci(np.ones((0, 3)), np.mean, reps=10, rng=rng)
     with pytest.raises(ValueError, match="NaN"):
         stratified_bootstrap_ci(np.array([[1.0, np.nan]]), np.mean, reps=10, rng=rng)
-    with pytest.raises(ValueError, match="empty"):
-        bootstrap_ci_1d([], reps=10, rng=rng)
-    with pytest.raises(ValueError, match="NaN"):
-        bootstrap_ci_1d([1.0, np.nan], reps=10, rng=rng)
-    with pytest.raises(ValueError):
-        bootstrap_ci_1d([1.0, 2.0], reps=0, rng=rng)
-    with pytest.raises(ValueError):
-        bootstrap_ci_1d([1.0, 2.0], reps=10, confidence=1.5, rng=rng)
+    with pytest.raises(ValueError, match="reps"):
+        stratified_bootstrap_ci(np.ones((3, 2)), np.mean, reps=0, rng=rng)
+    with pytest.raises(ValueError, match="confidence"):
+        stratified_bootstrap_ci(np.ones((3, 2)), np.mean, reps=10, confidence=1.5, rng=rng)
     with pytest.raises(ValueError, match="rng"):
-        bootstrap_ci_1d([1.0, 2.0], reps=10, rng=None)
+        stratified_bootstrap_ci(np.ones((3, 2)), np.mean, reps=10, rng=None)
     with pytest.raises(ValueError, match="NaN"):
         aggregate(np.full((3, 2), np.nan), reps=10, rng=rng)
     with pytest.raises(ValueError):
@@ -82,7 +79,6 @@ def test_constant_data_zero_width():
     res = aggregate(scores, reps=200, rng=rng)
     for k in ("mean", "mean_low", "mean_high", "iqm", "iqm_low", "iqm_high"):
         assert res[k] == pytest.approx(0.7)
-    assert bootstrap_ci_1d(np.full(50, 3.0), reps=200, rng=rng) == pytest.approx((3.0, 3.0, 3.0))
 
 
 def test_stratified_never_mixes_tasks():
@@ -116,17 +112,6 @@ def test_stratified_resamples_within_columns():
         assert set(s[:, 1]) <= {10.0, 11.0, 12.0}
 
 
-def test_bootstrap_mean_matches_normal_theory():
-    rng = np.random.default_rng(4)
-    sigma, n = 2.0, 4000
-    x = rng.normal(1.0, sigma, size=n)
-    p, lo, hi = bootstrap_ci_1d(x, reps=2000, rng=np.random.default_rng(5))
-    half_theory = 1.96 * x.std(ddof=1) / np.sqrt(n)
-    assert p == pytest.approx(x.mean())
-    assert (hi - lo) / 2 == pytest.approx(half_theory, rel=0.06)
-    assert lo < p < hi
-
-
 def test_stratified_mean_matches_normal_theory():
     rng = np.random.default_rng(6)
     scores = rng.normal(0.5, 1.0, size=(400, 4))
@@ -136,21 +121,11 @@ def test_stratified_mean_matches_normal_theory():
     assert (hi - lo) / 2 == pytest.approx(1.96 * se, rel=0.08)
 
 
-def test_bootstrap_1d_non_vectorised_statistic():
-    rng = np.random.default_rng(8)
-    x = rng.normal(size=100)
-    p, lo, hi = bootstrap_ci_1d(x, statistic=lambda v: float(np.max(v)), reps=100, rng=rng)
-    assert p == pytest.approx(x.max()) and lo <= hi <= x.max()
-
-
 def test_determinism_for_seed():
     scores = np.random.default_rng(9).uniform(size=(10, 4))
     a = aggregate(scores, reps=300, rng=np.random.default_rng(123))
     b = aggregate(scores, reps=300, rng=np.random.default_rng(123))
     assert a == b
-    c = bootstrap_ci_1d(scores[:, 0], reps=300, rng=np.random.default_rng(5))
-    d = bootstrap_ci_1d(scores[:, 0], reps=300, rng=np.random.default_rng(5))
-    assert c == d
 
 
 def test_aggregate_keys_and_order():

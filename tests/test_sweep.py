@@ -12,9 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from bullet_transfer.run import sweep as sw
 from bullet_transfer.analysis.aggregate import aggregate_run
 from bullet_transfer.cli import main
+from bullet_transfer.pipeline.layout import RunFolder
+from bullet_transfer.run import sweep as sw
+from bullet_transfer.run.workers import threads_per_worker
+from sweep_faults import FAILED_ONCE, inject_failures
 
 TIMING = {"wall_seconds", "sim_seconds", "update_seconds"}
 ARGS = ["smoke", "--seeds", "0-1", "--workers", "2", "--quiet", "--set", "evaluation.episodes_per_cell=8"]
@@ -30,7 +33,7 @@ def _pretrain_success(seed_dir: Path):
 
 
 def _sweep_json(out: Path) -> dict:
-    return json.loads((out / sw.SWEEP_FILE).read_text())
+    return json.loads(RunFolder(out).sweep_record.read_text())
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +41,7 @@ def local_sweep(tmp_path_factory):
     """2-worker local sweep, seeds 0-1, where seed 1 raises in its worker on its first attempt."""
     out = tmp_path_factory.mktemp("sweep") / "local"
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv(sw.FAIL_ENV, "1")
+        inject_failures(mp, once=(1,))
         # Size threads as on a 2-core machine (1 torch thread per worker) whatever the host,
         # so the config matches the Ray sweep below (1 CPU per run) on any CI runner.
         mp.setattr(sw, "available_cpus", lambda: 2)
@@ -57,7 +60,7 @@ def test_local_sweep_layout_and_retry(local_sweep):
     # seed 1 failed inside its worker once, was reported and retried, and then completed
     assert runs[1]["status"] == "ok" and runs[1]["attempts"] == 2
     assert "injected failure" in runs[1]["errors"][0]
-    assert (out / "runs" / "seed_1" / sw.FAIL_MARKER).exists()
+    assert (out / "runs" / "seed_1" / FAILED_ONCE).exists()
     for s in (0, 1):
         link = out / f"seed_{s}"
         assert link.is_symlink() and os.readlink(link) == os.path.join("runs", f"seed_{s}", f"seed_{s}")
@@ -70,7 +73,7 @@ def test_local_sweep_layout_and_retry(local_sweep):
     assert 0 < rec["report_seconds"] < rec["seconds"]
     assert (out / "index.html").exists()
     agg = aggregate_run(out)
-    assert agg["seeds"] == [0, 1] and agg["config_hash"] == rec["config_hash"]
+    assert agg.seeds == [0, 1] and agg.config_hash == rec["config_hash"]
     summary = json.loads((out / "summary.json").read_text())
     assert all(c["n_seeds"] == 2 for c in summary["cells"])
 
@@ -95,7 +98,7 @@ def test_ray_sweep_matches_local(local_sweep, tmp_path):
         a, b = local_sweep / f"seed_{s}", out / f"seed_{s}"
         assert _metrics(a) == _metrics(b), f"seed {s}: metrics differ between local and ray"
         assert _pretrain_success(a) == _pretrain_success(b)
-    assert aggregate_run(out)["seeds"] == [0, 1]
+    assert aggregate_run(out).seeds == [0, 1]
 
 
 def test_always_failing_run_is_reported_and_exits_nonzero(local_sweep, tmp_path, monkeypatch, capsys):
@@ -103,7 +106,7 @@ def test_always_failing_run_is_reported_and_exits_nonzero(local_sweep, tmp_path,
     # raises, seed 6 always kills its worker process (which must not take seed 0 down with it).
     out = tmp_path / "sweep"
     shutil.copytree(local_sweep, out, symlinks=True)
-    monkeypatch.setenv(sw.FAIL_ENV, "5:always,6:crash")
+    inject_failures(monkeypatch, always=(5,), crash=(6,))
     monkeypatch.setattr(sw, "available_cpus", lambda: 2)
     args = ["smoke", "--seeds", "0,5-6", "--workers", "2", "--quiet", "--set", "evaluation.episodes_per_cell=8"]
     rc = main(["sweep", *args, "--out", str(out)])
@@ -126,7 +129,7 @@ def test_always_failing_run_is_reported_and_exits_nonzero(local_sweep, tmp_path,
         assert not (out / f"seed_{s}").exists() and not (out / f"seed_{s}").is_symlink()
     assert (out / "seed_0" / "evaluation" / "cells.npz").exists() and (out / "index.html").exists()
     assert _metrics(out / "seed_0") == _metrics(local_sweep / "seed_0")
-    assert aggregate_run(out)["seeds"] == [0, 1]  # seed 1 of the earlier sweep is still linked
+    assert aggregate_run(out).seeds == [0, 1]  # seed 1 of the earlier sweep is still linked
 
 
 def test_ray_backend_without_ray_is_a_clear_error(tmp_path, monkeypatch, capsys):
@@ -139,14 +142,62 @@ def test_ray_backend_without_ray_is_a_clear_error(tmp_path, monkeypatch, capsys)
 
 
 def test_threads_share_out_the_cores():
-    assert sw.threads_per_worker(2, 2) == 1
-    assert sw.threads_per_worker(1, 16) == 1  # the config's count (default 1), not all cores
-    assert sw.threads_per_worker(4, 16, wanted=8) == 4  # lowered so 4 workers fit 16 cores
-    assert sw.threads_per_worker(4, 16, wanted=2) == 2
-    assert sw.threads_per_worker(32, 16, wanted=4) == 1
-    assert sw.threads_per_worker(1, 256, wanted=64) == 64  # the config's maximum
+    assert threads_per_worker(2, 2) == 1
+    assert threads_per_worker(1, 16) == 1  # the config's count (default 1), not all cores
+    assert threads_per_worker(4, 16, wanted=8) == 4  # lowered so 4 workers fit 16 cores
+    assert threads_per_worker(4, 16, wanted=2) == 2
+    assert threads_per_worker(32, 16, wanted=4) == 1
+    assert threads_per_worker(1, 256, wanted=64) == 64  # the config's maximum
 
 
 def test_bad_arguments_are_user_errors(tmp_path, capsys):
     assert main(["sweep", "smoke", "--seeds", "0", "--workers", "0", "--out", str(tmp_path / "w")]) == 2
     assert "--workers" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("held", ["sweep", "run", "folder"])
+def test_folder_of_another_config_is_refused_before_anything_runs(tmp_path, capsys, held):
+    out = RunFolder(tmp_path / "sweep")
+    if held == "sweep":
+        out.path.mkdir()
+        out.sweep_record.write_text(json.dumps({"config_hash": "0123456789abcdef"}))
+    elif held == "run":
+        out.sweep_run(0).path.mkdir(parents=True)
+        out.sweep_run(0).record.write_text(json.dumps({"config_hash": "0123456789abcdef"}))
+    else:
+        out.sweep_link(0).mkdir(parents=True)  # a folder where the sweep's link would go
+    rc = main(["sweep", "smoke", "--seeds", "0", "--workers", "1", "--quiet", "--out", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err
+    if held == "folder":
+        assert "is not a sweep link" in err
+    else:
+        assert f"holds a {held} of another config (hash 0123456789abcdef, this sweep's config is" in err
+        assert "torch threads are part of it" in err
+    assert not out.config_file.exists()  # refused before anything was written
+    assert held == "sweep" or not out.sweep_record.exists()
+
+
+def test_claim_folder_writes_the_config_once_and_refuses_another(tmp_path):
+    import yaml
+
+    from bullet_transfer.config import ConfigError, config_from_dict, load_config, with_overrides
+    from bullet_transfer.core.io import OutputError
+    from bullet_transfer.run.claim import claim_folder
+
+    cfg = load_config("smoke")
+    folder = RunFolder(tmp_path)
+    assert claim_folder(folder, cfg, folder.record) is None  # a new folder
+    text = folder.config_file.read_text()
+    assert text.startswith(f"# config hash {cfg.hash()}\n")
+    assert config_from_dict(yaml.safe_load(text)).hash() == cfg.hash()
+    folder.record.write_text(json.dumps({"config_hash": cfg.hash(), "stages": {}}))
+    folder.config_file.write_text("# kept\n")
+    assert claim_folder(folder, cfg, folder.record) == {"config_hash": cfg.hash(), "stages": {}}
+    assert folder.config_file.read_text() == "# kept\n"  # written once, never again
+    other = with_overrides(cfg, {"learner.torch_threads": 2})
+    with pytest.raises(ConfigError, match=f"holds a run of another config .hash {cfg.hash()}, this config is"):
+        claim_folder(folder, other, folder.record)
+    folder.record.write_text("[1, 2")
+    with pytest.raises(OutputError, match="unreadable run record"):
+        claim_folder(folder, cfg, folder.record)

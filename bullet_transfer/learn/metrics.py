@@ -11,6 +11,13 @@ import numpy as np
 import torch
 
 
+# Columns every pretraining row has (the stopping rule adds the EVAL_* ones when it evaluates).
+ENV_STEPS = "env_steps"
+TRAIN_SUCCESS_MEAN = "train_success_mean"
+EVAL_SUCCESS_MIN = "eval_success_min"    # worst cell of the stopping rule's screen
+EVAL_SUCCESS_MEAN = "eval_success_mean"
+
+
 def train_success_column(task_pos: int, hw_pos: int) -> str:
     """Training success of grid cell (task position, hardware position)."""
     return f"train_success_t{task_pos}_h{hw_pos}"
@@ -25,14 +32,14 @@ def iteration_row(trainer: Any, ro: Any, stats: dict[str, Any], sim: float, upda
     """Counters, timing, training success per cell, the update's statistics and every
     embedding's mean and std after ``trainer``'s latest iteration (rollout ``ro``)."""
     m, cell = trainer.model, trainer.grid.cell
-    row: dict[str, Any] = {"iteration": trainer.iteration, "env_steps": trainer.env_steps,
+    row: dict[str, Any] = {"iteration": trainer.iteration, ENV_STEPS: trainer.env_steps,
                            "wall_seconds": round(trainer.wall_seconds, 3), "sim_seconds": round(sim, 3),
                            "update_seconds": round(update, 3)}
     succ = torch.from_numpy(ro.success.astype(np.float32))
     for c in range(int(cell.max()) + 1):
         t, h = divmod(c, m.spec.grid_hardware)
         row[train_success_column(t, h)] = round(float(succ[cell == c].mean()), 4)
-    row["train_success_mean"] = round(float(succ.mean()), 4)
+    row[TRAIN_SUCCESS_MEAN] = round(float(succ.mean()), 4)
     row.update({k: round(v, 6) for k, v in stats.items()})
     for name, emb in (("task", m.task_embedding), ("hw", m.hw_embedding)):
         for i in range(emb.mean.shape[0]):

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from bullet_transfer.core import seeds
+from bullet_transfer.learn.metrics import EVAL_SUCCESS_MEAN, EVAL_SUCCESS_MIN, TRAIN_SUCCESS_MEAN
 
 
 class StoppingRule:
@@ -19,7 +20,7 @@ class StoppingRule:
 
     def __call__(self, row: dict[str, Any], trainer: Any) -> bool:
         L = trainer.cfg.learner
-        if trainer.iteration % L.eval_every or row["train_success_mean"] < L.eval_min_train_success:
+        if trainer.iteration % L.eval_every or row[TRAIN_SUCCESS_MEAN] < L.eval_min_train_success:
             return False
         row.update(stopping_check(trainer, seed=seeds.stopping_screen(trainer.seed, trainer.iteration)))
         return bool(row["solved"])
@@ -40,8 +41,8 @@ def stopping_check(trainer: Any, seed: int) -> dict[str, Any]:
     L = trainer.cfg.learner
     target, margin = L.success_target, L.eval_margin
     screen = trainer.evaluate(L.eval_episodes, seed)
-    out: dict[str, Any] = {"eval_success_min": round(float(screen.min()), 4),
-                           "eval_success_mean": round(float(screen.mean()), 4)}
+    out: dict[str, Any] = {EVAL_SUCCESS_MIN: round(float(screen.min()), 4),
+                           EVAL_SUCCESS_MEAN: round(float(screen.mean()), 4)}
     doubtful = screen < min(1.0, target + margin)
     solved = not doubtful.any()
     if not solved and L.eval_confirm_episodes and screen.min() >= target - margin:

@@ -1,6 +1,8 @@
 """HTML page of the report: plain, self-contained HTML + CSS (no JavaScript, no external URLs).
 
-Every string that comes from a config or an artifact goes through :func:`esc`.
+:func:`render_page` lays out what it is given (the collected :class:`ReportData`, the figure
+files, the report's provenance); it reads no file. Every string that comes from a config or
+an artifact goes through :func:`esc`.
 """
 
 from __future__ import annotations
@@ -9,6 +11,9 @@ import html
 import json
 import math
 from typing import Any, Iterable, Sequence
+
+from bullet_transfer.analysis.results import RunResults
+from bullet_transfer.report.collect import BaselineRow, ReportData
 
 __all__ = ["esc", "render_page", "table"]
 
@@ -75,42 +80,39 @@ def _not_run(what: str) -> str:
     return f'<p class="notrun">{esc(what)}: not run.</p>'
 
 
-def _summary_box(agg: dict) -> str:
-    claims = agg.get("claims", [])
-    ok = all(c.get("passed") for c in claims)
-    rows = [(_mark(bool(c.get("passed"))), c.get("claim", ""), _ci(c.get("value"), c.get("low"), c.get("high")),
-             c.get("detail", "")) for c in claims]
-    n_pass = sum(bool(c.get("passed")) for c in claims)
+def _summary_box(results: RunResults) -> str:
+    claims = results.claims
+    ok = all(c.passed for c in claims)
+    rows = [(_mark(c.passed), c.claim, _ci(c.value, c.low, c.high), c.detail) for c in claims]
+    n_pass = sum(c.passed for c in claims)
     return (f'<section class="summary {"allpass" if ok else "somefail"}" id="summary"><h2>Summary of claims</h2>'
-            f"<p>{n_pass} of {len(claims)} claims pass (success target {esc(_num(agg.get('target'), 'g'))}; "
+            f"<p>{n_pass} of {len(claims)} claims pass (success target {esc(_num(results.target, 'g'))}; "
             f"values with 95% CI).</p>"
             + table(["result", "claim", "measured [95% CI]", "detail"], rows, raw_cols={0}, num_cols={2})
             + "</section>")
 
 
-def _success_tables(d: dict) -> str:
-    agg = d["agg"]
-    pre = agg["pretrain"]
-    tn = [d["task_names"][t] for t in d["tasks"]]
-    rows = [[f"{t}: {tn[i]}"] + [_ci(pre["rate"][i][j], pre["low"][i][j], pre["high"][i][j])
-                                  for j in range(len(d["hardware"]))] for i, t in enumerate(d["tasks"])]
+def _success_tables(data: ReportData) -> str:
+    pre, tn = data.results.pretrain.success, data.task_labels
+    rows = [[f"{t}: {tn[i]}"] + [_ci(*pre.cell(i, j)) for j in range(len(data.hardware))]
+            for i, t in enumerate(data.tasks)]
     out = ["<h3>Pretraining success (rows: tasks, columns: hardware; 95% CI)</h3>",
-           table(["task"] + list(d["hardware"]), rows, num_cols=set(range(1, len(d["hardware"]) + 1)))]
-    if "transfer" in agg:
-        tr = agg["transfer"]
-        rows = [[f"{t}: {tn[i]}", "yes" if t == tr["trained_task"] else "zero-shot",
-                 _ci(tr["rate"][i][0], tr["low"][i][0], tr["high"][i][0])] for i, t in enumerate(d["tasks"])]
-        out += [f"<h3>Success under the new hardware {esc(tr['hardware'])} (95% CI)</h3>",
+           table(["task"] + list(data.hardware), rows, num_cols=set(range(1, len(data.hardware) + 1)))]
+    tr = data.results.transfer
+    if tr is not None:
+        rows = [[f"{t}: {tn[i]}", "yes" if t == tr.trained_task else "zero-shot", _ci(*tr.success.cell(i, 0))]
+                for i, t in enumerate(data.tasks)]
+        out += [f"<h3>Success under the new hardware {esc(tr.hardware)} (95% CI)</h3>",
                 table(["task", "trained", "success [95% CI]"], rows, num_cols={2})]
     else:
         out.append(_not_run("Transfer evaluation"))
     return "".join(out)
 
 
-def _transfer_tables(d: dict) -> str:
-    hws = d["hardware"]
+def _transfer_tables(data: ReportData) -> str:
+    hws = data.hardware
     rows, drows = [], []
-    for seed, res in zip(d["seeds"], d["results"]):
+    for seed, res in zip(data.seeds, data.transfer_results):
         if not isinstance(res, dict):
             rows.append([seed, "missing", "", "", ""])
             continue
@@ -119,25 +121,25 @@ def _transfer_tables(d: dict) -> str:
         dist = res.get("distance_to_pretrained") or {}
         z = res.get("z_e") or []
         drows.append([seed, ", ".join(_num(v) for v in z)] + [_num(dist.get(h)) for h in hws])
-    if not any(isinstance(r, dict) for r in d["results"]):
-        return _not_run(f"Transfer to {d['transfer_hw']}")
-    return (f"<h3>Transfer to {esc(d['transfer_hw'])}: env steps per seed</h3>"
+    if not any(isinstance(r, dict) for r in data.transfer_results):
+        return _not_run(f"Transfer to {data.transfer_hw}")
+    return (f"<h3>Transfer to {esc(data.transfer_hw)}: env steps per seed</h3>"
             + table(["seed", "env steps", "solved", "iterations", "nearest pretrained"], rows, num_cols={1, 3})
             + "<h3>Distance from z_e to each pretrained sensor mean, per seed</h3>"
             + table(["seed", "z_e"] + [f"to {h}" for h in hws], drows, num_cols=set(range(2, 2 + len(hws)))))
 
 
-def _baselines_table(rows: list[dict] | None, task_names: list[str]) -> str:
+def _baselines_table(rows: list[BaselineRow] | None, task_names: list[str]) -> str:
     if not rows:
         return _not_run("Baselines")
-    n = max(len(r["success"]) for r in rows)
+    n = max(len(r.success) for r in rows)
     heads = task_names if n == len(task_names) else [f"#{k}" for k in range(n)]
     body = []
     for r in rows:
-        cells = [_ci(r["success"][k], r["low"][k] if k < len(r["low"]) else None,
-                     r["high"][k] if k < len(r["high"]) else None) if k < len(r["success"]) else ""
+        cells = [_ci(r.success[k], r.low[k] if k < len(r.low) else None,
+                     r.high[k] if k < len(r.high) else None) if k < len(r.success) else ""
                  for k in range(n)]
-        body.append([r["name"]] + cells + [r["env_steps"] if r["env_steps"] is not None else "n/a", r["note"]])
+        body.append([r.name] + cells + [r.env_steps if r.env_steps is not None else "n/a", r.note])
     return table(["baseline"] + list(heads) + ["env steps", "note"], body, num_cols=set(range(1, n + 2)))
 
 
@@ -155,46 +157,53 @@ def _stages(run_json: Any) -> str:
     return table(["stage", "wall seconds", "details"], rows, num_cols={1})
 
 
-def render_page(d: dict, rows: list[dict], figures: list[tuple[str, str]], report_prov: dict) -> str:
-    from bullet_transfer.report.build import _baseline_rows  # late: build imports this module
+# Optional figures whose absence the page states (their stage was not run).
+OPTIONAL_FIGURES = (("baselines.png", "Baselines"), ("transfer_map.png", "Transfer map"),
+                    ("identification.png", "Identification curves"))
 
-    cfg, agg = d["cfg"], d["agg"]
+
+def _figures(figures: list[tuple[str, str]]) -> list[str]:
+    parts = [f'<figure><img src="{esc(src)}" alt="{esc(caption)}"><figcaption>{esc(caption)}</figcaption></figure>'
+             for src, caption in figures]
+    names = {src.rsplit("/", 1)[-1] for src, _ in figures}
+    return parts + [_not_run(what) for fname, what in OPTIONAL_FIGURES if fname not in names]
+
+
+def _provenance(data: ReportData, report_provenance: dict) -> list[str]:
+    cfg, run_prov = data.cfg, data.run_provenance or {}
+    return ["<h2>Configuration and provenance</h2>",
+            table(["item", "value"], [
+                ["config name", cfg.name], ["config hash", cfg.hash()], ["config source", cfg.source],
+                ["seeds", ", ".join(map(str, data.seeds))],
+                ["git commit (report)", report_provenance.get("git_commit", "unknown")],
+                ["git commit (run)", run_prov.get("git_commit", "unknown")],
+                ["platform (run)", run_prov.get("platform", "unknown")],
+                # torch rounds differently per CPU type: a seed's numbers reproduce on this one
+                ["CPU (run)", run_prov.get("cpu", "not recorded")]]),
+            "<h3>Package versions (report / run)</h3>",
+            table(["package", "report", "run"],
+                  [[k, v, (run_prov.get("packages") or {}).get(k, "n/a")]
+                   for k, v in report_provenance.get("packages", {}).items()]),
+            "<h3>Wall time per stage</h3>", _stages(data.run_record),
+            "<h3>Config</h3>",
+            f"<pre>{esc(json.dumps(cfg.to_dict(), indent=2, sort_keys=False, default=list))}</pre>"]
+
+
+def render_page(data: ReportData, figures: list[tuple[str, str]], report_provenance: dict) -> str:
+    """The whole page. ``figures``: (src relative to the page, caption) in page order;
+    ``report_provenance``: ``git_commit`` and ``packages`` of the process building the report."""
+    cfg = data.cfg
     title = f"bullet-transfer report: {cfg.name}"
     parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
              '<meta name="viewport" content="width=device-width, initial-scale=1">',
              f"<title>{esc(title)}</title><style>{CSS}</style></head><body>",
              f"<h1>{esc(title)}</h1>",
-             f'<p class="sub">config hash {esc(cfg.hash())} &middot; seeds {esc(", ".join(map(str, d["seeds"])))}'
-             f" &middot; new hardware {esc(d['transfer_hw'])} trained on task {esc(cfg.transfer.task)}</p>",
-             _summary_box(agg), "<h2>Figures</h2>"]
-    for src, caption in figures:
-        parts.append(f'<figure><img src="{esc(src)}" alt="{esc(caption)}"><figcaption>{esc(caption)}'
-                     "</figcaption></figure>")
-    names = {src.rsplit("/", 1)[-1] for src, _ in figures}
-    for fname, what in (("baselines.png", "Baselines"), ("transfer_map.png", "Transfer map"),
-                        ("identification.png", "Identification curves")):
-        if fname not in names:
-            parts.append(_not_run(what))
-    parts += ["<h2>Tables</h2>", _success_tables(d), _transfer_tables(d),
-              "<h3>Baselines</h3>", _baselines_table(_baseline_rows(d), [d["task_names"][t] for t in d["tasks"]]),
-              "<p>Per-cell numbers: <a href=\"summary.csv\">summary.csv</a>, "
-              "<a href=\"summary.json\">summary.json</a>.</p>"]
-    prov = d.get("run_provenance") or {}
-    parts += ["<h2>Configuration and provenance</h2>",
-              table(["item", "value"], [
-                  ["config name", cfg.name], ["config hash", cfg.hash()], ["config source", cfg.source],
-                  ["seeds", ", ".join(map(str, d["seeds"]))],
-                  ["git commit (report)", report_prov.get("git_commit", "unknown")],
-                  ["git commit (run)", prov.get("git_commit", "unknown")],
-                  ["platform (run)", prov.get("platform", "unknown")],
-                  # torch rounds differently per CPU type: a seed's numbers reproduce on this one
-                  ["CPU (run)", prov.get("cpu", "not recorded")]]),
-              "<h3>Package versions (report / run)</h3>",
-              table(["package", "report", "run"],
-                    [[k, v, (prov.get("packages") or {}).get(k, "n/a")]
-                     for k, v in report_prov.get("packages", {}).items()]),
-              "<h3>Wall time per stage</h3>", _stages(d.get("run_json")),
-              "<h3>Config</h3>",
-              f"<pre>{esc(json.dumps(cfg.to_dict(), indent=2, sort_keys=False, default=list))}</pre>",
-              "</body></html>\n"]
+             f'<p class="sub">config hash {esc(cfg.hash())} &middot; seeds {esc(", ".join(map(str, data.seeds)))}'
+             f" &middot; new hardware {esc(data.transfer_hw)} trained on task {esc(cfg.transfer.task)}</p>",
+             _summary_box(data.results), "<h2>Figures</h2>", *_figures(figures),
+             "<h2>Tables</h2>", _success_tables(data), _transfer_tables(data),
+             "<h3>Baselines</h3>", _baselines_table(data.baselines, data.task_labels),
+             "<p>Per-cell numbers: <a href=\"summary.csv\">summary.csv</a>, "
+             "<a href=\"summary.json\">summary.json</a>.</p>",
+             *_provenance(data, report_provenance), "</body></html>\n"]
     return "\n".join(parts)

@@ -15,24 +15,23 @@ transfer map, report) run here.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import yaml
 from tqdm import tqdm
 
 from bullet_transfer.config import MAX_SEED, Config, ConfigError, config_from_dict
-from bullet_transfer.core.io import OutputError, prepare_output_dir, write_json, write_text
+from bullet_transfer.core.io import write_json
 from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.pipeline.lock import RunLock
-from bullet_transfer.pipeline.stages import Stage, run_stages
 from bullet_transfer.pipeline.provenance import provenance
+from bullet_transfer.pipeline.stages import Stage, run_stages
 from bullet_transfer.report.build import build_report
-
+from bullet_transfer.run.claim import claim_folder
+from bullet_transfer.run.workers import process_pool, worker_threads
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -68,6 +67,9 @@ def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int,
 
 
 class Runner:
+    """One run folder's stages for ``cfg`` and ``seeds``: what is done is skipped, the rest
+    runs (per-seed chains in parallel with ``workers`` > 1), and ``run.json`` records it."""
+
     def __init__(self, cfg: Config, run_dir: Path, seeds: Sequence[int] | None = None,
                  baselines: bool = False, transfer_map: bool = False, progress: bool = True,
                  workers: int = 1):
@@ -78,19 +80,12 @@ class Runner:
         self.record: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ bookkeeping
-    def _load_record(self) -> None:
-        path = self.folder.record
-        if not path.exists():
-            self.record = {"config_hash": self.cfg.hash(), "config_name": self.cfg.name, "stages": {}}
-            return
-        try:
-            self.record = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
-            raise OutputError(f"{path}: unreadable run record ({exc}); move the folder aside") from None
-        if self.record.get("config_hash") != self.cfg.hash():
-            raise ConfigError(f"{self.run_dir} holds a run of another config (hash "
-                              f"{self.record.get('config_hash')}, this config is {self.cfg.hash()}); "
-                              f"choose another --out")
+    def _claim(self) -> None:
+        """Take the folder for this config (refused if its run.json is of another), and
+        continue its record."""
+        found = claim_folder(self.folder, self.cfg, self.folder.record)
+        self.record = found if found is not None else {
+            "config_hash": self.cfg.hash(), "config_name": self.cfg.name, "stages": {}}
 
     def _save_record(self) -> None:
         self.record["provenance"] = provenance(self.cfg)
@@ -115,10 +110,7 @@ class Runner:
     def _run_seeds_in_parallel(self, stages: list[Stage], bar: tqdm) -> None:
         """Each seed's unfinished stages in a spawned worker, ``self.workers`` at a time. A
         failing seed does not stop the others; its error is raised once they are done."""
-        import multiprocessing
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-        from bullet_transfer.run.workers import THREAD_ENV, init_worker, worker_env
+        from concurrent.futures import FIRST_COMPLETED, wait
 
         todo: dict[int, list[str]] = {}
         for st in stages:
@@ -128,10 +120,7 @@ class Runner:
                 todo.setdefault(st.seed, []).append(st.name)
         threads = self.cfg.learner.torch_threads
         errors: list[tuple[int, BaseException]] = []
-        ctx = multiprocessing.get_context("spawn")  # pybullet and torch dislike fork
-        with worker_env({k: str(threads) for k in THREAD_ENV}), ProcessPoolExecutor(
-                max_workers=min(self.workers, max(1, len(todo))), mp_context=ctx,
-                initializer=init_worker, initargs=(threads,)) as pool:
+        with worker_threads(threads), process_pool(min(self.workers, max(1, len(todo))), threads) as pool:
             futures = {pool.submit(_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir),
                                    seed, names): seed for seed, names in todo.items()}
             bar.set_description(f"run [seeds {', '.join(map(str, todo))} on {self.workers} workers]")
@@ -154,11 +143,7 @@ class Runner:
         """Every stage not done yet; with ``pretrain_only`` just the pretrainings (a sweep
         schedules them apart from the short stages that follow; the report is not built)."""
         with RunLock(self.run_dir):
-            self._load_record()
-            cfg_file = self.folder.config_file
-            if not cfg_file.exists():
-                write_text(cfg_file, f"# config hash {self.cfg.hash()}\n" +
-                           yaml.safe_dump(self.cfg.to_dict(), sort_keys=False))
+            self._claim()
             self._save_record()
             stages = [st for st in self.stages() if not pretrain_only or st.name.endswith("/pretrain")]
             start = time.perf_counter()

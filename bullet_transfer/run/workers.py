@@ -1,5 +1,5 @@
 """The worker layer shared by ``run`` and ``sweep``: how many cores, how many torch threads
-per worker, and the set-up every spawned worker process gets.
+per worker, and the spawned process pools whose workers all get the same set-up.
 
 Do not import torch, numpy or the simulator at module level here: a spawned worker imports
 this module before its initializer limits the thread pools.
@@ -8,11 +8,16 @@ this module before its initializer limits the thread pools.
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import os
 import sys
 from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
 
 THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+# pybullet and torch do not survive fork: every worker process is spawned.
+SPAWN = multiprocessing.get_context("spawn")
 
 
 def available_cpus() -> int:
@@ -30,12 +35,16 @@ def threads_per_worker(workers: int, cpus: int | None = None, wanted: int = 1) -
     return min(64, wanted, max(1, (cpus or available_cpus()) // max(1, workers)))
 
 
+def thread_env(threads: int) -> dict[str, str]:
+    """The thread-pool variables of a worker that may use ``threads`` threads."""
+    return {name: str(threads) for name in THREAD_ENV}
+
+
 def init_worker(threads: int) -> None:
     """Set-up of every spawned worker (sweep and ``run``): thread limits, and on Linux die
     with the parent. A worker that outlived a killed driver would keep writing its run folder
     while a rerun works on it too."""
-    for name in THREAD_ENV:
-        os.environ[name] = str(threads)
+    os.environ.update(thread_env(threads))
     import torch
 
     torch.set_num_threads(threads)
@@ -62,3 +71,20 @@ def worker_env(values: dict[str, str]) -> Iterator[None]:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+@contextlib.contextmanager
+def worker_threads(threads: int) -> Iterator[None]:
+    """The thread variables in this process's environment for as long as workers may be
+    spawned (pools spawn them on demand, and replace dead ones). A spawned child re-imports
+    the parent's main module (the CLI imports torch) before :func:`init_worker` runs, so the
+    limits must be in its environment from its start."""
+    with worker_env(thread_env(threads)):
+        yield
+
+
+def process_pool(max_workers: int, threads: int) -> ProcessPoolExecutor:
+    """A pool of up to ``max_workers`` spawned workers, each set up by :func:`init_worker`
+    for ``threads`` threads. Create and use it inside :func:`worker_threads`."""
+    return ProcessPoolExecutor(max_workers=max_workers, mp_context=SPAWN,
+                               initializer=init_worker, initargs=(threads,))

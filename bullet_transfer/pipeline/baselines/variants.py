@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from bullet_transfer.analysis.stats import wilson_interval
+from bullet_transfer.core.stats import wilson_interval
 from bullet_transfer.config import Config, with_overrides
 from bullet_transfer.core import seeds
 from bullet_transfer.core.io import write_json

@@ -7,7 +7,6 @@ Implemented in plain numpy so the project does not depend on rliable/scipy/arch:
 * ``stratified_bootstrap_ci``: rliable's stratified bootstrap -- runs are resampled with
   replacement *within each task column*, so tasks are never mixed -- with a percentile
   interval.
-* ``bootstrap_ci_1d``: plain percentile bootstrap for one vector.
 * ``wilson_interval``: closed-form Wilson score interval for a binomial rate.
 """
 
@@ -22,7 +21,6 @@ __all__ = [
     "iqm",
     "stratified_bootstrap_ci",
     "aggregate",
-    "bootstrap_ci_1d",
     "wilson_interval",
 ]
 
@@ -118,31 +116,6 @@ def aggregate(
         p, lo, hi = stratified_bootstrap_ci(scores, fn, reps=reps, confidence=confidence, rng=rng)
         out[name], out[f"{name}_low"], out[f"{name}_high"] = p, lo, hi
     return out
-
-
-def bootstrap_ci_1d(
-    x,
-    statistic: Callable[[np.ndarray], float] = np.mean,
-    reps: int = 2000,
-    confidence: float = 0.95,
-    rng: np.random.Generator | None = None,
-) -> tuple[float, float, float]:
-    """Percentile bootstrap (point, low, high) of ``statistic`` for one 1-D sample."""
-    arr = _as_finite_array(x, "x", ndim=1)
-    _check_reps_conf(reps, confidence)
-    rng = _check_rng(rng)
-    n = arr.size
-    point = float(statistic(arr))
-    # Vectorised when the statistic accepts axis= (np.mean, np.median, ...), else a loop.
-    idx = rng.integers(0, n, size=(int(reps), n))
-    try:
-        samples = np.asarray(statistic(arr[idx], axis=1), dtype=float)
-        if samples.shape != (int(reps),):
-            raise TypeError
-    except TypeError:
-        samples = np.array([statistic(arr[row]) for row in idx], dtype=float)
-    low, high = _percentile_interval(samples, confidence)
-    return point, low, high
 
 
 def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:

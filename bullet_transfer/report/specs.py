@@ -1,0 +1,355 @@
+"""The report's figures as specs: for each PNG, the inputs it is drawn from and a draw closure.
+
+:func:`figure_specs` gives ``file name -> FigureSpec`` for the figures whose inputs exist in
+the run; :func:`input_hash` fingerprints a spec's inputs together with the drawing code, so
+that a figure is redrawn exactly when what it shows could have changed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from bullet_transfer.learn import metrics
+from bullet_transfer.learn.metrics import train_success_column
+from bullet_transfer.pipeline.layout import PRETRAIN_PREFIX, cells_key, transfer_prefix
+from bullet_transfer.report import figures as F
+from bullet_transfer.report.collect import ReportData
+
+__all__ = ["FIGURES", "FigureSpec", "figure_specs", "input_hash"]
+
+# Figure file names and captions, in page order (a file is only written when its inputs exist).
+FIGURES = {
+    "fig2_pretrain_trajectories.png": "Fig. 2: trajectories after pretraining, every task x sensor cell (first seed)",
+    "fig3_task_embedding.png": "Fig. 3: task embedding space (first seed; means with +-1 std ellipses)",
+    "fig4_sensor_embedding.png": "Fig. 4: sensor (hardware) embedding space (first seed)",
+    "fig5_transfer_trajectories.png": "Fig. 5: trajectories under the new sensor for all tasks "
+                                      "(trained task highlighted; first seed)",
+    "fig6_sensor_embedding_transfer.png": "Fig. 6: sensor embedding space with the new profile's z_e (first seed)",
+    "learning_curves.png": "Pretraining learning curves: train success per cell vs env steps (band: min-max over seeds)",
+    "success_pretrain.png": "Pretraining success per cell with 95% CI (all seeds)",
+    "success_transfer.png": "Success under the new hardware, per task, with 95% CI (all seeds)",
+    "baselines.png": "Baselines: success per task with 95% CI",
+    "transfer_map.png": "Transfer success over a grid of sensor biases",
+    "identification.png": "Identifying the new sensor: success vs probe env steps (band: min-max over seeds)",
+}
+
+# metrics.csv columns written outside learn/metrics.py's column helpers (the row counter and
+# the evaluation screen of learn/stopping.py), with the label of their curve.
+ENV_STEPS_COLUMN = metrics.ENV_STEPS
+SUMMARY_CURVES = ((metrics.TRAIN_SUCCESS_MEAN, "train mean"), (metrics.EVAL_SUCCESS_MIN, "eval min (worst cell)"),
+                  (metrics.EVAL_SUCCESS_MEAN, "eval mean"))
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    """``inputs``: everything the figure shows (hashed); ``draw``: makes the figure from them."""
+
+    inputs: Any
+    draw: Callable[[], Figure]
+
+
+# ----------------------------------------------------------------------------- input hash
+def _feed(h, obj: Any) -> None:
+    """Feed a canonical byte form of ``obj`` (nested dict/list/array/scalars) into ``h``."""
+    if isinstance(obj, np.ndarray):
+        h.update(f"nd{obj.dtype.str}{obj.shape}".encode())
+        h.update(np.ascontiguousarray(obj).tobytes())
+    elif isinstance(obj, dict):
+        h.update(b"{")
+        for k in sorted(obj, key=str):
+            h.update(repr(str(k)).encode())
+            _feed(h, obj[k])
+        h.update(b"}")
+    elif isinstance(obj, (list, tuple)):
+        h.update(b"[")
+        for v in obj:
+            _feed(h, v)
+        h.update(b"]")
+    else:
+        h.update(repr(obj.item() if isinstance(obj, np.generic) else obj).encode())
+        h.update(b";")
+
+
+def _code_digest() -> str:
+    """Drawing code is an input too: a change to it re-renders every figure."""
+    h = hashlib.sha256()
+    for p in (Path(F.__file__), Path(__file__)):
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def input_hash(inputs: Any) -> str:
+    h = hashlib.sha256(_code_digest().encode())
+    _feed(h, inputs)
+    return h.hexdigest()[:32]
+
+
+# ----------------------------------------------------------------------------- inputs
+def _mpl_label(s: Any) -> str:
+    """A label from a config for matplotlib: '$' would start mathtext."""
+    return str(s).replace("$", r"\$")
+
+
+def _column_floats(rows: list[dict[str, str]], column: str) -> np.ndarray:
+    """One metrics.csv column as floats; NaN where empty or not a number."""
+    out = []
+    for r in rows:
+        v = r.get(column, "")
+        try:
+            out.append(float(v) if v not in ("", None) else math.nan)
+        except ValueError:
+            out.append(math.nan)
+    return np.array(out, float)
+
+
+def _stack_curves(per_seed: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray] | None:
+    """[(steps, y)] per seed -> (steps, (n_seeds, n)) on the first seed's steps, cut to the
+    range every seed covers; other seeds are interpolated onto those steps."""
+    per_seed = [(s, y) for s, y in per_seed if len(s)]
+    if not per_seed:
+        return None
+    end = min(float(s[-1]) for s, _ in per_seed)
+    steps = per_seed[0][0]
+    steps = steps[steps <= end]
+    if not len(steps):
+        return None
+    ys = np.stack([np.interp(steps, s, y) for s, y in per_seed])
+    return steps, ys
+
+
+def _paths(arr: np.ndarray) -> list[np.ndarray]:
+    """(k, steps, 2) NaN-padded -> list of finite (n, 2) paths."""
+    out = []
+    for p in np.asarray(arr, float):
+        p = p[np.all(np.isfinite(p), axis=1)]
+        if len(p):
+            out.append(p)
+    return out
+
+
+# ----------------------------------------------------------------------------- specs
+def _trajectories(data: ReportData, prefix: str, highlight=()) -> FigureSpec | None:
+    cells = data.first_seed_cells
+    if cells_key(prefix, "true_paths") not in cells:
+        return None
+    cfg = data.cfg
+    tasks = [int(t) for t in cells[cells_key(prefix, "tasks")]]
+    hws = [str(h) for h in cells[cells_key(prefix, "hardware")]]
+    true, obs = cells[cells_key(prefix, "true_paths")], cells.get(cells_key(prefix, "observed_paths"))
+    trajs, observed = {}, {}
+    for i, t in enumerate(tasks):
+        for j, h in enumerate(hws):
+            trajs[(t, h)] = _paths(true[i, j])
+            if obs is not None:
+                observed[(t, h)] = _paths(obs[i, j])
+    goals = {t: tuple(cfg.tasks[t].goal) for t in tasks}
+    radius = max(cfg.tasks[t].success_radius for t in tasks)
+    task_labels = {t: _mpl_label(f"{t}: {cfg.tasks[t].name}") for t in tasks}
+    hw_labels = {h: _mpl_label(h) for h in hws}
+    inputs = {"true": true, "obs": obs, "tasks": tasks, "hws": hws, "goals": goals, "radius": radius,
+              "labels": [task_labels, hw_labels], "highlight": list(highlight)}
+
+    def draw():
+        return F.trajectory_grid(trajs, goals, task_labels, hw_labels, highlight_tasks=highlight,
+                                 observed=observed or None, success_radius=radius)
+    return FigureSpec(inputs, draw)
+
+
+def _embedding(means, stds, labels, title, extra=()) -> FigureSpec:
+    labels = [_mpl_label(x) for x in labels]
+    extra = [(np.asarray(m, float), np.asarray(s, float), _mpl_label(lab)) for m, s, lab in extra]
+    inputs = {"means": means, "stds": stds, "labels": labels, "extra": extra, "title": title}
+
+    def draw():
+        fig = Figure(figsize=(5, 4.5), constrained_layout=True)
+        F.draw_embedding(fig.add_subplot(), means, stds, labels, extra=extra, title=title)
+        return fig
+    return FigureSpec(inputs, draw)
+
+
+def _summary_curves(metrics) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Mean train success and the evaluation screen, per seed stacked: label -> (steps, ys)."""
+    out = {}
+    for col, label in SUMMARY_CURVES:
+        per = []
+        for m in metrics:
+            if not m or col not in m[0]:
+                continue
+            s, y = _column_floats(m, ENV_STEPS_COLUMN), _column_floats(m, col)
+            ok = np.isfinite(y) & np.isfinite(s)
+            per.append((s[ok], y[ok]))
+        st = _stack_curves(per) if per else None
+        if st is not None:
+            out[label] = st
+    return out
+
+
+def _learning_curves(data: ReportData) -> FigureSpec | None:
+    if not any(data.metrics):
+        return None
+    cfg = data.cfg
+    curves = {}
+    for i, t in enumerate(data.tasks):
+        for j, h in enumerate(data.hardware):
+            col = train_success_column(i, j)
+            st = _stack_curves([(_column_floats(m, ENV_STEPS_COLUMN), _column_floats(m, col)) for m in data.metrics
+                               if m and col in m[0]])
+            if st is not None:
+                curves[_mpl_label(f"{cfg.tasks[t].name} | {h}")] = st
+    summary = _summary_curves(data.metrics)
+    if not curves and not summary:
+        return None
+    target = cfg.learner.success_target
+    inputs = {"curves": curves, "summary": summary, "target": target}
+
+    def draw():
+        fig = Figure(figsize=(11, 4), constrained_layout=True)
+        a1, a2 = fig.subplots(1, 2)
+        F.draw_learning_curves(a1, curves, target=target)
+        a1.set_title("train success per cell")
+        F.draw_learning_curves(a2, summary, target=target)
+        a2.set_title("mean train success / evaluation")
+        return fig
+    return FigureSpec(inputs, draw)
+
+
+def _heatmap(matrix, low, high, rows, cols, title, size) -> FigureSpec:
+    rows, cols = [_mpl_label(r) for r in rows], [_mpl_label(c) for c in cols]
+    inputs = {"m": np.asarray(matrix, float), "lo": np.asarray(low, float), "hi": np.asarray(high, float),
+              "rows": rows, "cols": cols, "title": title}
+
+    def draw():
+        fig = Figure(figsize=size, constrained_layout=True)
+        ax = fig.add_subplot()
+        out = F.draw_success_heatmap(ax, matrix, rows, cols, low=low, high=high, title=title)
+        fig.colorbar(out["image"], ax=ax, label="success rate")
+        return fig
+    return FigureSpec(inputs, draw)
+
+
+def _success_heatmaps(data: ReportData) -> dict[str, FigureSpec]:
+    task_labels, pre = data.task_labels, data.results.pretrain.success
+    out = {"success_pretrain.png": _heatmap(
+        pre.rate, pre.low, pre.high, task_labels, data.hardware, "pretraining success (rows: tasks)",
+        (1.8 + 1.5 * len(data.hardware), 1.4 + 0.8 * len(task_labels)))}
+    tr = data.results.transfer
+    if tr is not None:
+        def hw_by_task(m):  # (T, 1) -> (1, T): hardware x tasks
+            return np.asarray(m, float).T
+        out["success_transfer.png"] = _heatmap(
+            hw_by_task(tr.success.rate), hw_by_task(tr.success.low), hw_by_task(tr.success.high), [tr.hardware],
+            task_labels, f"success under {tr.hardware} (trained on task {tr.trained_task})",
+            (1.8 + 1.5 * len(task_labels), 2.6))
+    return out
+
+
+def _baselines(data: ReportData) -> FigureSpec | None:
+    if not data.baselines:
+        return None
+    task_labels = data.task_labels
+    names, vals, lows, highs = [], [], [], []
+    for r in data.baselines:
+        for k, v in enumerate(r.success):
+            # One value per task: label by task; several of another count: by index; one: none.
+            tn = task_labels[k] if len(r.success) == len(task_labels) else (f"#{k}" if len(r.success) > 1 else "")
+            names.append(_mpl_label(f"{r.name} | {tn}" if tn else r.name))
+            vals.append(v)
+            lows.append(r.low[k] if k < len(r.low) and np.isfinite(r.low[k]) else v)
+            highs.append(r.high[k] if k < len(r.high) and np.isfinite(r.high[k]) else v)
+    inputs = {"names": names, "v": vals, "lo": lows, "hi": highs}
+
+    def draw():
+        fig = Figure(figsize=(7, 1.0 + 0.3 * len(names)), constrained_layout=True)
+        F.draw_bar_table(fig.add_subplot(), names, vals, lows, highs, title="success per task (95% CI)")
+        return fig
+    return FigureSpec(inputs, draw)
+
+
+def _transfer_map(data: ReportData) -> FigureSpec | None:
+    tm = data.transfer_map
+    if not isinstance(tm, dict) or not all(k in tm for k in ("xs", "ys", "success")):
+        return None
+    xs, ys = np.asarray(tm["xs"], float), np.asarray(tm["ys"], float)
+    s = np.asarray(tm["success"], float)
+    if s.shape != (ys.size, xs.size):
+        return None
+    trained = np.array([p.sensor.bias for p in data.cfg.pretrain_profiles], float)
+    inputs = {"xs": xs, "ys": ys, "s": s, "trained": trained}
+
+    def draw():
+        fig = Figure(figsize=(6, 5), constrained_layout=True)
+        ax = fig.add_subplot()
+        out = F.draw_transfer_map(ax, xs, ys, s, trained, title="transfer success vs sensor bias")
+        fig.colorbar(out["mesh"], ax=ax, label="success rate")
+        return fig
+    return FigureSpec(inputs, draw)
+
+
+def _identification(data: ReportData) -> FigureSpec | None:
+    docs = [j for j in data.identification if isinstance(j, dict) and isinstance(j.get("curves"), dict)]
+    if not docs:
+        return None
+    curves = {}
+    for method in sorted({m for j in docs for m in j["curves"]}):
+        per = []
+        for j in docs:
+            pts = j["curves"].get(method) or []
+            s = np.array([float(p["env_steps"]) for p in pts])
+            y = np.array([float(p["success"]) for p in pts])
+            order = np.argsort(s, kind="stable")
+            per.append((s[order], y[order]))
+        st = _stack_curves(per)
+        if st is not None:
+            curves[_mpl_label(method)] = st
+    if not curves:
+        return None
+    target = data.cfg.learner.success_target
+    inputs = {"curves": curves, "target": target}
+
+    def draw():
+        fig = Figure(figsize=(6, 4), constrained_layout=True)
+        ax = fig.add_subplot()
+        F.draw_identification(ax, curves, target=target)
+        ax.set_title(_mpl_label(f"identifying {data.transfer_hw} (all tasks)"))
+        return fig
+    return FigureSpec(inputs, draw)
+
+
+def _sensor_embedding_transfer(data: ReportData) -> FigureSpec | None:
+    """Fig. 6: the first seed's new z_e among the pretrained sensor embeddings."""
+    first = data.transfer_results[0]
+    if not (isinstance(first, dict) and "z_e" in first):
+        return None
+    std = first.get("z_e_std") or [0.0, 0.0]
+    hw = data.hw_embedding
+    return _embedding(hw.mean, hw.std, data.hardware, f"sensor embedding with new z_e ({data.transfer_hw})",
+                      extra=[(first["z_e"], std, f"{data.transfer_hw} (new)")])
+
+
+def figure_specs(data: ReportData) -> dict[str, FigureSpec]:
+    """file name -> spec, only for the figures whose inputs exist."""
+    cfg = data.cfg
+    task, hw = data.task_embedding, data.hw_embedding
+    specs: dict[str, FigureSpec | None] = {
+        "fig2_pretrain_trajectories.png": _trajectories(data, PRETRAIN_PREFIX),
+        "fig3_task_embedding.png": _embedding(task.mean, task.std, [f"{t}: {cfg.tasks[t].name}" for t in data.tasks],
+                                              "task embedding z_t"),
+        "fig4_sensor_embedding.png": _embedding(hw.mean, hw.std, data.hardware, "sensor embedding z_e"),
+        "fig5_transfer_trajectories.png": _trajectories(data, transfer_prefix(data.transfer_hw),
+                                                        highlight=(cfg.transfer.task,)),
+        "fig6_sensor_embedding_transfer.png": _sensor_embedding_transfer(data),
+        "learning_curves.png": _learning_curves(data),
+        **_success_heatmaps(data),
+        "baselines.png": _baselines(data),
+        "transfer_map.png": _transfer_map(data),
+        "identification.png": _identification(data),
+    }
+    return {k: v for k, v in specs.items() if v is not None}

@@ -1,0 +1,71 @@
+"""The report's machine-readable files: summary.json and summary.csv.
+
+One :class:`SummaryRow` per (hardware, task) cell: the pretraining grid, then the transferred
+profile. summary.json adds the claims and the transfer section; its layout is what
+downstream scripts read, so it is kept key for key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from bullet_transfer.core.io import write_csv, write_json
+from bullet_transfer.pipeline.layout import PRETRAIN_PREFIX, RunFolder, cells_key, transfer_prefix
+from bullet_transfer.report.collect import ReportData
+
+__all__ = ["SummaryRow", "summary_document", "summary_rows", "write_summary"]
+
+
+@dataclass(frozen=True)
+class SummaryRow:
+    """One cell; the field order is summary.csv's column order."""
+
+    stage: str                              # pretrain | transfer
+    hardware: str
+    task_id: int
+    task: str
+    success: float
+    low: float
+    high: float
+    trained: bool                           # the cell was trained on (transfer: the trained task only)
+    n_seeds: int
+    episodes_per_seed: int | None           # None: the first seed has no such cells
+
+
+def _episodes_per_seed(data: ReportData, prefix: str) -> int | None:
+    key = cells_key(prefix, "success")
+    cells = data.first_seed_cells
+    return int(cells[key].shape[-1]) if key in cells else None
+
+
+def summary_rows(data: ReportData) -> list[SummaryRow]:
+    """One row per (hardware, task): pretraining cells, then the transferred profile."""
+    n_seeds, pre = len(data.seed_dirs), data.results.pretrain.success
+    pre_episodes = _episodes_per_seed(data, PRETRAIN_PREFIX)
+    rows = [SummaryRow(stage="pretrain", hardware=h, task_id=t, task=data.cfg.tasks[t].name, success=pre.rate[i][j],
+                       low=pre.low[i][j], high=pre.high[i][j], trained=True, n_seeds=n_seeds,
+                       episodes_per_seed=pre_episodes)
+            for j, h in enumerate(data.hardware) for i, t in enumerate(data.tasks)]
+    tr = data.results.transfer
+    if tr is not None:
+        episodes = _episodes_per_seed(data, transfer_prefix(tr.hardware))
+        rows += [SummaryRow(stage="transfer", hardware=tr.hardware, task_id=t, task=data.cfg.tasks[t].name,
+                            success=tr.success.rate[i][0], low=tr.success.low[i][0], high=tr.success.high[i][0],
+                            trained=t == tr.trained_task, n_seeds=n_seeds, episodes_per_seed=episodes)
+                 for i, t in enumerate(data.tasks)]
+    return rows
+
+
+def summary_document(data: ReportData, rows: list[SummaryRow]) -> dict[str, Any]:
+    """The content of summary.json."""
+    res = data.results
+    return {"config": data.cfg.name, "config_hash": data.cfg.hash(), "seeds": res.seeds, "target": res.target,
+            "claims": [dataclasses.asdict(c) for c in res.claims], "cells": [dataclasses.asdict(r) for r in rows],
+            "transfer": res.transfer.to_dict() if res.transfer is not None else {}}
+
+
+def write_summary(run: RunFolder, data: ReportData, rows: list[SummaryRow]) -> None:
+    write_json(run.summary_json, summary_document(data, rows))
+    write_csv(run.summary_csv, [dataclasses.asdict(r) for r in rows])
