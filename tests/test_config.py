@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -131,3 +132,42 @@ def test_cli_exits_2_without_traceback(tmp_path):
     assert "learner.clip" in proc.stderr and "allowed [0.01, 1]" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_every_schema_field_has_a_docstring():
+    """schema.py is what a newcomer reads: every field says what it is, in the line after it."""
+    import ast
+
+    from bullet_transfer.config import schema
+
+    tree = ast.parse(open(schema.__file__, encoding="utf-8").read())
+    missing = []
+    for cls in (n for n in tree.body if isinstance(n, ast.ClassDef)):
+        body = cls.body
+        for i, node in enumerate(body):
+            if isinstance(node, ast.AnnAssign):
+                nxt = body[i + 1] if i + 1 < len(body) else None
+                if not (isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                        and isinstance(nxt.value.value, str)):
+                    missing.append(f"{cls.name}.{node.target.id}")
+    assert not missing, missing
+
+
+@pytest.mark.parametrize("key,value,expected", [
+    ("identification.cem_population", 1, "identification.cem_population"),
+    ("identification.cem_elite_fraction", 0.0, "allowed [0.01, 1]"),
+    ("transfer.probe_episodes", 0, "transfer.probe_episodes"),
+    ("learner.value_coef", -1.0, "learner.value_coef"),
+    ("learner.position_scale", 0.0, "learner.position_scale"),
+    ("evaluation.max_batch", 0, "evaluation.max_batch"),
+])
+def test_knobs_that_change_results_are_validated(key, value, expected):
+    with pytest.raises(ConfigError, match=re.escape(expected)):
+        with_overrides(load_config("smoke"), {key: value})
+
+
+def test_knobs_that_change_results_are_in_the_hash():
+    base = load_config("smoke")
+    for key, value in {"identification.cem_iterations": 3, "transfer.embedding_epochs": 2,
+                       "learner.value_coef": 0.25, "evaluation.max_batch": 64}.items():
+        assert with_overrides(base, {key: value}).hash() != base.hash(), key

@@ -267,10 +267,10 @@ def test_critic_sees_the_heading_only_on_grids_with_differential_robots(smoke):
     heading = torch.tensor([[0.0, np.pi / 2]] * T)
     args = (torch.zeros(T, B, 2), torch.zeros(T, B, 1), torch.zeros(T, B, spec.grid_tasks),
             torch.zeros(T, B, spec.grid_hardware), torch.zeros(T, B, spec.z_dim))
-    x = critic_input(*args, heading)
+    x = critic_input(*args, heading, position_scale=spec.position_scale)
     assert x.shape[-1] == model.critic[0].in_features
     assert torch.allclose(x[..., -2:], torch.stack([torch.cos(heading), torch.sin(heading)], -1))
-    assert critic_input(*args).shape[-1] == x.shape[-1] - 2
+    assert critic_input(*args, position_scale=spec.position_scale).shape[-1] == x.shape[-1] - 2
 
 
 def test_cell_advantage_normalisation_standardises_each_cell(smoke):

@@ -227,6 +227,8 @@ class LearnerConfig:
     """Weight of the policy entropy H[pi]."""
     log_q_clip: tuple[float, float] = field(default=(-10.0, 5.0), metadata=_rng(-1e3, 1e3))
     """log q is clipped to this range before it enters the reward."""
+    position_scale: float = field(default=5.0, metadata=_rng(1e-3, 1e3))
+    """Observed and true positions enter the networks divided by this (inputs O(1))."""
     init_log_std: float = field(default=-1.2, metadata=_rng(-5.0, 2.0))
     """Initial log-std of the policy's action noise."""
     embedding_init_spread: float = field(default=1.0, metadata=_rng(0.0, 10.0))

@@ -2,7 +2,8 @@
 inference q(z | a, s^H) and a privileged critic, bundled in :class:`SkillModel`.
 
 Input layout of the policy (see ``envs.nav_batch``): H frames [x, y, cos h, sin h] then t / T.
-Positions are divided by ``POSITION_SCALE`` so every input is O(1).
+Positions are divided by the spec's ``position_scale`` (config ``learner.position_scale``,
+stored in every checkpoint) so every input is O(1).
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from torch.distributions import Normal
 
 from bullet_transfer.envs.nav_batch import FRAME
 
-POSITION_SCALE = 5.0
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 HALF_LOG_2PI_E = 0.5 * math.log(2 * math.pi * math.e)
 
@@ -29,10 +29,10 @@ def mlp(sizes: list[int], out: int) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-def scale_observation(obs: torch.Tensor) -> torch.Tensor:
-    """Divide the x, y columns of every frame by POSITION_SCALE (t / T stays as is)."""
+def scale_observation(obs: torch.Tensor, position_scale: float) -> torch.Tensor:
+    """Divide the x, y columns of every frame by ``position_scale`` (t / T stays as is)."""
     frames = obs[..., :-1].unflatten(-1, (-1, FRAME))
-    frames = torch.cat([frames[..., :2] / POSITION_SCALE, frames[..., 2:]], dim=-1)
+    frames = torch.cat([frames[..., :2] / position_scale, frames[..., 2:]], dim=-1)
     return torch.cat([frames.flatten(-2), obs[..., -1:]], dim=-1)
 
 
@@ -67,6 +67,7 @@ class ModelSpec:
     init_log_std: float
     embedding_init_spread: float   # config learner.embedding_init_spread
     embedding_init_std: float      # config learner.embedding_init_std
+    position_scale: float          # config learner.position_scale: positions are divided by it
     variant: str = "separate"      # see learn.latents
     grid_tasks: int = 0            # size of the pretraining grid (critic one-hots); 0: num_tasks
     grid_hardware: int = 0
@@ -112,7 +113,7 @@ class SkillModel(nn.Module):
 
     # -- policy
     def action_dist(self, obs: torch.Tensor, z: torch.Tensor) -> Normal:
-        mean = self.policy(torch.cat([scale_observation(obs), z], dim=-1))
+        mean = self.policy(torch.cat([scale_observation(obs, self.spec.position_scale), z], dim=-1))
         std = self.policy_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp().expand_as(mean)
         # validate_args off: non-finite values are caught by ppo.check_finite with a message
         # naming the iteration, not by a ValueError from the distribution's constructor.
@@ -128,19 +129,21 @@ class SkillModel(nn.Module):
         return self.critic(critic_input).squeeze(-1)
 
 
-def inference_input(obs: torch.Tensor, action_window: torch.Tensor, window: int) -> torch.Tensor:
+def inference_input(obs: torch.Tensor, action_window: torch.Tensor, window: int,
+                    position_scale: float) -> torch.Tensor:
     """q's input at step t: the newest ``window`` frames in obs_t, the actions a_{t-H+1..t}
     (zeros before the episode started) and t / T. Nothing after step t enters."""
-    frames = scale_observation(obs)[..., :-1].unflatten(-1, (-1, FRAME))[..., -window:, :]
+    frames = scale_observation(obs, position_scale)[..., :-1].unflatten(-1, (-1, FRAME))[..., -window:, :]
     return torch.cat([frames.flatten(-2), action_window.flatten(-2), obs[..., -1:]], dim=-1)
 
 
 def critic_input(true_xy: torch.Tensor, time_frac: torch.Tensor, task_onehot: torch.Tensor,
-                 hw_onehot: torch.Tensor, z: torch.Tensor, true_heading: torch.Tensor | None = None) -> torch.Tensor:
+                 hw_onehot: torch.Tensor, z: torch.Tensor, true_heading: torch.Tensor | None = None, *,
+                 position_scale: float) -> torch.Tensor:
     """Privileged training-time inputs: the true position and the ids (never seen by pi or q),
     and with ``true_heading`` its cos and sin: a differential robot's value depends on where
     it faces as much as on where it is."""
-    parts = [true_xy / POSITION_SCALE, time_frac, task_onehot, hw_onehot, z]
+    parts = [true_xy / position_scale, time_frac, task_onehot, hw_onehot, z]
     if true_heading is not None:
         parts += [torch.cos(true_heading)[..., None], torch.sin(true_heading)[..., None]]
     return torch.cat(parts, dim=-1)

@@ -62,7 +62,7 @@ def model_spec(cfg: Config) -> ModelSpec:
                             len(cfg.pretrain.hardware), L.z_task_dim, L.z_hw_dim, hidden=L.hidden,
                             inference_window=min(L.inference_window, cfg.observation_window),
                             init_log_std=L.init_log_std, embedding_init_spread=L.embedding_init_spread,
-                            embedding_init_std=L.embedding_init_std,
+                            embedding_init_std=L.embedding_init_std, position_scale=L.position_scale,
                             critic_heading=any(p.drive == "differential" for p in cfg.pretrain_profiles))
 
 
@@ -182,7 +182,7 @@ class Trainer:
             heading = torch.from_numpy(ro.true_heading[:-1]).float() if m.spec.critic_heading else None
             crit_in = critic_input(torch.from_numpy(ro.true_xy[:-1]).float(), time_frac,
                                    g.task_onehot.expand(T, B, -1), g.hw_onehot.expand(T, B, -1), z_steps,
-                                   heading)
+                                   heading, position_scale=m.spec.position_scale)
             values = m.value(crit_in)
         adv, returns = gae(shaped, values, L.gamma, L.gae_lambda)
         if L.advantage_norm == "cell":

@@ -63,7 +63,7 @@ def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: to
         action = dist.mean if deterministic else dist.sample()
         action_window = torch.cat([action_window[:, 1:], action[:, None]], dim=1)
         obs_buf[t], act_buf[t], logp_buf[t] = obs, action, dist.log_prob(action).sum(-1)
-        q_buf[t] = inference_input(obs, action_window, window)
+        q_buf[t] = inference_input(obs, action_window, window, model.spec.position_scale)
         t1 = time.perf_counter()
         obs_np, reward, _, info = batch.step(action.numpy())
         rew_buf[t] = torch.from_numpy(reward)
