@@ -33,3 +33,10 @@ evaluation:
   episodes_per_cell: 32
   bootstrap_reps: 200
   saved_trajectories: 2
+identification:
+  online_episodes: 32
+  shortcut_episodes: 8
+estimator:
+  rounds: 2
+  episodes_per_round: 64
+  epochs: 5

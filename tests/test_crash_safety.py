@@ -22,7 +22,7 @@ import torch
 import yaml
 
 from bullet_transfer.config import load_config, with_overrides
-from bullet_transfer.learn.checkpoint import load_embedding, load_payload
+from bullet_transfer.learn.checkpoint import load_embedding, load_estimator, load_payload
 
 CLI = [sys.executable, "-m", "bullet_transfer.cli"]
 EPISODES = "evaluation.episodes_per_cell=8"
@@ -74,6 +74,8 @@ def _check_complete(path: Path) -> None:
         assert payload["iteration"] >= 1
     elif path.name == "embedding.pt":
         load_embedding(path)
+    elif path.name == "estimator.pt":
+        load_estimator(path)
     elif suffix == ".csv":
         with open(path, newline="") as fh:
             rows = list(csv.reader(fh))
@@ -107,6 +109,7 @@ def _check_folder(run: Path) -> list[str]:
 KILL_POINTS = {
     # name: (file whose appearance triggers the kill, stage being killed)
     "pretraining": ("seed_0/checkpoint.pt", "pretrain"),
+    "after-estimator": ("seed_0/estimator.pt", "estimator/transfer"),
     "after-transfer": ("seed_0/transfer/new/result.json", "transfer/evaluate"),
     "after-evaluation": ("seed_0/evaluation/cells.npz", "evaluate/identify"),
     "report": ("figures/<first figure of the reference run>", "report"),

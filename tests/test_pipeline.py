@@ -50,7 +50,7 @@ def test_transfer_leaves_every_pretrained_parameter_bit_identical(finished_run, 
 
 def test_run_writes_every_stage_and_claims(finished_run):
     record = json.loads((finished_run / "run.json").read_text())
-    assert {"seed_0/pretrain", "seed_0/transfer/new", "seed_0/evaluate", "seed_0/identify", "baselines",
+    assert {"seed_0/pretrain", "seed_0/estimator", "seed_0/transfer/new", "seed_0/evaluate", "seed_0/identify/new", "baselines",
             "report"} <= set(record["stages"])
     assert (finished_run / "index.html").exists()
     agg = aggregate_run(finished_run)
@@ -126,7 +126,8 @@ def test_run_seeds_in_parallel_workers_match_one_after_another(tmp_path, smoke):
     seq, par = tmp_path / "seq", tmp_path / "par"
     Runner(smoke, seq, seeds=(0, 1), progress=False, workers=1).run()
     record = Runner(smoke, par, seeds=(0, 1), progress=False, workers=2).run()
-    assert {f"seed_{s}/{st}" for s in (0, 1) for st in ("pretrain", "evaluate", "identify")} <= set(record["stages"])
+    assert {f"seed_{s}/{st}" for s in (0, 1) for st in ("pretrain", "estimator", "evaluate", "identify/new")} \
+        <= set(record["stages"])
     for s in (0, 1):
         a = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(seq / f"seed_{s}" / "metrics.csv")]
         b = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(par / f"seed_{s}" / "metrics.csv")]
@@ -219,8 +220,8 @@ def test_finished_run_folder_holds_exactly_what_layout_declares(finished_run, sm
 
     drawn = set(FIGURES) - {"transfer_map.png"}  # everything but the optional transfer map
     expected = RunFolder(finished_run).expected_files(
-        seeds=(0,), new_hardware=smoke.new_hardware, identified=[smoke.transfer.hardware], figures=drawn,
-        baselines=VARIANT_BASELINES)
+        seeds=(0,), new_hardware=smoke.new_hardware, identified=smoke.new_hardware, figures=drawn,
+        baselines=VARIANT_BASELINES, estimator=True)
     actual = {str(p.relative_to(finished_run)) for p in finished_run.rglob("*") if p.is_file()}
     assert actual == expected, {"undeclared": sorted(actual - expected), "missing": sorted(expected - actual)}
 
@@ -243,7 +244,8 @@ def _numbers(doc, path=""):
 
 def test_smoke_numbers_match_the_pinned_digest(finished_run):
     """Refactors must not move numbers: the smoke run's summary and baselines numbers hash to the
-    digest recorded for this CPU type and torch version (torch's CPU kernels round per CPU type,
+    digest recorded for this CPU type and torch version (a feature that adds numbers, such as
+    online identification, re-pins it after checking that every earlier value is unchanged) (torch's CPU kernels round per CPU type,
     so a digest is valid on one type only; an unrecorded type is skipped with its digest)."""
     import hashlib
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from bullet_transfer.config import load_config, with_overrides
+from bullet_transfer.pipeline.estimator import run_estimator
 from bullet_transfer.pipeline.evaluate import run_evaluation
 from bullet_transfer.pipeline.identify import run_identification
 from bullet_transfer.pipeline.transfer import run_transfer
@@ -31,6 +32,7 @@ def run_dir(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("report_run")
     sd = root / "seed_0"
     pretrain_run(cfg, sd, 0, progress=False)
+    run_estimator(sd)
     run_transfer(sd)
     run_evaluation(sd)
     run_identification(sd)

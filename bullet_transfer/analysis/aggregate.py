@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bullet_transfer.analysis.identification import identification_claims, identification_results, shortcut_r2
 from bullet_transfer.analysis.claims import (drive_claims, drive_cluster_margin, drive_linear_gap, expected_nearest,
                                              pretrain_claim, separation_claims, separation_margins, transfer_claims)
 from bullet_transfer.analysis.results import (CellMatrix, EmbeddingSeparation, FinalDistance, PretrainSection,
@@ -106,10 +107,12 @@ def aggregate_run(run_dir: Path) -> RunResults:
         cluster = [drive_cluster_margin(m, cfg) for m in models]
         gaps = [drive_linear_gap(m, cfg) for m in models]
         claims += drive_claims(cluster, gaps)
+    identification = identification_results(cfg, seed_dirs)
+    claims += identification_claims(cfg, identification, shortcut_r2(seed_dirs))
     return RunResults(config=cfg.name, config_hash=cfg.hash(), seeds=seeds, target=target, tasks=tasks,
                       pretrain_hardware=hardware, pretrain=pretrain, embedding_separation=margins,
                       transfer=primary, transfer_extra=extra, drive_cluster_margin=cluster,
-                      drive_linear_gap=gaps, claims=claims)
+                      drive_linear_gap=gaps, claims=claims, identification=identification)
 
 
 def format_summary(results: RunResults) -> str:

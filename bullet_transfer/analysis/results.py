@@ -126,6 +126,7 @@ class RunResults:
     drive_cluster_margin: list[float] | None = None  # per seed; None: one drive type only
     drive_linear_gap: list[float] | None = None      # per seed; None: one drive type only
     claims: list[Claim] = field(default_factory=list)
+    identification: list[Any] = field(default_factory=list)  # analysis.identification.IdentificationResult
 
     def to_dict(self) -> dict[str, Any]:
         """The aggregate as nested dicts; optional sections are left out, not None."""
@@ -142,4 +143,17 @@ class RunResults:
         if self.drive_linear_gap is not None:
             out["drive_linear_gap"] = self.drive_linear_gap
         out["claims"] = [dataclasses.asdict(c) for c in self.claims]
+        if self.identification:
+            out["identification"] = identification_section(self.identification)
         return out
+
+
+def identification_section(results: list[Any]) -> dict[str, dict[str, Any]]:
+    """summary.json's ``identification``: per new hardware and method, success per task with its
+    95% CI, the episodes behind it and the env steps spent on the new robot per seed."""
+    out: dict[str, dict[str, Any]] = {}
+    for r in results:
+        out.setdefault(r.hardware, {})[r.method] = {"tasks": r.tasks, "success": r.success, "low": r.low,
+                                                    "high": r.high, "episodes": r.episodes,
+                                                    "env_steps": r.env_steps}
+    return out

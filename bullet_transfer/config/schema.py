@@ -148,8 +148,7 @@ class TransferConfig:
     init_std_floor: float = field(default=0.05, metadata=_rng(1e-4, 10.0))
     """p_rho starts with the spread of the pretrained latents as its std, at least this."""
     min_iterations: int = field(default=1, metadata=_rng(1, 10_000))
-    """Train at least this many iterations even if the start (the same-drive centroid)
-    already solves the training task: that does not mean it fits the other tasks."""
+    """Train at least this many iterations (a start that solves the training task may not fit the others)."""
 
 
 @dataclass(frozen=True)
@@ -176,6 +175,45 @@ class IdentificationConfig:
     """Lower bound of the search std after each generation."""
     eval_episodes: int = field(default=64, metadata=_rng(1, 100_000))
     """Episodes per task scoring each estimate on the curve."""
+    online: bool = True
+    """Also identify online from the sensor stream (estimator section; no gradient step)."""
+    online_episodes: int = field(default=500, metadata=_rng(1, 100_000))
+    """Fresh robots per task scoring online identification (first and carried-over episode)."""
+    shortcut_episodes: int = field(default=64, metadata=_rng(1, 100_000))
+    """Episodes per (profile, wrong z_e) pair of the no-shortcut test."""
+    shortcut_min_r2: float = field(default=0.8, metadata=_rng(-1e6, 1.0))
+    """Claim: the estimate's R^2 against the true profile at the last step is at least this."""
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """The hardware estimator of online identification (learn/estimator.py), trained after
+    pretraining on the pretrained profiles with every pretrained network frozen."""
+
+    hidden: tuple[int, ...] = field(default=(64, 64), metadata=_rng(1, 4096))
+    """Hidden layers of the per-step factor network."""
+    rounds: int = field(default=8, metadata=_rng(1, 1000))
+    """Data-collection rounds; each refits on all data so far."""
+    episodes_per_round: int = field(default=500, metadata=_rng(1, 100_000))
+    """Episodes per round, round robin over the pretrained profiles."""
+    bias_jitter: float = field(default=1.5, metadata=_rng(0.0, 50.0))
+    """Each training episode's sensor bias moves uniformly within +-this per axis."""
+    act_noise: float = field(default=0.5, metadata=_rng(0.0, 10.0))
+    """The policy acts with a random same-drive pretrained z_e plus N(0, this^2): unrelated to the robot."""
+    lr: float = field(default=3e-3, metadata=_rng(1e-7, 1.0))
+    """Adam learning rate."""
+    epochs: int = field(default=20, metadata=_rng(1, 1000))
+    """Passes over all data per round."""
+    minibatch: int = field(default=256, metadata=_rng(1, 1_000_000))
+    """Episodes per gradient step."""
+    min_log_std: float = field(default=-3.0, metadata=_rng(-20.0, 20.0))
+    """Lower clamp of each factor's log-std."""
+    max_log_std: float = field(default=2.0, metadata=_rng(-20.0, 20.0))
+    """Upper clamp of each factor's log-std."""
+    prior_std_scale: float = field(default=1.0, metadata=_rng(1e-3, 100.0))
+    """Online prior: the same-drive centroid of the pretrained biases, their spread times this."""
+    diff_accel_limit: float = field(default=5.0, metadata=_rng(1e-3, 1000.0))
+    """m/s^2: differential odometry lets the forward speed follow the command this fast."""
 
 
 @dataclass(frozen=True)
@@ -193,8 +231,7 @@ class LearnerConfig:
     inference_window: int = field(default=5, metadata=_rng(1, 100))
     """Observations (and actions) q sees; at most observation_window."""
     episodes_per_iter: int = field(default=256, metadata=_rng(1, 100_000))
-    """Episodes per iteration, balanced over the grid (small batches with many minibatch steps
-    learned ~2x faster per env step than 1024 episodes)."""
+    """Episodes per iteration, balanced over the grid (learned ~2x faster per env step than 1024)."""
     lr: float = field(default=2e-3, metadata=_rng(1e-7, 1.0))
     """Adam learning rate of policy and critic."""
     lr_final_fraction: float = field(default=1.0, metadata=_rng(0.0, 1.0))
@@ -321,6 +358,8 @@ class Config:
     """Final evaluation."""
     identification: IdentificationConfig = IdentificationConfig()
     """Identification without training."""
+    estimator: EstimatorConfig = EstimatorConfig()
+    """Online identification's hardware estimator."""
     transfer_map: TransferMapConfig = TransferMapConfig()
     """Optional transfer map (``--transfer-map``)."""
     source: str = field(default="<memory>", compare=False)

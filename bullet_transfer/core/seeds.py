@@ -103,3 +103,24 @@ BOOTSTRAP_SEED = 0  # every CI of a report: one generator, drawn in a fixed orde
 def sb3_streams(seed: int) -> tuple[int, int, int]:
     """(sensor noise, task draws, evaluation) of the from-scratch SB3 baseline."""
     return seed, seed + 1, seed + 7
+
+
+# ----------------------------------------------------------------------------- online identification
+def estimator_profiles(seed: int) -> list[int]:
+    """Jitter of the pretrained sensors and the acting latents while the estimator trains."""
+    return [seed, 16]
+
+
+def estimator_rollouts(seed: int) -> list[int]:
+    """Sensor noise of the estimator's training episodes."""
+    return [seed, 17]
+
+
+def online_rollouts(seed: int) -> list[int]:
+    """Sensor noise of the online-identification episodes on a new robot."""
+    return [seed, 18]
+
+
+def shortcut_rollouts(seed: int) -> list[int]:
+    """Tasks and sensor noise of the no-shortcut test (acting with another profile's z_e)."""
+    return [seed, 19]

@@ -82,7 +82,7 @@ class NavBatch:
         self.holonomic = np.array([p.drive == "holonomic" for p in self.profiles])
         # action (a0, a1) -> command: holonomic (vx, vy) = speed * a; differential
         # (v, omega) = (speed * a0, turn rate * a1)
-        self._command_scale = np.column_stack([self.speed, np.where(self.holonomic, self.speed, self.turn)])
+        self.command_scale = np.column_stack([self.speed, np.where(self.holonomic, self.speed, self.turn)])
 
     def set_profile(self, slot: int, profile: HardwareProfile) -> None:
         """Swap the hardware of one slot (same drive type: the body stays loaded)."""
@@ -126,7 +126,7 @@ class NavBatch:
         the true position and heading, the observed position, the true distance to the goal
         and success (true distance below the radius), one entry per slot."""
         a = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
-        cmd = np.minimum(np.maximum(a, -1.0), 1.0) * self._command_scale
+        cmd = np.minimum(np.maximum(a, -1.0), 1.0) * self.command_scale
         for world, part in self._world_parts:
             world.apply_commands(cmd[part])
             world.step()

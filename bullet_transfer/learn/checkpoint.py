@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import pickle
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from bullet_transfer.core.io import atomic_write
 from bullet_transfer.learn.networks import GaussianEmbedding, ModelSpec, SkillModel
+
+if TYPE_CHECKING:
+    from bullet_transfer.learn.estimator import HardwareEstimator
 
 FORMAT = "bullet-transfer/skill-model"
 # 2: written by the layered package (ModelSpec stores every embedding-init setting; the stored
@@ -86,3 +89,37 @@ def load_embedding(path: str | Path) -> tuple[GaussianEmbedding, dict[str, Any]]
     emb = GaussianEmbedding(int(payload["num_ids"]), int(payload["dim"]), init_log_std=0.0, init_scale=0.0)
     emb.load_state_dict(payload["state"])
     return emb, payload
+
+
+def save_estimator(path: str | Path, est: "HardwareEstimator", extra: dict[str, Any]) -> Path:
+    """The online-identification estimator with its constructor parameters."""
+    payload = {"format": FORMAT + "/estimator", "version": VERSION, "state": est.state_dict(),
+               "hidden": list(est.hidden), "position_scale": est.position_scale,
+               "min_log_std": est.min_log_std, "max_log_std": est.max_log_std, **extra}
+    return atomic_write(path, lambda fh: torch.save(payload, fh))
+
+
+def load_estimator(path: str | Path) -> tuple["HardwareEstimator", dict[str, Any]]:
+    from bullet_transfer.learn.estimator import HardwareEstimator
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: estimator file not found")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise CheckpointError(f"{path}: refused to load: the file contains objects other than "
+                              f"tensors and plain data") from None
+    except Exception as exc:
+        raise CheckpointError(f"{path}: not a readable estimator ({type(exc).__name__}: {exc})") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT + "/estimator" \
+            or payload.get("version") != VERSION:
+        raise CheckpointError(f"{path}: not a bullet-transfer estimator of version {VERSION}")
+    try:
+        est = HardwareEstimator(tuple(payload["hidden"]), float(payload["position_scale"]),
+                                float(payload["min_log_std"]), float(payload["max_log_std"]))
+        est.load_state_dict(payload["state"])
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: estimator does not match its parameters ({exc})") from None
+    est.requires_grad_(False)
+    return est, payload

@@ -11,6 +11,7 @@ A run folder (``bullet-transfer run --out DIR``)::
 A seed folder (also what ``bullet-transfer pretrain --out`` makes)::
 
     checkpoint.pt, metrics.csv                        pretraining
+    estimator.pt                                      online identification's estimator
     transfer/<hardware>/embedding.pt, history.csv, result.json
     evaluation/cells.npz, summary.json                final evaluation
     identification/<hardware>.json
@@ -60,6 +61,7 @@ class SeedFolder:
 
     CHECKPOINT = "checkpoint.pt"
     METRICS = "metrics.csv"
+    ESTIMATOR = "estimator.pt"
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -84,6 +86,11 @@ class SeedFolder:
     @property
     def metrics(self) -> Path:
         return self.path / self.METRICS
+
+    @property
+    def estimator(self) -> Path:
+        """The online-identification estimator, trained after pretraining."""
+        return self.path / self.ESTIMATOR
 
     # transfer/<hardware>/
     def transfer_dir(self, hardware: str) -> Path:
@@ -120,9 +127,12 @@ class SeedFolder:
     def identification(self, hardware: str) -> Path:
         return self.path / "identification" / f"{hardware}.json"
 
-    def expected_files(self, new_hardware: Sequence[str], identified: Sequence[str]) -> set[str]:
+    def expected_files(self, new_hardware: Sequence[str], identified: Sequence[str],
+                       estimator: bool = False) -> set[str]:
         """Relative paths of every file a finished seed folder holds."""
         out = {self.CHECKPOINT, self.METRICS, "evaluation/cells.npz", "evaluation/summary.json"}
+        if estimator:
+            out.add(self.ESTIMATOR)
         for h in new_hardware:
             out |= {f"transfer/{h}/{f}" for f in ("embedding.pt", "history.csv", "result.json")}
         out |= {f"identification/{h}.json" for h in identified}
@@ -256,12 +266,13 @@ class RunFolder:
         return out
 
     def expected_files(self, seeds: Sequence[int], new_hardware: Sequence[str], identified: Sequence[str],
-                       figures: Iterable[str], baselines: Sequence[str] = (), transfer_map: bool = False) -> set[str]:
+                       figures: Iterable[str], baselines: Sequence[str] = (), transfer_map: bool = False,
+                       estimator: bool = False) -> set[str]:
         """Relative paths of every file a finished ``run`` leaves here (the lock included).
         ``baselines``: the variants pretrained under baselines/ (empty: not run)."""
         out = {self.RECORD, self.LOCK, self.CONFIG} | self.report_files(figures)
         for s in seeds:
-            out |= {f"seed_{s}/{f}" for f in self.seed(s).expected_files(new_hardware, identified)}
+            out |= {f"seed_{s}/{f}" for f in self.seed(s).expected_files(new_hardware, identified, estimator)}
         if baselines:
             out.add("baselines/summary.json")
             for v in baselines:

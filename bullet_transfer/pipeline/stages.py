@@ -29,19 +29,24 @@ class Stage:
 
 
 def seed_stages(cfg: Config, run: RunFolder, seed: int, progress: bool) -> list[Stage]:
-    """pretrain -> transfer (every new profile) -> evaluate -> identify, for one seed."""
+    """pretrain -> [estimator] -> transfer (every new profile) -> evaluate -> identify (every new
+    profile), for one seed."""
+    from bullet_transfer.pipeline.estimator import run_estimator
     from bullet_transfer.pipeline.evaluate import run_evaluation
     from bullet_transfer.pipeline.identify import run_identification
     from bullet_transfer.pipeline.pretrain import pretrain_run
     from bullet_transfer.pipeline.transfer import run_transfer
 
-    sd, hw = run.seed(seed), cfg.transfer.hardware
+    sd = run.seed(seed)
     out = [Stage(f"seed_{seed}/pretrain", lambda: [sd.checkpoint],
                  lambda: pretrain_run(cfg, sd.path, seed, resume=True, progress=progress), seed=seed)]
+    if cfg.identification.online:
+        out.append(Stage(f"seed_{seed}/estimator", lambda: [sd.estimator], lambda: run_estimator(sd), seed=seed))
     out += [Stage(f"seed_{seed}/transfer/{h}", lambda h=h: [sd.transfer_result(h)],
                   lambda h=h: run_transfer(sd, h), seed=seed) for h in cfg.new_hardware]
-    out += [Stage(f"seed_{seed}/evaluate", lambda: [sd.cells], lambda: run_evaluation(sd), seed=seed),
-            Stage(f"seed_{seed}/identify", lambda: [sd.identification(hw)], lambda: run_identification(sd), seed=seed)]
+    out.append(Stage(f"seed_{seed}/evaluate", lambda: [sd.cells], lambda: run_evaluation(sd), seed=seed))
+    out += [Stage(f"seed_{seed}/identify/{h}", lambda h=h: [sd.identification(h)],
+                  lambda h=h: run_identification(sd, h), seed=seed) for h in cfg.new_hardware]
     return out
 
 

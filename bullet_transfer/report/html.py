@@ -143,6 +143,25 @@ def _baselines_table(rows: list[BaselineRow] | None, task_names: list[str]) -> s
     return table(["baseline"] + list(heads) + ["env steps", "note"], body, num_cols=set(range(1, n + 2)))
 
 
+METHOD_LABELS = {"inference": "q pooling (last round)", "cem": "CEM over z_e (last generation)",
+                 "online": "online, first episode", "online_carried": "online, estimate carried over"}
+
+
+def _identification_table(data: ReportData) -> str:
+    """Per new profile and method: success per task [95% CI] and env steps on the new robot."""
+    results = data.results.identification
+    if not results:
+        return _not_run("Identification")
+    tasks = results[0].tasks
+    body = [[r.hardware, METHOD_LABELS.get(r.method, r.method)]
+            + [_ci(r.success[i], r.low[i], r.high[i]) for i in range(len(tasks))]
+            + [", ".join(map(str, r.env_steps)), r.episodes] for r in results]
+    return ("<h3>Identification without gradient training: success per task [95% CI]</h3>"
+            + table(["new hardware", "method"] + [f"task {t}" for t in tasks]
+                    + ["env steps on the robot (per seed)", "episodes per task"], body,
+                    num_cols=set(range(2, 4 + len(tasks)))))
+
+
 def _stages(run_json: Any) -> str:
     stages = run_json.get("stages") if isinstance(run_json, dict) else None
     if not isinstance(stages, dict) or not stages:
@@ -201,7 +220,7 @@ def render_page(data: ReportData, figures: list[tuple[str, str]], report_provena
              f'<p class="sub">config hash {esc(cfg.hash())} &middot; seeds {esc(", ".join(map(str, data.seeds)))}'
              f" &middot; new hardware {esc(data.transfer_hw)} trained on task {esc(cfg.transfer.task)}</p>",
              _summary_box(data.results), "<h2>Figures</h2>", *_figures(figures),
-             "<h2>Tables</h2>", _success_tables(data), _transfer_tables(data),
+             "<h2>Tables</h2>", _success_tables(data), _transfer_tables(data), _identification_table(data),
              "<h3>Baselines</h3>", _baselines_table(data.baselines, data.task_labels),
              "<p>Per-cell numbers: <a href=\"summary.csv\">summary.csv</a>, "
              "<a href=\"summary.json\">summary.json</a>.</p>",

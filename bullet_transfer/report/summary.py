@@ -11,6 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from bullet_transfer.analysis.results import identification_section
 from bullet_transfer.core.io import write_csv, write_json
 from bullet_transfer.pipeline.layout import PRETRAIN_PREFIX, RunFolder, cells_key, transfer_prefix
 from bullet_transfer.report.collect import ReportData
@@ -63,7 +64,8 @@ def summary_document(data: ReportData, rows: list[SummaryRow]) -> dict[str, Any]
     res = data.results
     return {"config": data.cfg.name, "config_hash": data.cfg.hash(), "seeds": res.seeds, "target": res.target,
             "claims": [dataclasses.asdict(c) for c in res.claims], "cells": [dataclasses.asdict(r) for r in rows],
-            "transfer": res.transfer.to_dict() if res.transfer is not None else {}}
+            "transfer": res.transfer.to_dict() if res.transfer is not None else {},
+            **({"identification": identification_section(res.identification)} if res.identification else {})}
 
 
 def write_summary(run: RunFolder, data: ReportData, rows: list[SummaryRow]) -> None:

@@ -1,0 +1,96 @@
+"""Identification results over seeds: per new profile and method, success per task with a 95%
+CI and the env steps spent on the new robot; the online claims and the no-shortcut claim.
+
+Methods: ``inference`` (q pooling) and ``cem`` at their last estimate, ``online`` (first
+episode on the robot) and ``online_carried`` (second episode, estimate carried over). The CI
+is Wilson's on the episodes pooled over seeds (each episode is a fresh robot).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from bullet_transfer.analysis.results import Claim
+from bullet_transfer.config import Config
+from bullet_transfer.core.stats import wilson_interval
+from bullet_transfer.learn.checkpoint import load_estimator
+from bullet_transfer.pipeline.layout import SeedFolder
+
+
+@dataclass(frozen=True)
+class IdentificationResult:
+    hardware: str
+    method: str
+    tasks: list[int]
+    success: list[float]          # per task, pooled over seeds
+    low: list[float]
+    high: list[float]
+    episodes: int                 # per task, over all seeds
+    env_steps: list[int]          # per seed: experience on the new robot before the scored episodes end
+
+
+def _pooled(hw: str, method: str, tasks: list[int], counts: Sequence[Sequence[int]], episodes: Sequence[int],
+            env_steps: list[int]) -> IdentificationResult:
+    k = [sum(c[i] for c in counts) for i in range(len(tasks))]
+    n = sum(episodes)
+    cis = [wilson_interval(ki, n) for ki in k]
+    return IdentificationResult(hw, method, tasks, [ki / n for ki in k], [c[0] for c in cis], [c[1] for c in cis],
+                                n, env_steps)
+
+
+def identification_results(cfg: Config, seed_dirs: Sequence[SeedFolder]) -> list[IdentificationResult]:
+    """Every (new profile, method) whose identification file exists for every seed."""
+    out = []
+    for hw in cfg.new_hardware:
+        paths = [sd.identification(hw) for sd in seed_dirs]
+        if not all(p.is_file() for p in paths):
+            continue
+        docs = [json.loads(p.read_text(encoding="utf-8")) for p in paths]
+        tasks = list(cfg.pretrain.tasks)
+        for method in ("inference", "cem"):
+            last = [d["curves"][method][-1] for d in docs if d["curves"].get(method)]
+            if len(last) == len(docs) and all("successes_per_task" in p for p in last):
+                out.append(_pooled(hw, method, tasks, [p["successes_per_task"] for p in last],
+                                   [p["episodes"] for p in last], [p["env_steps"] for p in last]))
+        online = [d.get("online") for d in docs]
+        if all(online):
+            out.append(_pooled(hw, "online", online[0]["tasks"], [o["first_successes"] for o in online],
+                               [o["episodes"] for o in online], [o["first_env_steps"] for o in online]))
+            out.append(_pooled(hw, "online_carried", online[0]["tasks"], [o["carried_successes"] for o in online],
+                               [o["episodes"] for o in online], [o["carried_env_steps"] for o in online]))
+    return out
+
+
+def shortcut_r2(seed_dirs: Sequence[SeedFolder]) -> list[list[float]] | None:
+    """Per seed, the no-shortcut test's R^2 after each step (None: no estimator was trained)."""
+    if not all(sd.estimator.is_file() for sd in seed_dirs):
+        return None
+    return [load_estimator(sd.estimator)[1]["shortcut_r2_per_step"] for sd in seed_dirs]
+
+
+def identification_claims(cfg: Config, results: Sequence[IdentificationResult],
+                          r2: list[list[float]] | None) -> list[Claim]:
+    """Online identification solves every task under each new profile in the first episode,
+    and with the estimate carried over; the estimate follows the robot, not the acted z_e."""
+    target, out = cfg.learner.success_target, []
+    for res in results:
+        if not res.method.startswith("online"):
+            continue
+        when = ("in the first episode" if res.method == "online"
+                else "in the second episode, estimate carried over")
+        for i, t in enumerate(res.tasks):
+            out.append(Claim(claim=f"online identification: task {t} solved under {res.hardware} {when} "
+                                   f"(<= {max(res.env_steps)} env steps on the robot, nothing trained)",
+                             value=res.success[i], low=res.low[i], high=res.high[i],
+                             passed=bool(res.success[i] >= target),
+                             detail=f"{res.episodes} fresh robots over all seeds"))
+    if r2:
+        last = [seq[-1] for seq in r2]
+        threshold = cfg.identification.shortcut_min_r2
+        out.append(Claim(claim=f"the online estimate reads the robot, not the z_e it acts with (R^2 against the true "
+                               f"profile >= {threshold:g} at the last step, acting with another profile's z_e)",
+                         value=min(last), low=None, high=None, passed=bool(min(last) >= threshold),
+                         detail=f"last-step R^2 per seed: {[round(v, 3) for v in last]}"))
+    return out

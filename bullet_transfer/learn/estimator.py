@@ -1,0 +1,196 @@
+"""Reading the robot from its sensor stream: command odometry, the per-step hardware estimator,
+its product-of-Gaussians posterior and the map from the estimated sensor bias to z_e.
+
+Why not q: q(z | a, s^H) learned z mostly from the ACTION, which depends on the z the policy
+was given, so on a new robot (acting with a wrong z) it echoes that z back (report: pooling q
+gave 0.40-0.70). Here the hardware is read from the SENSOR RESIDUAL
+
+    r_t = reading_t - odometry_t,   odometry_t = (0, 0) + sum_k command_k * dt
+
+The start is known and the commands are the robot's own clipped actions, so for a holonomic
+robot odometry is the true position and r_t = bias + noise: the policy's z enters r_t only
+through where the robot drove, never through what r_t says. A small network turns each r_t
+into a Gaussian factor over the bias; the posterior is the precision-weighted product of the
+factors and a prior (PEARL, Rakelly et al. 2019), updated in closed form at every step. The
+bias estimate goes to z_e through an affine least-squares map fitted on the pretrained
+(bias, z_e mean) pairs of the robot's drive type (:class:`BiasToLatent`).
+
+Privileged information: training the estimator uses the configured (jittered) sensor bias of
+the PRETRAINED profiles; the map uses their configured biases. On a new robot only readings,
+the robot's own commands and its actuator scale are used; no reward, no gradient step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from bullet_transfer.config import EstimatorConfig, HardwareProfile
+from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.learn.networks import SkillModel, mlp
+
+FEATURE_SIZE = 4  # residual x, y (scaled), t / T, holonomic flag
+
+
+class CommandOdometry:
+    """Dead reckoning from the robot's own clipped commands, from the known start (0, 0).
+
+    Holonomic: exact (the velocity motors meet the command within one physics step).
+    Differential: the forward speed follows the command through an acceleration limit (the
+    friction-limited wheels lag it: the raw command overstated |v| by 0.15-0.22 m/s on the
+    mixed grid's new robot, ~0.6 m over an episode; a 5 m/s^2 limit cut that to 0.07-0.09),
+    moved along the midpoint of the previous and the new OBSERVED heading. Still approximate:
+    the estimator's learned per-step std and its t / T input absorb the rest."""
+
+    def __init__(self, batch: NavBatch, diff_accel_limit: float):
+        self.dt = batch.cfg.physics.control_dt
+        self.scale = batch.command_scale.copy()    # (N, 2) command units per unit action
+        self.holonomic = batch.holonomic.copy()
+        self.accel_step = diff_accel_limit * self.dt
+        self.xy = np.zeros((batch.n, 2))
+        self.v = np.zeros(batch.n)
+        self.heading = np.zeros(batch.n)
+
+    def start(self, observed_heading: np.ndarray) -> None:
+        """A new episode in every slot (after the env's reset)."""
+        self.xy[:] = 0.0
+        self.v[:] = 0.0
+        self.heading = np.asarray(observed_heading, dtype=float).copy()
+
+    def step(self, action: np.ndarray, observed_heading: np.ndarray) -> np.ndarray:
+        cmd = np.clip(action, -1.0, 1.0) * self.scale
+        self.v = self.v + np.clip(cmd[:, 0] - self.v, -self.accel_step, self.accel_step)
+        h = np.arctan2(np.sin(observed_heading) + np.sin(self.heading),
+                       np.cos(observed_heading) + np.cos(self.heading))
+        self.heading = np.asarray(observed_heading, dtype=float).copy()
+        forward = (self.v * self.dt)[:, None] * np.column_stack([np.cos(h), np.sin(h)])
+        self.xy += np.where(self.holonomic[:, None], cmd * self.dt, forward)
+        return self.xy
+
+
+class BiasToLatent:
+    """Affine least-squares map sensor bias -> z_e mean, per drive type, fitted on the pretrained
+    (bias, z_e mean) pairs; also the box those biases span (the pretrained range). On paper
+    seed 0 the fit residual was 0.010 at each corner: the embedding is nearly affine in the bias."""
+
+    def __init__(self, model: SkillModel, pretrained: Sequence[HardwareProfile]):
+        means = model.hw_embedding.mean.detach()[:len(pretrained)].double()
+        self.weights: dict[str, torch.Tensor] = {}
+        self.low: dict[str, torch.Tensor] = {}
+        self.high: dict[str, torch.Tensor] = {}
+        for drive in sorted({p.drive for p in pretrained}):
+            idx = [j for j, p in enumerate(pretrained) if p.drive == drive]
+            bias = torch.tensor([pretrained[j].sensor.bias for j in idx], dtype=torch.float64)
+            design = torch.cat([bias, torch.ones(len(idx), 1, dtype=torch.float64)], 1)
+            # SVD least squares: the minimum-norm exact fit when the biases do not span the plane
+            # (e.g. two profiles), where a QR-based solver returns a wrong fit.
+            solution = np.linalg.lstsq(design.numpy(), means[idx].numpy(), rcond=None)[0]
+            self.weights[drive] = torch.from_numpy(solution)  # (3, z_hw_dim)
+            self.low[drive], self.high[drive] = bias.min(0).values.float(), bias.max(0).values.float()
+
+    def clip(self, bias: torch.Tensor, drive: str) -> torch.Tensor:
+        """The nearest point of the pretrained range (a box: the hull of a grid of biases)."""
+        return torch.maximum(torch.minimum(bias, self.high[drive]), self.low[drive])
+
+    def __call__(self, bias: torch.Tensor, drive: str) -> torch.Tensor:
+        """z_e for the in-range part of ``bias`` (the policy never saw z_e outside that range)."""
+        w = self.weights[drive]
+        return (self.clip(bias, drive).double() @ w[:2] + w[2]).float()
+
+
+class HardwareEstimator(nn.Module):
+    """Per-step Gaussian factor over the sensor bias: features_t -> (mean_t, log_std_t).
+
+    The mean is the residual plus a learned correction: a plain MLP only fits the biases it
+    was trained on and shrank others toward them ((-1, -1) came out as (-0.78, -0.82)); the
+    skip extrapolates and leaves the network the odometry-error correction."""
+
+    def __init__(self, hidden: Sequence[int], position_scale: float, min_log_std: float, max_log_std: float):
+        super().__init__()
+        self.hidden = tuple(hidden)
+        self.position_scale, self.min_log_std, self.max_log_std = position_scale, min_log_std, max_log_std
+        self.net = mlp([FEATURE_SIZE, *hidden], 4)
+
+    def features(self, residual: np.ndarray, time_frac: float, holonomic: np.ndarray) -> torch.Tensor:
+        r = torch.as_tensor(residual, dtype=torch.float32) / self.position_scale
+        n = r.shape[0]
+        return torch.cat([r, torch.full((n, 1), float(time_frac)),
+                          torch.as_tensor(holonomic, dtype=torch.float32).reshape(n, 1)], -1)
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.net(features).chunk(2, -1)
+        return mean + features[..., :2] * self.position_scale, log_std.clamp(self.min_log_std, self.max_log_std)
+
+
+@dataclass
+class GaussianPosterior:
+    """Diagonal Gaussian in natural parameters, so adding a per-step factor is two additions."""
+
+    precision: torch.Tensor   # (N, 2)
+    eta: torch.Tensor         # (N, 2) precision * mean
+
+    @classmethod
+    def from_moments(cls, mean: torch.Tensor, std: torch.Tensor) -> "GaussianPosterior":
+        precision = 1.0 / std.pow(2)
+        return cls(precision.clone(), (precision * mean).clone())
+
+    def update(self, mean: torch.Tensor, log_std: torch.Tensor) -> None:
+        p = torch.exp(-2.0 * log_std)
+        self.precision = self.precision + p
+        self.eta = self.eta + p * mean
+
+    @property
+    def mean(self) -> torch.Tensor:
+        return self.eta / self.precision
+
+    @property
+    def std(self) -> torch.Tensor:
+        return self.precision.rsqrt()
+
+    def clone(self) -> "GaussianPosterior":
+        return GaussianPosterior(self.precision.clone(), self.eta.clone())
+
+
+def centroid_prior(pretrained: Sequence[HardwareProfile], drives: Sequence[str], std_scale: float) -> GaussianPosterior:
+    """The online start of each slot: the same-drive centroid of the pretrained biases, with
+    their spread (x ``std_scale``, at least 0.05) as std."""
+    means, stds = [], []
+    for d in drives:
+        pts = torch.tensor([p.sensor.bias for p in pretrained if p.drive == d] or
+                           [p.sensor.bias for p in pretrained], dtype=torch.float32)
+        means.append(pts.mean(0))
+        stds.append(pts.std(0, unbiased=False).clamp_min(0.05) * std_scale)
+    return GaussianPosterior.from_moments(torch.stack(means), torch.stack(stds))
+
+
+def posterior_nll(est: HardwareEstimator, features: torch.Tensor, target: torch.Tensor,
+                  prior_mean: torch.Tensor, prior_std: torch.Tensor) -> torch.Tensor:
+    """Gaussian NLL of the target under the PRODUCT of the factors after each step t = 0..T,
+    with the training targets' own prior in the product. Trained through the product, not
+    factor by factor: a factor fitted alone learns E[bias | r_t], which holds the training
+    prior, and 40 such factors count it 40 times (measured: 0.93-0.99 per task instead of
+    0.99-1.00); with the prior explicit the factors need not learn it."""
+    mean, log_std = est(features)                       # (T + 1, B, 2)
+    precision = torch.exp(-2.0 * log_std)
+    p0 = prior_std.pow(-2)
+    P = precision.cumsum(0) + p0
+    post_mean = ((precision * mean).cumsum(0) + p0 * prior_mean) / P
+    return (0.5 * ((post_mean - target) ** 2 * P - P.log())).sum(-1).mean()
+
+
+def jittered(profile: HardwareProfile, rng: np.random.Generator, jitter: float) -> HardwareProfile:
+    """The profile with its sensor bias moved uniformly within +-jitter per axis: the estimator
+    trains on a continuum of sensors, not on the grid's few."""
+    import dataclasses
+
+    bias = np.asarray(profile.sensor.bias) + rng.uniform(-jitter, jitter, 2)
+    return dataclasses.replace(profile, sensor=dataclasses.replace(profile.sensor, bias=(float(bias[0]),
+                                                                                         float(bias[1]))))
+
+
+def new_estimator(cfg: EstimatorConfig, position_scale: float) -> HardwareEstimator:
+    return HardwareEstimator(cfg.hidden, position_scale, cfg.min_log_std, cfg.max_log_std)

@@ -1,0 +1,201 @@
+"""Online identification: the policy updates z_e at every step from the hardware estimator's
+posterior (learn/estimator.py), on a new robot, with no gradient step and no reward.
+
+``run_online`` is the one rollout: it serves training the estimator (acting with a z_e that
+has nothing to do with the robot, so no action shortcut can be learned), the online mode
+(acting with the current estimate) and the no-shortcut test (acting with ANOTHER profile's
+z_e). ``train_estimator`` fits the estimator after pretraining, every pretrained network frozen.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from bullet_transfer.config import Config, HardwareProfile
+from bullet_transfer.core import seeds
+from bullet_transfer.envs.nav_batch import FRAME, NavBatch
+from bullet_transfer.learn.estimator import (BiasToLatent, CommandOdometry, GaussianPosterior, HardwareEstimator,
+                                             jittered, new_estimator, posterior_nll)
+from bullet_transfer.learn.networks import SkillModel
+
+
+@dataclass
+class OnlineRollout:
+    success: np.ndarray          # (B,) true final distance below the radius
+    features: torch.Tensor       # (T + 1, B, FEATURE_SIZE) estimator input after each reading
+    estimate: torch.Tensor       # (T + 1, B, z_hw_dim) z_e estimate after the reading of step t
+    posterior: GaussianPosterior  # after the last reading: carry it into the next episode
+    env_steps: int
+
+
+@torch.no_grad()
+def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task: torch.Tensor,
+               estimator: HardwareEstimator, to_latent: BiasToLatent, prior: GaussianPosterior,
+               diff_accel_limit: float, acting_z_e: torch.Tensor | None = None,
+               reading_offset: torch.Tensor | None = None, deterministic: bool = True,
+               seed: list[int] | None = None) -> OnlineRollout:
+    """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
+    product update per reading (the first, at the known start, included). The policy acts with
+    z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
+    ``reading_offset`` (B, 2) is subtracted from the x, y of every frame the POLICY sees (a
+    per-robot calibration, transfer.adapter); the estimator always reads the raw sensor."""
+    T, B = batch.episode_length, batch.n
+    drives = [p.drive for p in batch.profiles]
+    groups = {d: torch.tensor([i for i, x in enumerate(drives) if x == d]) for d in sorted(set(drives))}
+    odometry = CommandOdometry(batch, diff_accel_limit)
+    posterior = prior.clone()
+    obs_np = batch.reset(task_ids, seed=seed)
+    odometry.start(batch.reading[:, 2])
+    features = torch.empty(T + 1, B, 4)
+    estimate = torch.empty(T + 1, B, model.spec.z_hw_dim)
+    xy_cols = [FRAME * k + j for k in range(batch.window) for j in (0, 1)]
+    offset = None if reading_offset is None else reading_offset.repeat(1, batch.window)
+
+    def absorb(t: int) -> None:
+        features[t] = estimator.features(batch.reading[:, :2] - odometry.xy, t / T, batch.holonomic)
+        posterior.update(*estimator(features[t]))
+        mean = posterior.mean
+        for d, idx in groups.items():
+            estimate[t, idx] = to_latent(mean[idx], d)
+
+    absorb(0)
+    info: dict = {}
+    for t in range(T):
+        obs = torch.from_numpy(obs_np)
+        if offset is not None:
+            obs[:, xy_cols] -= offset
+        z_e = estimate[t] if acting_z_e is None else acting_z_e
+        dist = model.action_dist(obs, torch.cat([z_task, z_e], -1))
+        action = (dist.mean if deterministic else dist.sample()).numpy()
+        obs_np, _, _, info = batch.step(action)
+        odometry.step(action, batch.reading[:, 2])
+        absorb(t + 1)
+    return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B)
+
+
+def train_estimator(model: SkillModel, cfg: Config, seed: int) -> tuple[HardwareEstimator, list[dict]]:
+    """Fit the estimator on the pretrained profiles (sensor biases jittered per episode), every
+    pretrained network frozen. The policy acts with z_e = a random same-drive pretrained mean
+    + N(0, act_noise^2) per episode, independent of the robot, so the action cannot reveal it.
+    The data of every round is kept; each round refits on all of it."""
+    ec, profiles = cfg.estimator, list(cfg.pretrain_profiles)
+    rng = np.random.default_rng(seeds.estimator_profiles(seed))
+    est = new_estimator(ec, model.spec.position_scale)
+    opt = torch.optim.Adam(est.parameters(), lr=ec.lr)
+    n = ec.episodes_per_round
+    base = [profiles[i % len(profiles)] for i in range(n)]
+    batch = NavBatch(cfg, base, rng=np.random.default_rng(seeds.estimator_rollouts(seed)))
+    to_latent = BiasToLatent(model, profiles)
+    hw_means, task_means = model.hw_embedding.mean.detach()[:len(profiles)], model.task_embedding.mean.detach()
+    tasks = np.asarray(cfg.pretrain.tasks)
+    feats, targets, history, steps = [], [], [], 0
+    try:
+        for rnd in range(ec.rounds):
+            robots = [jittered(p, rng, ec.bias_jitter) for p in base]
+            for i, p in enumerate(robots):
+                batch.set_profile(i, p)
+            grid_task = rng.integers(0, len(tasks), n)
+            same = [[j for j, q in enumerate(profiles) if q.drive == p.drive] for p in robots]
+            acting = hw_means[[int(rng.choice(s)) for s in same]] + ec.act_noise * torch.randn(n, hw_means.shape[1])
+            flat = GaussianPosterior.from_moments(torch.zeros(n, 2), torch.full((n, 2), 1e3))
+            ro = run_online(model, batch, tasks[grid_task], task_means[grid_task], est, to_latent, flat,
+                            ec.diff_accel_limit, acting_z_e=acting, deterministic=False)
+            steps += ro.env_steps
+            feats.append(ro.features)
+            targets.append(torch.tensor([p.sensor.bias for p in robots], dtype=torch.float32))
+            X, Y = torch.cat(feats, 1), torch.cat(targets)
+            prior_mean, prior_std = Y.mean(0), Y.std(0).clamp_min(0.05)
+            for _ in range(ec.epochs):
+                for idx in torch.randperm(X.shape[1]).split(ec.minibatch):
+                    loss = posterior_nll(est, X[:, idx], Y[idx], prior_mean, prior_std)
+                    opt.zero_grad()
+                    loss.backward()
+                    opt.step()
+            history.append({"round": rnd + 1, "env_steps": steps, "nll": round(float(loss.detach()), 5)})
+    finally:
+        batch.close()
+    est.requires_grad_(False)
+    return est, history
+
+
+def r_squared_per_step(estimate: torch.Tensor, target: torch.Tensor) -> list[float]:
+    """R^2 of the z_e estimate (T + 1, B, d) against the true latent (B, d), after each step."""
+    ss_tot = ((target - target.mean(0)) ** 2).sum().clamp_min(1e-12)
+    return [round(float(1.0 - ((estimate[t] - target) ** 2).sum() / ss_tot), 4) for t in range(estimate.shape[0])]
+
+
+def wrong_latent_pairs(profiles: Sequence[HardwareProfile]) -> list[tuple[int, int]]:
+    """(true profile, profile whose z_e the policy acts with) for every same-drive pair i != j
+    (or every pair when a profile has no same-drive partner)."""
+    pairs = [(i, j) for i, p in enumerate(profiles) for j, q in enumerate(profiles) if i != j and p.drive == q.drive]
+    return pairs or [(i, j) for i in range(len(profiles)) for j in range(len(profiles)) if i != j]
+
+
+@dataclass
+class OnlineResult:
+    """Online identification of one new robot: success per task in the first episode on it and
+    in the second episode with the first one's posterior carried over."""
+
+    tasks: list[int]
+    first: np.ndarray            # (T, episodes) bool
+    carried: np.ndarray          # (T, episodes) bool
+    first_env_steps: int         # experience on the robot when the first episode ends
+    carried_env_steps: int
+
+
+def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
+                    episodes: int, seed: int) -> OnlineResult:
+    """Every episode is a fresh robot starting from the same-drive centroid prior. Carry-over:
+    episode 1 on the transfer task, then episode 2 on each task from episode 1's posterior."""
+    from bullet_transfer.learn.estimator import centroid_prior
+    from bullet_transfer.learn.transfer import task_latent
+
+    ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
+    to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
+    prior = centroid_prior(list(cfg.pretrain_profiles), [profile.drive] * episodes, ec.prior_std_scale)
+    batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
+    first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)
+    try:
+        warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
+                          task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
+                          ec.diff_accel_limit)
+        for i, t in enumerate(tasks):
+            z_task = task_latent(model, cfg, t, episodes)
+            first[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent, prior,
+                                  ec.diff_accel_limit).success
+            carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
+                                    warm.posterior, ec.diff_accel_limit).success
+    finally:
+        batch.close()
+    T = cfg.episode_length
+    return OnlineResult(tasks, first, carried, T, 2 * T)
+
+
+def shortcut_r2(model: SkillModel, cfg: Config, estimator: HardwareEstimator, episodes: int,
+                seed: int) -> list[float]:
+    """The no-shortcut test: on each pretrained profile the policy acts with ANOTHER profile's
+    z_e; R^2 of the estimate against the TRUE profile's embedding mean, after each step. An
+    estimator that read the action would follow the z_e acted with and score below 0."""
+    from bullet_transfer.learn.estimator import centroid_prior
+
+    profiles, ec = list(cfg.pretrain_profiles), cfg.estimator
+    pairs = wrong_latent_pairs(profiles)
+    slots = [pair for pair in pairs for _ in range(episodes)]
+    robots = [profiles[i] for i, _ in slots]
+    hw_means = model.hw_embedding.mean.detach()[:len(profiles)]
+    rng = np.random.default_rng(seeds.shortcut_rollouts(seed))
+    tasks = np.asarray(cfg.pretrain.tasks)[rng.integers(0, len(cfg.pretrain.tasks), len(slots))]
+    grid_tasks = [list(cfg.pretrain.tasks).index(int(t)) for t in tasks]
+    batch = NavBatch(cfg, robots, rng=rng)
+    try:
+        ro = run_online(model, batch, tasks, model.task_embedding.mean.detach()[grid_tasks], estimator,
+                        BiasToLatent(model, profiles),
+                        centroid_prior(profiles, [p.drive for p in robots], ec.prior_std_scale),
+                        ec.diff_accel_limit, acting_z_e=hw_means[[j for _, j in slots]])
+    finally:
+        batch.close()
+    return r_squared_per_step(ro.estimate, hw_means[[i for i, _ in slots]])
