@@ -138,11 +138,12 @@ def test_every_schema_field_has_a_docstring():
     """schema.py is what a newcomer reads: every field says what it is, in the line after it."""
     import ast
 
-    from bullet_transfer.config import schema
+    from bullet_transfer.config import identification, schema
 
-    tree = ast.parse(open(schema.__file__, encoding="utf-8").read())
     missing = []
-    for cls in (n for n in tree.body if isinstance(n, ast.ClassDef)):
+    classes = [n for mod in (schema, identification)
+               for n in ast.parse(open(mod.__file__, encoding="utf-8").read()).body if isinstance(n, ast.ClassDef)]
+    for cls in classes:
         body = cls.body
         for i, node in enumerate(body):
             if isinstance(node, ast.AnnAssign):
@@ -171,3 +172,20 @@ def test_knobs_that_change_results_are_in_the_hash():
     for key, value in {"identification.cem_iterations": 3, "transfer.embedding_epochs": 2,
                        "learner.value_coef": 0.25, "evaluation.max_batch": 64}.items():
         assert with_overrides(base, {key: value}).hash() != base.hash(), key
+
+
+def test_unknown_adapter_is_one_clear_line_and_exit_2(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    data = yaml.safe_load(Path(load_config("smoke").source).read_text())
+    data["transfer"]["adapter"] = "magic"
+    bad.write_text(yaml.safe_dump(data))
+    proc = subprocess.run([sys.executable, "-m", "bullet_transfer.cli", "pretrain", str(bad), "--out",
+                           str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "transfer.adapter" in lines[0] and "calibration" in lines[0], proc.stderr
+
+
+def test_calibration_adapter_needs_online_identification():
+    with pytest.raises(ConfigError, match="identification.online"):
+        with_overrides(load_config("smoke"), {"transfer.adapter": "calibration", "identification.online": False})

@@ -218,7 +218,7 @@ def test_finished_run_folder_holds_exactly_what_layout_declares(finished_run, sm
     from bullet_transfer.pipeline.layout import RunFolder
     from bullet_transfer.report.build import FIGURES
 
-    drawn = set(FIGURES) - {"transfer_map.png"}  # everything but the optional transfer map
+    drawn = set(FIGURES) - {"transfer_map.png", "transfer_map_paper.png"}  # all but the optional maps
     expected = RunFolder(finished_run).expected_files(
         seeds=(0,), new_hardware=smoke.new_hardware, identified=smoke.new_hardware, figures=drawn,
         baselines=VARIANT_BASELINES, estimator=True)
@@ -259,3 +259,49 @@ def test_smoke_numbers_match_the_pinned_digest(finished_run):
     if key not in pins:
         pytest.skip(f"no digest pinned for {key!r}; this machine's is {digest}: add it to {PINNED.name}")
     assert digest == pins[key], f"smoke numbers moved on {key!r}: digest {digest}, pinned {pins[key]}"
+
+
+# --------------------------------------------------------------------------- online identification, adapter
+def test_online_estimate_follows_the_robot_not_the_latent_it_acts_with(finished_run):
+    """Acting with the OTHER profile's z_e, the estimate ends nearer the true profile's z_e
+    (an estimator that read the action would end at the acted one)."""
+    import numpy as np
+
+    from bullet_transfer.envs.nav_batch import NavBatch
+    from bullet_transfer.learn.checkpoint import load_estimator
+    from bullet_transfer.learn.estimator import BiasToLatent, centroid_prior
+    from bullet_transfer.learn.online import run_online
+
+    model, cfg, _ = load_seed(finished_run / "seed_0")
+    est, payload = load_estimator(finished_run / "seed_0" / "estimator.pt")
+    profiles, n = list(cfg.pretrain_profiles), 16
+    hw = model.hw_embedding.mean.detach()
+    for true, acted in ((0, 1), (1, 0)):
+        batch = NavBatch(cfg, [profiles[true]] * n, rng=np.random.default_rng(7))
+        try:
+            ro = run_online(model, batch, np.zeros(n, dtype=int), model.task_embedding.mean.detach()[[0] * n], est,
+                            BiasToLatent(model, profiles), centroid_prior(profiles, [profiles[true].drive] * n, 1.0),
+                            cfg.estimator.diff_accel_limit, acting_z_e=hw[[acted] * n])
+        finally:
+            batch.close()
+        to_true = (ro.estimate[-1] - hw[true]).norm(dim=1)
+        to_acted = (ro.estimate[-1] - hw[acted]).norm(dim=1)
+        assert (to_true < to_acted).float().mean() >= 0.9, (true, to_true, to_acted)
+    assert payload["shortcut_r2_per_step"][-1] > payload["shortcut_r2_per_step"][0]
+
+
+def test_calibration_adapter_trains_only_per_hardware_parameters(finished_run):
+    from bullet_transfer.learn.calibration import transfer_calibrated
+    from bullet_transfer.learn.checkpoint import load_estimator
+
+    model, cfg, seed = load_seed(finished_run / "seed_0")
+    est, _ = load_estimator(finished_run / "seed_0" / "estimator.pt")
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    est_before = {k: v.clone() for k, v in est.state_dict().items()}
+    far = cfg.profile(cfg.transfer.hardware)
+    res = transfer_calibrated(model, cfg, far, cfg.transfer.task, seed=1, estimator=est)
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
+    assert all(torch.equal(est_before[k], v) for k, v in est.state_dict().items())
+    assert not any(p.requires_grad for p in model.parameters())
+    assert res.env_steps >= cfg.transfer.identify_episodes * cfg.episode_length
+    assert res.reading_offset.shape == (2,) and res.embedding.mean.shape == (1, cfg.learner.z_hw_dim)

@@ -186,6 +186,9 @@ def _check_semantics(cfg: Config) -> None:
         _fail(src, "transfer_map.low", f"{cfg.transfer_map.low} must not exceed high {cfg.transfer_map.high}")
     if len(cfg.transfer_map.axis()) > 41:
         _fail(src, "transfer_map.step", "grid too fine: at most 41 points per axis")
+    if cfg.transfer.adapter == "calibration" and not cfg.identification.online:
+        _fail(src, "transfer.adapter", "'calibration' starts from online identification; "
+                                       "set identification.online: true")
     lo, hi = cfg.learner.log_q_clip
     if lo >= hi:
         _fail(src, "learner.log_q_clip", f"lower bound {lo} must be below upper bound {hi}")

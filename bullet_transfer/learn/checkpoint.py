@@ -8,15 +8,13 @@ from __future__ import annotations
 
 import pickle
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 
 from bullet_transfer.core.io import atomic_write
+from bullet_transfer.learn.estimator import HardwareEstimator
 from bullet_transfer.learn.networks import GaussianEmbedding, ModelSpec, SkillModel
-
-if TYPE_CHECKING:
-    from bullet_transfer.learn.estimator import HardwareEstimator
 
 FORMAT = "bullet-transfer/skill-model"
 # 2: written by the layered package (ModelSpec stores every embedding-init setting; the stored
@@ -91,7 +89,7 @@ def load_embedding(path: str | Path) -> tuple[GaussianEmbedding, dict[str, Any]]
     return emb, payload
 
 
-def save_estimator(path: str | Path, est: "HardwareEstimator", extra: dict[str, Any]) -> Path:
+def save_estimator(path: str | Path, est: HardwareEstimator, extra: dict[str, Any]) -> Path:
     """The online-identification estimator with its constructor parameters."""
     payload = {"format": FORMAT + "/estimator", "version": VERSION, "state": est.state_dict(),
                "hidden": list(est.hidden), "position_scale": est.position_scale,
@@ -99,9 +97,7 @@ def save_estimator(path: str | Path, est: "HardwareEstimator", extra: dict[str, 
     return atomic_write(path, lambda fh: torch.save(payload, fh))
 
 
-def load_estimator(path: str | Path) -> tuple["HardwareEstimator", dict[str, Any]]:
-    from bullet_transfer.learn.estimator import HardwareEstimator
-
+def load_estimator(path: str | Path) -> tuple[HardwareEstimator, dict[str, Any]]:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: estimator file not found")

@@ -22,6 +22,7 @@ the robot's own commands and its actuator scale are used; no reward, no gradient
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -185,8 +186,6 @@ def posterior_nll(est: HardwareEstimator, features: torch.Tensor, target: torch.
 def jittered(profile: HardwareProfile, rng: np.random.Generator, jitter: float) -> HardwareProfile:
     """The profile with its sensor bias moved uniformly within +-jitter per axis: the estimator
     trains on a continuum of sensors, not on the grid's few."""
-    import dataclasses
-
     bias = np.asarray(profile.sensor.bias) + rng.uniform(-jitter, jitter, 2)
     return dataclasses.replace(profile, sensor=dataclasses.replace(profile.sensor, bias=(float(bias[0]),
                                                                                          float(bias[1]))))

@@ -58,10 +58,11 @@ class BatchPool:
 
 def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profiles: Sequence[HardwareProfile],
                    latents: torch.Tensor, episodes: int, seed: int, keep_paths: int = 0,
-                   pool: BatchPool | None = None) -> CellResults:
+                   pool: BatchPool | None = None, reading_offset: torch.Tensor | None = None) -> CellResults:
     """Run ``episodes`` per cell; ``latents[i, j]`` is the full z for (tasks[i], profiles[j]).
     Episodes are stepped ``cfg.evaluation.max_batch`` at a time; profile j's noise comes from
-    the stream ``seeds.profile_stream(seed, j)``."""
+    the stream ``seeds.profile_stream(seed, j)``. ``reading_offset`` (2,): the calibration of a
+    new robot (transfer.adapter), applied to every profile of this call."""
     own_pool = pool is None
     pool = pool or BatchPool(cfg)
     T, E = len(tasks), len(profiles)
@@ -81,7 +82,8 @@ def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profile
                 padded = np.resize(sel, chunk)
                 z = latents[padded, j]
                 ro = run_episodes(model, batch, np.asarray(tasks)[padded], z, deterministic=True,
-                                  seed=seeds.profile_stream(seed, j) if start == 0 else None)
+                                  seed=seeds.profile_stream(seed, j) if start == 0 else None,
+                                  reading_offset=None if reading_offset is None else reading_offset.expand(chunk, 2))
                 ep = np.arange(start, start + k) % episodes
                 success[sel, j, ep] = ro.success[:k]
                 dist[sel, j, ep] = ro.final_distance[:k]

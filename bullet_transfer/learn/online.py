@@ -19,8 +19,9 @@ from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.core import seeds
 from bullet_transfer.envs.nav_batch import FRAME, NavBatch
 from bullet_transfer.learn.estimator import (BiasToLatent, CommandOdometry, GaussianPosterior, HardwareEstimator,
-                                             jittered, new_estimator, posterior_nll)
+                                             centroid_prior, jittered, new_estimator, posterior_nll)
 from bullet_transfer.learn.networks import SkillModel
+from bullet_transfer.learn.transfer import task_latent
 
 
 @dataclass
@@ -148,12 +149,10 @@ class OnlineResult:
 
 
 def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
-                    episodes: int, seed: int) -> OnlineResult:
-    """Every episode is a fresh robot starting from the same-drive centroid prior. Carry-over:
-    episode 1 on the transfer task, then episode 2 on each task from episode 1's posterior."""
-    from bullet_transfer.learn.estimator import centroid_prior
-    from bullet_transfer.learn.transfer import task_latent
-
+                    episodes: int, seed: int, carry: bool = True) -> OnlineResult:
+    """Every episode is a fresh robot starting from the same-drive centroid prior. Carry-over
+    (``carry``; else ``carried`` stays all False): episode 1 on the transfer task, then
+    episode 2 on each task from episode 1's posterior."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
     to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
     prior = centroid_prior(list(cfg.pretrain_profiles), [profile.drive] * episodes, ec.prior_std_scale)
@@ -162,13 +161,14 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     try:
         warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
                           task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
-                          ec.diff_accel_limit)
+                          ec.diff_accel_limit) if carry else None
         for i, t in enumerate(tasks):
             z_task = task_latent(model, cfg, t, episodes)
             first[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent, prior,
                                   ec.diff_accel_limit).success
-            carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
-                                    warm.posterior, ec.diff_accel_limit).success
+            if warm is not None:
+                carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
+                                        warm.posterior, ec.diff_accel_limit).success
     finally:
         batch.close()
     T = cfg.episode_length
@@ -180,8 +180,6 @@ def shortcut_r2(model: SkillModel, cfg: Config, estimator: HardwareEstimator, ep
     """The no-shortcut test: on each pretrained profile the policy acts with ANOTHER profile's
     z_e; R^2 of the estimate against the TRUE profile's embedding mean, after each step. An
     estimator that read the action would follow the z_e acted with and score below 0."""
-    from bullet_transfer.learn.estimator import centroid_prior
-
     profiles, ec = list(cfg.pretrain_profiles), cfg.estimator
     pairs = wrong_latent_pairs(profiles)
     slots = [pair for pair in pairs for _ in range(episodes)]

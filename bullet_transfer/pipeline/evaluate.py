@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from bullet_transfer.core import seeds
 from bullet_transfer.core.io import atomic_write, write_json
@@ -52,10 +53,11 @@ def run_evaluation(folder: SeedFolder | str | Path, episodes: int | None = None)
         arrays.update(cells_arrays(PRETRAIN_PREFIX, pre, ev.saved_trajectories))
         summary[success_key(PRETRAIN_PREFIX)] = pre.success_rate.tolist()
         for hw in sorted(folder.transferred(cfg.new_hardware)):  # name order, as recorded runs did
-            emb, _ = load_embedding(folder.transfer_embedding(hw))
+            emb, payload = load_embedding(folder.transfer_embedding(hw))
+            offset = payload.get("reading_offset")  # transfer.adapter: calibration
             res = evaluate_cells(model, cfg, tasks, [cfg.profile(hw)], cell_latents(model, n_tasks, emb.mean.detach()),
                                  episodes, seed=seeds.new_hardware_eval(seed), keep_paths=ev.saved_trajectories,
-                                 pool=pool)
+                                 pool=pool, reading_offset=None if offset is None else torch.tensor(offset))
             arrays.update(cells_arrays(transfer_prefix(hw), res, ev.saved_trajectories))
             summary[success_key(transfer_prefix(hw))] = res.success_rate[:, 0].tolist()
     finally:

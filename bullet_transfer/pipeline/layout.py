@@ -5,7 +5,7 @@ A run folder (``bullet-transfer run --out DIR``)::
     DIR/run.json, config.yaml, .lock       the run record, its config, the lock (run/)
     DIR/seed_<s>/                          one SeedFolder per seed (below)
     DIR/baselines/summary.json             --baselines; variants pretrain under baselines/<variant>/seed_<s>/
-    DIR/transfer_map/summary.json          --transfer-map
+    DIR/transfer_map/summary.json          --transfer-map (paper.json: the paper mode's, beside an adapter's)
     DIR/index.html, summary.json, summary.csv, figures/*.png, figures/.hashes.json   the report
 
 A seed folder (also what ``bullet-transfer pretrain --out`` makes)::
@@ -239,6 +239,11 @@ class RunFolder:
     @property
     def transfer_map_summary(self) -> Path:
         return self.transfer_map_dir / "summary.json"
+
+    @property
+    def transfer_map_paper(self) -> Path:
+        """The paper mode's map beside another adapter's (transfer_map.compare_paper_mode)."""
+        return self.transfer_map_dir / "paper.json"
 
     # sweeps
     @property

@@ -14,7 +14,14 @@ from pathlib import Path
 from typing import Any
 
 from bullet_transfer.config import Config
+from bullet_transfer.pipeline.baselines.variants import run_baselines
+from bullet_transfer.pipeline.estimator import run_estimator
+from bullet_transfer.pipeline.evaluate import run_evaluation
+from bullet_transfer.pipeline.identify import run_identification
 from bullet_transfer.pipeline.layout import RunFolder
+from bullet_transfer.pipeline.pretrain import pretrain_run
+from bullet_transfer.pipeline.transfer import run_transfer
+from bullet_transfer.pipeline.transfer_map import run_transfer_map
 
 
 @dataclass(frozen=True)
@@ -31,12 +38,6 @@ class Stage:
 def seed_stages(cfg: Config, run: RunFolder, seed: int, progress: bool) -> list[Stage]:
     """pretrain -> [estimator] -> transfer (every new profile) -> evaluate -> identify (every new
     profile), for one seed."""
-    from bullet_transfer.pipeline.estimator import run_estimator
-    from bullet_transfer.pipeline.evaluate import run_evaluation
-    from bullet_transfer.pipeline.identify import run_identification
-    from bullet_transfer.pipeline.pretrain import pretrain_run
-    from bullet_transfer.pipeline.transfer import run_transfer
-
     sd = run.seed(seed)
     out = [Stage(f"seed_{seed}/pretrain", lambda: [sd.checkpoint],
                  lambda: pretrain_run(cfg, sd.path, seed, resume=True, progress=progress), seed=seed)]
@@ -55,13 +56,9 @@ def run_stages(cfg: Config, run: RunFolder, seeds: tuple[int, ...], baselines: b
     """Every stage of a run: each seed's chain, then the optional stages, then the report."""
     out = [st for s in seeds for st in seed_stages(cfg, run, s, progress)]
     if baselines:
-        from bullet_transfer.pipeline.baselines.variants import run_baselines
-
         out.append(Stage("baselines", lambda: [run.baselines_summary],
                          lambda: run_baselines(cfg, run, seeds, progress=progress)))
     if transfer_map:
-        from bullet_transfer.pipeline.transfer_map import run_transfer_map
-
         out.append(Stage("transfer_map", lambda: [run.transfer_map_summary],
                          lambda: run_transfer_map(run.seed(seeds[0]), run, progress=progress)))
     out.append(Stage("report", lambda: [run.index], report))

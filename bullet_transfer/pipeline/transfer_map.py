@@ -1,8 +1,11 @@
 """Transfer map: transfer + zero-shot over a grid of unseen sensor biases.
 
-At every bias mu of the grid a NEW hardware embedding is trained on the transfer task (all
-pretrained networks frozen, the transfer budget), then the other tasks run zero-shot. Saves
-success per point to ``transfer_map/summary.json`` of the run folder (first seed).
+At every bias mu of the grid a NEW hardware embedding (and, with ``transfer.adapter:
+calibration``, a reading offset) is trained on the transfer task with every pretrained network
+frozen, within the transfer budget; then the other tasks run zero-shot. Writes the map of the
+config's adapter to ``transfer_map/summary.json`` of the run folder (first seed) and, when that
+adapter is not the paper's and ``transfer_map.compare_paper_mode`` is set, the paper mode's
+map to ``transfer_map/paper.json``, for the report's side-by-side heatmaps.
 """
 
 from __future__ import annotations
@@ -12,25 +15,28 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
+from bullet_transfer.config import Config
 from bullet_transfer.core import seeds
 from bullet_transfer.core.io import write_json
+from bullet_transfer.learn.calibration import transfer_calibrated
+from bullet_transfer.learn.checkpoint import load_estimator
 from bullet_transfer.learn.evaluate import BatchPool, evaluate_cells
 from bullet_transfer.learn.latents import cell_latents, grid_task_index
+from bullet_transfer.learn.networks import SkillModel
 from bullet_transfer.learn.transfer import transfer
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import RunFolder, SeedFolder
 from bullet_transfer.pipeline.provenance import provenance
 
 
-def run_transfer_map(folder: SeedFolder | str | Path, run: RunFolder | str | Path, progress: bool = True) -> dict[str, Any]:
-    """Transfer map of ``folder``'s model, written to ``run``'s transfer_map/summary.json."""
-    folder, run = SeedFolder.of(folder), RunFolder.of(run)
-    model, cfg, seed = load_seed(folder)
+def transfer_map(model: SkillModel, cfg: Config, seed: int, adapter: str, estimator=None,
+                 progress: bool = True) -> dict[str, Any]:
+    """The map for one adapter: success on the trained task and mean zero-shot success per point."""
     tm, base = cfg.transfer_map, cfg.profile(cfg.transfer.hardware)
-    axis = tm.axis()
-    tasks = list(cfg.pretrain.tasks)
+    axis, tasks = tm.axis(), list(cfg.pretrain.tasks)
     trained = grid_task_index(cfg, cfg.transfer.task)
     others = [i for i in range(len(tasks)) if i != trained]
     shape = (len(axis), len(axis))                      # rows: mu_y, cols: mu_x
@@ -38,21 +44,39 @@ def run_transfer_map(folder: SeedFolder | str | Path, run: RunFolder | str | Pat
     pool = BatchPool(cfg)
     points = [(iy, ix) for iy in range(len(axis)) for ix in range(len(axis))]
     try:
-        for k, (iy, ix) in enumerate(tqdm(points, desc="transfer map", disable=not progress, leave=False)):
+        for k, (iy, ix) in enumerate(tqdm(points, desc=f"transfer map ({adapter})", disable=not progress,
+                                          leave=False)):
             mu = (axis[ix], axis[iy])
             prof = dataclasses.replace(base, name=f"mu=({mu[0]:g},{mu[1]:g})",
                                        sensor=dataclasses.replace(base.sensor, bias=mu))
-            res = transfer(model, cfg, prof, cfg.transfer.task, seed=seeds.transfer_map_point(seed, k))
+            point_seed = seeds.transfer_map_point(seed, k)
+            offset: torch.Tensor | None = None
+            if adapter == "calibration":
+                res = transfer_calibrated(model, cfg, prof, cfg.transfer.task, point_seed, estimator)
+                offset = res.reading_offset
+            else:
+                res = transfer(model, cfg, prof, cfg.transfer.task, seed=point_seed)
             ev = evaluate_cells(model, cfg, tasks, [prof], cell_latents(model, len(tasks), res.embedding.mean.detach()),
-                                tm.episodes, seed=seeds.transfer_map_point(seed, k), pool=pool)
+                                tm.episodes, seed=point_seed, pool=pool, reading_offset=offset)
             rate = ev.success_rate[:, 0]
             zero_shot[iy, ix] = rate[others].mean() if others else np.nan
             trained_success[iy, ix], steps[iy, ix] = rate[trained], res.env_steps
     finally:
         pool.close()
-    summary = {"xs": axis, "ys": axis, "success": zero_shot.tolist(), "trained_task_success": trained_success.tolist(),
-               "transfer_env_steps": steps.tolist(), "episodes": tm.episodes,
-               "pretrained_biases": [list(p.sensor.bias) for p in cfg.pretrain_profiles],
-               "provenance": provenance(cfg, seed)}
+    return {"adapter": adapter, "xs": axis, "ys": axis, "success": zero_shot.tolist(),
+            "trained_task_success": trained_success.tolist(), "transfer_env_steps": steps.tolist(),
+            "episodes": tm.episodes, "pretrained_biases": [list(p.sensor.bias) for p in cfg.pretrain_profiles],
+            "provenance": provenance(cfg, seed)}
+
+
+def run_transfer_map(folder: SeedFolder | str | Path, run: RunFolder | str | Path, progress: bool = True) -> dict[str, Any]:
+    """Transfer map(s) of ``folder``'s model, written under ``run``'s transfer_map/."""
+    folder, run = SeedFolder.of(folder), RunFolder.of(run)
+    model, cfg, seed = load_seed(folder)
+    adapter = cfg.transfer.adapter
+    estimator = load_estimator(folder.estimator)[0] if adapter == "calibration" else None
+    summary = transfer_map(model, cfg, seed, adapter, estimator, progress)
     write_json(run.transfer_map_summary, summary)
+    if adapter != "none" and cfg.transfer_map.compare_paper_mode:
+        write_json(run.transfer_map_paper, transfer_map(model, cfg, seed, "none", progress=progress))
     return summary

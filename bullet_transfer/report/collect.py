@@ -69,6 +69,7 @@ class ReportData:
     identification: list[Any]               # identification/<transfer_hw>.json per seed
     baselines: list[BaselineRow] | None
     transfer_map: Any                       # transfer_map/summary.json
+    transfer_map_paper: Any                 # transfer_map/paper.json (beside another adapter's map)
     run_record: Any                         # run.json
     run_provenance: dict | None             # provenance the run stored with its artifacts
 
@@ -147,5 +148,6 @@ def collect(run_dir: Path) -> ReportData:
         metrics=[read_csv(sd.metrics) if sd.metrics.exists() else [] for sd in seed_dirs],
         identification=[read_json(sd.identification(transfer_hw)) for sd in seed_dirs],
         baselines=baseline_rows(read_json(run.baselines_summary)),
-        transfer_map=read_json(run.transfer_map_summary), run_record=read_json(run.record),
+        transfer_map=read_json(run.transfer_map_summary), transfer_map_paper=read_json(run.transfer_map_paper),
+        run_record=read_json(run.record),
         run_provenance=_run_provenance(seed_dirs[0], transfer_hw))

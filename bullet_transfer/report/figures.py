@@ -285,14 +285,15 @@ def _edges(centers: np.ndarray) -> np.ndarray:
     return np.concatenate([[2 * centers[0] - mid[0]], mid, [2 * centers[-1] - mid[-1]]])
 
 
-def draw_transfer_map(ax, xs, ys, success, trained_points=None, title: str = "") -> dict:
+def draw_transfer_map(ax, xs, ys, success, trained_points=None, title: str = "", vmax: float = 1.0) -> dict:
     """Transfer success over a grid of sensor biases (x = mu_x, y = mu_y); cells are
-    centred on the grid values; pretrained sensor biases marked with crosses."""
+    centred on the grid values; pretrained sensor biases marked with crosses. ``vmax``: the
+    colour scale's top (1 for success rates; e.g. the largest env-step count in thousands)."""
     xs, ys = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
     s = np.asarray(success, dtype=float)
     if s.shape != (ys.size, xs.size):
         raise ValueError(f"success must have shape (ny, nx) = {(ys.size, xs.size)}, got {s.shape}")
-    mesh = ax.pcolormesh(_edges(xs), _edges(ys), s, vmin=0.0, vmax=1.0, cmap="viridis")
+    mesh = ax.pcolormesh(_edges(xs), _edges(ys), s, vmin=0.0, vmax=vmax, cmap="viridis")
     texts = [_annotate(ax, x, y, s[j, i]) for j, y in enumerate(ys) for i, x in enumerate(xs)]
     trained = []
     if trained_points is not None and len(trained_points):

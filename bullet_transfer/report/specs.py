@@ -37,7 +37,8 @@ FIGURES = {
     "success_pretrain.png": "Pretraining success per cell with 95% CI (all seeds)",
     "success_transfer.png": "Success under the new hardware, per task, with 95% CI (all seeds)",
     "baselines.png": "Baselines: success per task with 95% CI",
-    "transfer_map.png": "Transfer success over a grid of sensor biases",
+    "transfer_map.png": "Transfer over a grid of sensor biases (the config's transfer.adapter)",
+    "transfer_map_paper.png": "The same map with the paper's transfer (p_rho alone), side by side",
     "identification.png": "Identifying the new sensor: success vs probe env steps (band: min-max over seeds)",
 }
 
@@ -273,22 +274,28 @@ def _baselines(data: ReportData) -> FigureSpec | None:
     return FigureSpec(inputs, draw)
 
 
-def _transfer_map(data: ReportData) -> FigureSpec | None:
-    tm = data.transfer_map
-    if not isinstance(tm, dict) or not all(k in tm for k in ("xs", "ys", "success")):
+def _transfer_map(data: ReportData, doc: Any, mode: str) -> FigureSpec | None:
+    """One transfer mode's map: task 0 after transfer, mean zero-shot success, env steps."""
+    if not isinstance(doc, dict) or not all(k in doc for k in ("xs", "ys", "success")):
         return None
-    xs, ys = np.asarray(tm["xs"], float), np.asarray(tm["ys"], float)
-    s = np.asarray(tm["success"], float)
-    if s.shape != (ys.size, xs.size):
+    xs, ys = np.asarray(doc["xs"], float), np.asarray(doc["ys"], float)
+    panels = [("success", "mean zero-shot success (other tasks)", 1.0)]
+    if "trained_task_success" in doc and "transfer_env_steps" in doc:
+        steps = np.asarray(doc["transfer_env_steps"], float) / 1000.0
+        panels = [("trained_task_success", f"task {data.cfg.transfer.task} after transfer", 1.0), *panels,
+                  ("transfer_env_steps", "env steps on the robot (thousands)", float(max(steps.max(), 1.0)))]
+    values = {key: np.asarray(doc[key], float) / (1000.0 if key == "transfer_env_steps" else 1.0)
+              for key, _, _ in panels}
+    if any(v.shape != (ys.size, xs.size) for v in values.values()):
         return None
     trained = np.array([p.sensor.bias for p in data.cfg.pretrain_profiles], float)
-    inputs = {"xs": xs, "ys": ys, "s": s, "trained": trained}
+    inputs = {"xs": xs, "ys": ys, "values": values, "trained": trained, "mode": mode}
 
     def draw():
-        fig = Figure(figsize=(6, 5), constrained_layout=True)
-        ax = fig.add_subplot()
-        out = F.draw_transfer_map(ax, xs, ys, s, trained, title="transfer success vs sensor bias")
-        fig.colorbar(out["mesh"], ax=ax, label="success rate")
+        fig = Figure(figsize=(6 * len(panels), 5), constrained_layout=True)
+        for ax, (key, title, vmax) in zip(fig.subplots(1, len(panels), squeeze=False)[0], panels):
+            out = F.draw_transfer_map(ax, xs, ys, values[key], trained, title=f"{mode}: {title}", vmax=vmax)
+            fig.colorbar(out["mesh"], ax=ax)
         return fig
     return FigureSpec(inputs, draw)
 
@@ -349,7 +356,8 @@ def figure_specs(data: ReportData) -> dict[str, FigureSpec]:
         "learning_curves.png": _learning_curves(data),
         **_success_heatmaps(data),
         "baselines.png": _baselines(data),
-        "transfer_map.png": _transfer_map(data),
+        "transfer_map.png": _transfer_map(data, data.transfer_map, f"adapter {cfg.transfer.adapter}"),
+        "transfer_map_paper.png": _transfer_map(data, data.transfer_map_paper, "adapter none (the paper)"),
         "identification.png": _identification(data),
     }
     return {k: v for k, v in specs.items() if v is not None}

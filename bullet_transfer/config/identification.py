@@ -1,0 +1,76 @@
+"""Schema of identification without training and of online identification's estimator
+(the rest of the schema, and how fields declare their ranges: schema.py)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def _rng(lo: float | None, hi: float | None) -> dict[str, Any]:
+    return {"range": (lo, hi)}
+
+
+@dataclass(frozen=True)
+class IdentificationConfig:
+    """Identification of a new robot without gradient training (report section)."""
+
+    inference_rounds: int = field(default=6, metadata=_rng(1, 1000))
+    """Rounds of q pooling; each acts with the previous round's estimate."""
+    inference_probes_per_round: int = field(default=16, metadata=_rng(1, 100_000))
+    """Probe episodes per round whose last-step q estimates are averaged."""
+    cem_iterations: int = field(default=6, metadata=_rng(1, 1000))
+    """Generations of the cross-entropy search over z_e."""
+    cem_population: int = field(default=32, metadata=_rng(2, 100_000))
+    """Candidates per generation."""
+    cem_episodes_per_candidate: int = field(default=4, metadata=_rng(1, 10_000))
+    """Episodes scoring each candidate (mean return on the transfer task)."""
+    cem_elite_fraction: float = field(default=0.25, metadata=_rng(0.01, 1.0))
+    """Share of candidates kept as the elite."""
+    cem_init_std_scale: float = field(default=1.5, metadata=_rng(0.01, 100.0))
+    """Initial search std: this times the spread of the pretrained latents ..."""
+    cem_init_std_floor: float = field(default=0.1, metadata=_rng(1e-4, 100.0))
+    """... with the spread floored here first."""
+    cem_min_std: float = field(default=0.02, metadata=_rng(1e-6, 100.0))
+    """Lower bound of the search std after each generation."""
+    eval_episodes: int = field(default=64, metadata=_rng(1, 100_000))
+    """Episodes per task scoring each estimate on the curve."""
+    online: bool = True
+    """Also identify online from the sensor stream (estimator section; no gradient step)."""
+    online_episodes: int = field(default=500, metadata=_rng(1, 100_000))
+    """Fresh robots per task scoring online identification (first and carried-over episode)."""
+    shortcut_episodes: int = field(default=64, metadata=_rng(1, 100_000))
+    """Episodes per (profile, wrong z_e) pair of the no-shortcut test."""
+    shortcut_min_r2: float = field(default=0.8, metadata=_rng(-1e6, 1.0))
+    """Claim: the estimate's R^2 against the true profile at the last step is at least this."""
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """The hardware estimator of online identification (learn/estimator.py), trained after
+    pretraining on the pretrained profiles with every pretrained network frozen."""
+
+    hidden: tuple[int, ...] = field(default=(64, 64), metadata=_rng(1, 4096))
+    """Hidden layers of the per-step factor network."""
+    rounds: int = field(default=8, metadata=_rng(1, 1000))
+    """Data-collection rounds; each refits on all data so far."""
+    episodes_per_round: int = field(default=500, metadata=_rng(1, 100_000))
+    """Episodes per round, round robin over the pretrained profiles."""
+    bias_jitter: float = field(default=1.5, metadata=_rng(0.0, 50.0))
+    """Each training episode's sensor bias moves uniformly within +-this per axis."""
+    act_noise: float = field(default=0.5, metadata=_rng(0.0, 10.0))
+    """The policy acts with a random same-drive pretrained z_e plus N(0, this^2): unrelated to the robot."""
+    lr: float = field(default=3e-3, metadata=_rng(1e-7, 1.0))
+    """Adam learning rate."""
+    epochs: int = field(default=20, metadata=_rng(1, 1000))
+    """Passes over all data per round."""
+    minibatch: int = field(default=256, metadata=_rng(1, 1_000_000))
+    """Episodes per gradient step."""
+    min_log_std: float = field(default=-3.0, metadata=_rng(-20.0, 20.0))
+    """Lower clamp of each factor's log-std."""
+    max_log_std: float = field(default=2.0, metadata=_rng(-20.0, 20.0))
+    """Upper clamp of each factor's log-std."""
+    prior_std_scale: float = field(default=1.0, metadata=_rng(1e-3, 100.0))
+    """Online prior: the same-drive centroid of the pretrained biases, their spread times this."""
+    diff_accel_limit: float = field(default=5.0, metadata=_rng(1e-3, 1000.0))
+    """m/s^2: differential odometry lets the forward speed follow the command this fast."""
