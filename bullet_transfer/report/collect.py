@@ -66,7 +66,7 @@ class ReportData:
     first_seed_cells: dict[str, np.ndarray]  # the first seed's cells.npz
     transfer_results: list[Any]             # transfer/<transfer_hw>/result.json per seed (None: missing)
     metrics: list[MetricsRows]              # metrics.csv per seed ([]: missing)
-    identification: list[Any]               # identification/<transfer_hw>.json per seed
+    identification: dict[str, list[Any]]    # new profile -> identification/<hw>.json per seed
     baselines: list[BaselineRow] | None
     transfer_map: Any                       # transfer_map/summary.json
     transfer_map_paper: Any                 # transfer_map/paper.json (beside another adapter's map)
@@ -146,7 +146,7 @@ def collect(run_dir: Path) -> ReportData:
         first_seed_cells=first_seed_cells,
         transfer_results=[read_json(sd.transfer_result(transfer_hw)) for sd in seed_dirs],
         metrics=[read_csv(sd.metrics) if sd.metrics.exists() else [] for sd in seed_dirs],
-        identification=[read_json(sd.identification(transfer_hw)) for sd in seed_dirs],
+        identification={hw: [read_json(sd.identification(hw)) for sd in seed_dirs] for hw in cfg.new_hardware},
         baselines=baseline_rows(read_json(run.baselines_summary)),
         transfer_map=read_json(run.transfer_map_summary), transfer_map_paper=read_json(run.transfer_map_paper),
         run_record=read_json(run.record),

@@ -206,9 +206,12 @@ def _draw_curves(ax, curves, target, band):
     for i, (label, (steps, success)) in enumerate(curves.items()):
         steps = np.asarray(steps, dtype=float)
         mean, lo, hi = _mean_band(success, band)
-        (line,) = ax.plot(steps, mean, color=_color(i), label=label)
+        # a curve of one point (e.g. the p_rho transfer's cost and success) needs a marker to show
+        (line,) = ax.plot(steps, mean, color=_color(i), label=label, marker="o" if steps.size == 1 else None)
         out["lines"].append(line)
-        if lo is not None:
+        if lo is not None and steps.size == 1:
+            out["bands"].append(ax.errorbar(steps, mean, yerr=[mean - lo, hi - mean], color=_color(i), capsize=3))
+        elif lo is not None:
             out["bands"].append(ax.fill_between(steps, lo, hi, color=_color(i), alpha=0.2, lw=0))
     if target is not None:
         out["target"].append(ax.axhline(target, ls="--", color="k", lw=1, label="target"))
@@ -241,7 +244,7 @@ def draw_identification(ax, curves: Mapping, target: float | None = None, band: 
             ax.set_xscale("symlog", linthresh=pos.min())
         else:
             ax.set_xscale("log")
-    ax.set_xlabel("probe environment steps")
+    ax.set_xlabel("environment steps on the new robot")
     return out
 
 

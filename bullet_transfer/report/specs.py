@@ -39,7 +39,8 @@ FIGURES = {
     "baselines.png": "Baselines: success per task with 95% CI",
     "transfer_map.png": "Transfer over a grid of sensor biases (the config's transfer.adapter)",
     "transfer_map_paper.png": "The same map with the paper's transfer (p_rho alone), side by side",
-    "identification.png": "Identifying the new sensor: success vs probe env steps (band: min-max over seeds)",
+    "identification.png": "Identifying each new robot without gradient training: success on every task vs env steps "
+                          "on it (q pooling, CEM, online; the p_rho transfer for reference; band: min-max over seeds)",
 }
 
 # metrics.csv columns written outside learn/metrics.py's column helpers (the row counter and
@@ -300,10 +301,10 @@ def _transfer_map(data: ReportData, doc: Any, mode: str) -> FigureSpec | None:
     return FigureSpec(inputs, draw)
 
 
-def _identification(data: ReportData) -> FigureSpec | None:
-    docs = [j for j in data.identification if isinstance(j, dict) and isinstance(j.get("curves"), dict)]
-    if not docs:
-        return None
+def _method_curves(docs: list[dict]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """method -> (env steps, success per seed) over the seeds' identification files. A method
+    with one point per seed (online first episode, the p_rho transfer) is placed at the seeds'
+    mean env steps, since its steps differ from seed to seed."""
     curves = {}
     for method in sorted({m for j in docs for m in j["curves"]}):
         per = []
@@ -313,19 +314,37 @@ def _identification(data: ReportData) -> FigureSpec | None:
             y = np.array([float(p["success"]) for p in pts])
             order = np.argsort(s, kind="stable")
             per.append((s[order], y[order]))
-        st = _stack_curves(per)
+        if per and all(len(s) == 1 for s, _ in per):
+            st = (np.array([np.mean([s[0] for s, _ in per])]), np.array([[y[0]] for _, y in per]))
+        else:
+            st = _stack_curves(per)
         if st is not None:
             curves[_mpl_label(method)] = st
-    if not curves:
+    return curves
+
+
+def _identification(data: ReportData) -> FigureSpec | None:
+    """Success on every task vs env steps on the new robot, one panel per new profile: q
+    pooling, CEM, online identification and the p_rho transfer on the same axes."""
+    panels = {}
+    for hw, seeds_docs in data.identification.items():
+        docs = [j for j in seeds_docs if isinstance(j, dict) and isinstance(j.get("curves"), dict)]
+        curves = _method_curves(docs) if docs else {}
+        if curves:
+            panels[hw] = curves
+    if not panels:
         return None
     target = data.cfg.learner.success_target
-    inputs = {"curves": curves, "target": target}
+    inputs = {"panels": panels, "target": target}
 
     def draw():
-        fig = Figure(figsize=(6, 4), constrained_layout=True)
-        ax = fig.add_subplot()
-        F.draw_identification(ax, curves, target=target)
-        ax.set_title(_mpl_label(f"identifying {data.transfer_hw} (all tasks)"))
+        fig = Figure(figsize=(6 * min(len(panels), 3), 4 * -(-len(panels) // 3)), constrained_layout=True)
+        axes = fig.subplots(-(-len(panels) // 3), min(len(panels), 3), squeeze=False).ravel()
+        for ax, (hw, curves) in zip(axes, panels.items()):
+            F.draw_identification(ax, curves, target=target)
+            ax.set_title(_mpl_label(f"identifying {hw} (all tasks)"))
+        for ax in axes[len(panels):]:
+            ax.set_visible(False)
         return fig
     return FigureSpec(inputs, draw)
 
