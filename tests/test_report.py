@@ -204,3 +204,34 @@ def test_page_renders_in_headless_chromium(run_dir, tmp_path):
         assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     finally:
         driver.quit()
+
+
+def test_summary_has_every_new_profile_equal_to_its_claims(tmp_path):
+    """Two more new profiles (transfer.also_hardware): summary.json and summary.csv hold the cells
+    of all three, with the numbers the claims report."""
+    import csv
+
+    from bullet_transfer.run.runner import Runner
+
+    base = load_config("smoke")
+    extra = [{"name": n, "drive": "holonomic", "sensor": {"bias": list(b), "covariance": [[0.05, 0.0], [0.0, 0.05]]}}
+             for n, b in (("new_b", (0.3, 0.0)), ("new_c", (0.9, 0.1)))]
+    data = base.to_dict()
+    data["hardware"] = list(data["hardware"]) + extra
+    data["transfer"]["also_hardware"] = ["new_b", "new_c"]
+    data["evaluation"]["episodes_per_cell"] = 8
+    from bullet_transfer.config import config_from_dict
+
+    cfg = config_from_dict(data, "smoke + two new profiles")
+    Runner(cfg, tmp_path, seeds=(0,), progress=False).run()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    with open(tmp_path / "summary.csv", newline="") as fh:
+        csv_rows = list(csv.DictReader(fh))
+    for rows in (summary["cells"], csv_rows):
+        transfer = [r for r in rows if r["stage"] == "transfer"]
+        assert {r["hardware"] for r in transfer} == {"new", "new_b", "new_c"}
+        assert len(rows) == 4 + 3 * 2  # 2 x 2 pretraining cells, 3 new profiles x 2 tasks
+    claims = {c["claim"]: c["value"] for c in summary["claims"]}
+    for r in summary["cells"]:
+        if r["stage"] == "transfer" and not r["trained"]:
+            assert claims[f"task {r['task_id']} solved zero-shot under {r['hardware']}"] == r["success"]

@@ -1,7 +1,7 @@
 """The report's machine-readable files: summary.json and summary.csv.
 
-One :class:`SummaryRow` per (hardware, task) cell: the pretraining grid, then the transferred
-profile. summary.json adds the claims and the transfer section; its layout is what
+One :class:`SummaryRow` per (hardware, task) cell: the pretraining grid, then every transferred
+profile (the transfer target and each ``transfer.also_hardware``). summary.json adds the claims and the transfer section; its layout is what
 downstream scripts read, so it is kept key for key.
 """
 
@@ -42,15 +42,15 @@ def _episodes_per_seed(data: ReportData, prefix: str) -> int | None:
 
 
 def summary_rows(data: ReportData) -> list[SummaryRow]:
-    """One row per (hardware, task): pretraining cells, then the transferred profile."""
+    """One row per (hardware, task): pretraining cells, then every transferred profile."""
     n_seeds, pre = len(data.seed_dirs), data.results.pretrain.success
     pre_episodes = _episodes_per_seed(data, PRETRAIN_PREFIX)
     rows = [SummaryRow(stage="pretrain", hardware=h, task_id=t, task=data.cfg.tasks[t].name, success=pre.rate[i][j],
                        low=pre.low[i][j], high=pre.high[i][j], trained=True, n_seeds=n_seeds,
                        episodes_per_seed=pre_episodes)
             for j, h in enumerate(data.hardware) for i, t in enumerate(data.tasks)]
-    tr = data.results.transfer
-    if tr is not None:
+    primary = [data.results.transfer] if data.results.transfer is not None else []
+    for tr in primary + list(data.results.transfer_extra):  # every new profile, not just the first
         episodes = _episodes_per_seed(data, transfer_prefix(tr.hardware))
         rows += [SummaryRow(stage="transfer", hardware=tr.hardware, task_id=t, task=data.cfg.tasks[t].name,
                             success=tr.success.rate[i][0], low=tr.success.low[i][0], high=tr.success.high[i][0],
