@@ -38,12 +38,14 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                estimator: HardwareEstimator, to_latent: BiasToLatent, prior: GaussianPosterior,
                diff_accel_limit: float, acting_z_e: torch.Tensor | None = None,
                reading_offset: torch.Tensor | None = None, deterministic: bool = True,
-               seed: list[int] | None = None) -> OnlineRollout:
+               seed: list[int] | None = None, calibrate: bool = False) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
     ``reading_offset`` (B, 2) is subtracted from the x, y of every frame the POLICY sees (a
-    per-robot calibration, transfer.adapter); the estimator always reads the raw sensor."""
+    per-robot calibration, transfer.adapter); the estimator always reads the raw sensor.
+    ``calibrate``: the offset follows the estimate instead, at every step: the part of the bias
+    estimate outside the pretrained range (transfer.adapter: calibration, without training)."""
     T, B = batch.episode_length, batch.n
     drives = [p.drive for p in batch.profiles]
     groups = {d: torch.tensor([i for i, x in enumerate(drives) if x == d]) for d in sorted(set(drives))}
@@ -56,12 +58,15 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     xy_cols = [FRAME * k + j for k in range(batch.window) for j in (0, 1)]
     offset = None if reading_offset is None else reading_offset.repeat(1, batch.window)
 
+    outside = torch.zeros(B, 2)  # calibrate: the estimate's part outside the pretrained range
+
     def absorb(t: int) -> None:
         features[t] = estimator.features(batch.reading[:, :2] - odometry.xy, t / T, batch.holonomic)
         posterior.update(*estimator(features[t]))
         mean = posterior.mean
         for d, idx in groups.items():
             estimate[t, idx] = to_latent(mean[idx], d)
+            outside[idx] = mean[idx] - to_latent.clip(mean[idx], d)
 
     absorb(0)
     info: dict = {}
@@ -69,6 +74,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         obs = torch.from_numpy(obs_np)
         if offset is not None:
             obs[:, xy_cols] -= offset
+        if calibrate:
+            obs[:, xy_cols] -= outside.repeat(1, batch.window)
         z_e = estimate[t] if acting_z_e is None else acting_z_e
         dist = model.action_dist(obs, torch.cat([z_task, z_e], -1))
         action = (dist.mean if deterministic else dist.sample()).numpy()
@@ -150,10 +157,13 @@ class OnlineResult:
 
 def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
                     episodes: int, seed: int, carry: bool = True) -> OnlineResult:
-    """Every episode is a fresh robot starting from the same-drive centroid prior. Carry-over
+    """Every episode is a fresh robot starting from the same-drive centroid prior; with
+    ``transfer.adapter: calibration`` the estimate's out-of-range part is also taken off the
+    readings the policy sees, at every step (``run_online(calibrate=True)``). Carry-over
     (``carry``; else ``carried`` stays all False): episode 1 on the transfer task, then
     episode 2 on each task from episode 1's posterior."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
+    calibrate = cfg.transfer.adapter == "calibration"
     to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
     prior = centroid_prior(list(cfg.pretrain_profiles), [profile.drive] * episodes, ec.prior_std_scale)
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
@@ -161,14 +171,14 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     try:
         warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
                           task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
-                          ec.diff_accel_limit) if carry else None
+                          ec.diff_accel_limit, calibrate=calibrate) if carry else None
         for i, t in enumerate(tasks):
             z_task = task_latent(model, cfg, t, episodes)
             first[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent, prior,
-                                  ec.diff_accel_limit).success
+                                  ec.diff_accel_limit, calibrate=calibrate).success
             if warm is not None:
                 carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
-                                        warm.posterior, ec.diff_accel_limit).success
+                                        warm.posterior, ec.diff_accel_limit, calibrate=calibrate).success
     finally:
         batch.close()
     T = cfg.episode_length
