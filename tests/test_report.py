@@ -191,7 +191,7 @@ def test_page_renders_in_headless_chromium(run_dir, tmp_path):
         assert driver.title.startswith("bullet-transfer report")
         assert EVIL in driver.title  # escaped in the source, shown literally by the browser
         imgs = driver.find_elements("tag name", "img")
-        assert len(imgs) == len(FIGURES)
+        assert len(imgs) == len(FIGURES) - 1  # all but the paper-mode map (drawn only beside an adapter's)
         for img in imgs:
             ok = driver.execute_script("return arguments[0].complete && arguments[0].naturalWidth > 0;", img)
             assert ok, img.get_attribute("src")
