@@ -71,19 +71,30 @@ def save_embedding(path: str | Path, emb: GaussianEmbedding, extra: dict[str, An
     return atomic_write(path, lambda fh: torch.save(payload, fh))
 
 
-def load_embedding(path: str | Path) -> tuple[GaussianEmbedding, dict[str, Any]]:
+def _load_part(path: str | Path, what: str) -> dict[str, Any]:
+    """The payload of an embedding or estimator file (``what``), refused with one clear line
+    when it is missing, unsafe, unreadable or of another format or version."""
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"{path}: embedding file not found")
+        raise CheckpointError(f"{path}: {what} file not found")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:
         raise CheckpointError(f"{path}: refused to load: the file contains objects other than "
                               f"tensors and plain data") from None
     except Exception as exc:
-        raise CheckpointError(f"{path}: not a readable embedding ({type(exc).__name__}: {exc})") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT + "/embedding":
-        raise CheckpointError(f"{path}: not a bullet-transfer embedding")
+        raise CheckpointError(f"{path}: not a readable {what} ({type(exc).__name__}: {exc})") from None
+    if not isinstance(payload, dict) or payload.get("format") != f"{FORMAT}/{what}":
+        raise CheckpointError(f"{path}: not a bullet-transfer {what}")
+    if payload.get("version") != VERSION:
+        raise CheckpointError(f"{path}: {what} version {payload.get('version')} is not supported "
+                              f"(this bullet-transfer reads version {VERSION}); re-run the experiment "
+                              f"into a new folder")
+    return payload
+
+
+def load_embedding(path: str | Path) -> tuple[GaussianEmbedding, dict[str, Any]]:
+    payload = _load_part(path, "embedding")
     emb = GaussianEmbedding(int(payload["num_ids"]), int(payload["dim"]), init_log_std=0.0, init_scale=0.0)
     emb.load_state_dict(payload["state"])
     return emb, payload
@@ -98,19 +109,7 @@ def save_estimator(path: str | Path, est: HardwareEstimator, extra: dict[str, An
 
 
 def load_estimator(path: str | Path) -> tuple[HardwareEstimator, dict[str, Any]]:
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: estimator file not found")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:
-        raise CheckpointError(f"{path}: refused to load: the file contains objects other than "
-                              f"tensors and plain data") from None
-    except Exception as exc:
-        raise CheckpointError(f"{path}: not a readable estimator ({type(exc).__name__}: {exc})") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT + "/estimator" \
-            or payload.get("version") != VERSION:
-        raise CheckpointError(f"{path}: not a bullet-transfer estimator of version {VERSION}")
+    payload = _load_part(path, "estimator")
     try:
         est = HardwareEstimator(tuple(payload["hidden"]), float(payload["position_scale"]),
                                 float(payload["min_log_std"]), float(payload["max_log_std"]))
