@@ -33,26 +33,7 @@ def save_checkpoint(path: str | Path, model: SkillModel, extra: dict[str, Any]) 
 
 
 def load_payload(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
-    if path.exists() and not path.is_file():
-        raise CheckpointError(f"{path}: is not a file")
-    if not path.is_file():
-        raise CheckpointError(f"{path}: checkpoint not found")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unpickling refused"
-        raise CheckpointError(f"{path}: refused to load: the file contains objects other than "
-                              f"tensors and plain data ({first})") from None
-    except Exception as exc:  # truncated zip, wrong file type, ...
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a bullet-transfer checkpoint")
-    if payload.get("version") != VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} is not supported "
-                              f"(this bullet-transfer reads version {VERSION}); re-run the experiment "
-                              f"into a new folder")
-    return payload
+    return _load(path, "checkpoint", FORMAT)
 
 
 def load_model(path: str | Path) -> tuple[SkillModel, dict[str, Any]]:
@@ -71,20 +52,23 @@ def save_embedding(path: str | Path, emb: GaussianEmbedding, extra: dict[str, An
     return atomic_write(path, lambda fh: torch.save(payload, fh))
 
 
-def _load_part(path: str | Path, what: str) -> dict[str, Any]:
-    """The payload of an embedding or estimator file (``what``), refused with one clear line
-    when it is missing, unsafe, unreadable or of another format or version."""
+def _load(path: str | Path, what: str, fmt: str) -> dict[str, Any]:
+    """The payload of a checkpoint, embedding or estimator file (``what``), refused with one clear
+    line when it is missing, unsafe, unreadable, or of another format (``fmt``) or version."""
     path = Path(path)
+    if path.exists() and not path.is_file():
+        raise CheckpointError(f"{path}: is not a file")
     if not path.is_file():
-        raise CheckpointError(f"{path}: {what} file not found")
+        raise CheckpointError(f"{path}: {what} not found")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:
+    except pickle.UnpicklingError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unpickling refused"
         raise CheckpointError(f"{path}: refused to load: the file contains objects other than "
-                              f"tensors and plain data") from None
-    except Exception as exc:
+                              f"tensors and plain data ({first})") from None
+    except Exception as exc:  # truncated zip, wrong file type, ...
         raise CheckpointError(f"{path}: not a readable {what} ({type(exc).__name__}: {exc})") from None
-    if not isinstance(payload, dict) or payload.get("format") != f"{FORMAT}/{what}":
+    if not isinstance(payload, dict) or payload.get("format") != fmt:
         raise CheckpointError(f"{path}: not a bullet-transfer {what}")
     if payload.get("version") != VERSION:
         raise CheckpointError(f"{path}: {what} version {payload.get('version')} is not supported "
@@ -94,7 +78,7 @@ def _load_part(path: str | Path, what: str) -> dict[str, Any]:
 
 
 def load_embedding(path: str | Path) -> tuple[GaussianEmbedding, dict[str, Any]]:
-    payload = _load_part(path, "embedding")
+    payload = _load(path, "embedding", f"{FORMAT}/embedding")
     emb = GaussianEmbedding(int(payload["num_ids"]), int(payload["dim"]), init_log_std=0.0, init_scale=0.0)
     emb.load_state_dict(payload["state"])
     return emb, payload
@@ -109,7 +93,7 @@ def save_estimator(path: str | Path, est: HardwareEstimator, extra: dict[str, An
 
 
 def load_estimator(path: str | Path) -> tuple[HardwareEstimator, dict[str, Any]]:
-    payload = _load_part(path, "estimator")
+    payload = _load(path, "estimator", f"{FORMAT}/estimator")
     try:
         est = HardwareEstimator(tuple(payload["hidden"]), float(payload["position_scale"]),
                                 float(payload["min_log_std"]), float(payload["max_log_std"]))
