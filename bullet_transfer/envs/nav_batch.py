@@ -33,6 +33,14 @@ def observation_size(window: int) -> int:
     return FRAME * window + 1
 
 
+def shift_positions(obs, offset, window: int):
+    """Subtract a per-slot position offset (B, 2) from the x, y of every frame of ``obs``
+    (B, obs_size), in place: a calibration of the readings the networks see."""
+    cols = [FRAME * k + j for k in range(window) for j in (0, 1)]
+    obs[:, cols] -= offset.repeat(1, window)
+    return obs
+
+
 class NavBatch:
     """A batch of goal-reaching episodes; all randomness (sensor noise and faults) comes from
     its own generator ``np_random``: the ``rng`` given at construction, or one made from

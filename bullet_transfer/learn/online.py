@@ -17,7 +17,7 @@ import torch
 
 from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.core import seeds
-from bullet_transfer.envs.nav_batch import FRAME, NavBatch
+from bullet_transfer.envs.nav_batch import NavBatch, shift_positions
 from bullet_transfer.learn.estimator import (BiasToLatent, CommandOdometry, GaussianPosterior, HardwareEstimator,
                                              centroid_prior, jittered, new_estimator, posterior_nll)
 from bullet_transfer.learn.networks import SkillModel
@@ -55,8 +55,6 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     odometry.start(batch.reading[:, 2])
     features = torch.empty(T + 1, B, 4)
     estimate = torch.empty(T + 1, B, model.spec.z_hw_dim)
-    xy_cols = [FRAME * k + j for k in range(batch.window) for j in (0, 1)]
-    offset = None if reading_offset is None else reading_offset.repeat(1, batch.window)
 
     outside = torch.zeros(B, 2)  # calibrate: the estimate's part outside the pretrained range
 
@@ -72,10 +70,10 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     info: dict = {}
     for t in range(T):
         obs = torch.from_numpy(obs_np)
-        if offset is not None:
-            obs[:, xy_cols] -= offset
+        if reading_offset is not None:
+            shift_positions(obs, reading_offset, batch.window)
         if calibrate:
-            obs[:, xy_cols] -= outside.repeat(1, batch.window)
+            shift_positions(obs, outside, batch.window)
         z_e = estimate[t] if acting_z_e is None else acting_z_e
         dist = model.action_dist(obs, torch.cat([z_task, z_e], -1))
         action = (dist.mean if deterministic else dist.sample()).numpy()

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from bullet_transfer.envs.nav_batch import FRAME, NavBatch
+from bullet_transfer.envs.nav_batch import NavBatch, shift_positions
 from bullet_transfer.learn.networks import SkillModel, inference_input
 
 
@@ -58,13 +58,11 @@ def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: to
     observed[0] = batch.reading[:, :2]
     action_window = torch.zeros(B, window, 2)
     sim_s = pol_s = 0.0
-    xy_cols = [FRAME * k + j for k in range(batch.window) for j in (0, 1)]
-    offset = None if reading_offset is None else reading_offset.repeat(1, batch.window)
     for t in range(T):
         t0 = time.perf_counter()
         obs = torch.from_numpy(obs_np)
-        if offset is not None:
-            obs[:, xy_cols] -= offset
+        if reading_offset is not None:
+            shift_positions(obs, reading_offset, batch.window)
         dist = model.action_dist(obs, z)
         action = dist.mean if deterministic else dist.sample()
         action_window = torch.cat([action_window[:, 1:], action[:, None]], dim=1)
