@@ -152,6 +152,10 @@ class TransferConfig:
     """calibration: online-identification episodes whose pooled bias estimate starts the transfer."""
     calibration_init_std: float = field(default=0.1, metadata=_rng(1e-4, 10.0))
     """calibration: starting std of p_rho and of the offset's sampling distribution."""
+    noise_tolerance: float = field(default=0.25, metadata=_rng(0.0, 1e6))
+    """calibration: a new sensor whose identified noise covariance differs from the pretrained
+    one by more than a factor (1 + this) along some axis gets a gain that matches it
+    (learn/reading.py); within it, readings pass unchanged. 1e6 turns the gain off."""
     min_iterations: int = field(default=1, metadata=_rng(1, 10_000))
     """Train at least this many iterations (a start that solves the training task may not fit the others)."""
 

@@ -31,6 +31,7 @@ from bullet_transfer.learn.estimator import BiasToLatent, HardwareEstimator, cen
 from bullet_transfer.learn.latents import grid_task_index
 from bullet_transfer.learn.networks import GaussianEmbedding, SkillModel
 from bullet_transfer.learn.online import run_online
+from bullet_transfer.learn.reading import ReadingGain, noise_gain, pretrained_covariance, residual_covariance
 from bullet_transfer.learn.rollout import run_episodes
 from bullet_transfer.learn.transfer import new_embedding, task_latent
 
@@ -42,6 +43,8 @@ class CalibratedTransferResult:
     bias_estimate: list[float]       # the online identification's pooled bias estimate
     env_steps: int                   # on the new robot: identification, probes and training
     solved: bool
+    noise_covariance: list[list[float]]  # the sensor noise covariance identified online
+    reading_gain: ReadingGain | None     # noise matching (learn/reading.py); None: not needed
     history: list[dict[str, Any]] = field(default_factory=list)
 
     @property
@@ -54,16 +57,18 @@ def _log_prob(dist_of: GaussianEmbedding, x: torch.Tensor) -> torch.Tensor:
 
 
 def identify_bias(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
-                  task: int, batch: NavBatch) -> tuple[torch.Tensor, int]:
+                  task: int, batch: NavBatch) -> tuple[torch.Tensor, np.ndarray, int]:
     """The bias estimate pooled over ``batch.n`` online episodes on ``task`` (the product of
-    their posteriors, with the shared prior counted once); returns it and the env steps used."""
+    their posteriors, with the shared prior counted once), the noise covariance of their
+    residuals (reading - odometry) and the env steps used."""
     pretrained, n = list(cfg.pretrain_profiles), batch.n
     prior = centroid_prior(pretrained, [profile.drive] * n, cfg.estimator.prior_std_scale)
     ro = run_online(model, batch, np.full(n, task), task_latent(model, cfg, task, n), estimator,
                     BiasToLatent(model, pretrained), prior, cfg.estimator.diff_accel_limit)
     precision = ro.posterior.precision.sum(0) - (n - 1) * prior.precision[0]
     eta = ro.posterior.eta.sum(0) - (n - 1) * prior.eta[0]
-    return eta / precision, ro.env_steps
+    residuals = ro.features[..., :2].double().numpy() * estimator.position_scale
+    return eta / precision, residual_covariance(residuals), ro.env_steps
 
 
 def transfer_calibrated(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int, seed: int,
@@ -86,22 +91,26 @@ def _transfer_calibrated(model, cfg, profile, task, seed, estimator, progress) -
     try:
         scout = NavBatch(cfg, [profile] * tc.identify_episodes, rng=rng)
         try:
-            bias, steps = identify_bias(model, cfg, estimator, profile, task, scout)
+            bias, noise_cov, steps = identify_bias(model, cfg, estimator, profile, task, scout)
         finally:
             scout.close()
+        gain = noise_gain(noise_cov, pretrained_covariance(cfg.pretrain_profiles, profile.drive), tc.noise_tolerance)
+        reading_gain = None if gain is None else ReadingGain(gain, bias.double().numpy(), cfg.estimator.diff_accel_limit)
         to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
         with torch.no_grad():
             emb.mean.copy_(to_latent(bias[None], profile.drive))
             emb.log_std.fill_(math.log(tc.calibration_init_std))
             offset.mean.copy_((bias - to_latent.clip(bias, profile.drive))[None])
-        history.append({"stage": "identify", "env_steps": steps, "bias_estimate": bias.tolist()})
+        history.append({"stage": "identify", "env_steps": steps, "bias_estimate": bias.tolist(),
+                        "noise_gain": None if gain is None else gain.tolist()})
         opt = torch.optim.Adam([*emb.parameters(), *offset.parameters()], lr=tc.embedding_lr)
         T, n = cfg.episode_length, tc.episodes_per_iter
         while steps + tc.probe_episodes * T <= tc.max_env_steps:
             k = tc.probe_episodes
             ro = run_episodes(model, probe, np.full(k, task),
                               torch.cat([task_latent(model, cfg, task, k), emb.mean.detach().expand(k, -1)], -1),
-                              deterministic=True, reading_offset=offset.mean.detach().expand(k, -1))
+                              deterministic=True, reading_offset=offset.mean.detach().expand(k, -1),
+                              reading_gain=reading_gain)
             steps += ro.env_steps
             row = {"stage": "probe", "env_steps": steps, "probe_success": float(ro.success.mean()),
                    "z_e": emb.mean.detach()[0].tolist(), "offset": offset.mean.detach()[0].tolist()}
@@ -114,15 +123,15 @@ def _transfer_calibrated(model, cfg, profile, task, seed, estimator, progress) -
             if steps + n * T > tc.max_env_steps:
                 break
             batch = batch or NavBatch(cfg, [profile] * n, rng=rng)
-            steps += _policy_gradient_step(model, cfg, task, emb, offset, opt, batch)
+            steps += _policy_gradient_step(model, cfg, task, emb, offset, opt, batch, reading_gain)
     finally:
         probe.close()
         if batch is not None:
             batch.close()
-    return CalibratedTransferResult(emb, offset, bias.tolist(), steps, solved, history)
+    return CalibratedTransferResult(emb, offset, bias.tolist(), steps, solved, noise_cov.tolist(), reading_gain, history)
 
 
-def _policy_gradient_step(model, cfg, task, emb, offset, opt, batch) -> int:
+def _policy_gradient_step(model, cfg, task, emb, offset, opt, batch, reading_gain) -> int:
     """One iteration of the clipped episode-level policy gradient on (p_rho, offset), both
     sampled per episode; the advantage is the episode return normalised over the batch."""
     L, n = cfg.learner, batch.n
@@ -131,7 +140,7 @@ def _policy_gradient_step(model, cfg, task, emb, offset, opt, batch) -> int:
         z_e, c = emb.dist(ids).sample(), offset.dist(ids).sample()
         old = _log_prob(emb, z_e) + _log_prob(offset, c)
     ro = run_episodes(model, batch, np.full(n, task), torch.cat([task_latent(model, cfg, task, n), z_e], -1),
-                      deterministic=True, reading_offset=c)
+                      deterministic=True, reading_offset=c, reading_gain=reading_gain)
     ret = ro.rewards.sum(0)
     adv = (ret - ret.mean()) / (ret.std(unbiased=False) + 1e-8)
     for _ in range(cfg.transfer.embedding_epochs):

@@ -14,6 +14,7 @@ import torch
 
 from bullet_transfer.envs.nav_batch import NavBatch, shift_positions
 from bullet_transfer.learn.networks import SkillModel, inference_input
+from bullet_transfer.learn.reading import GainFilter, ReadingGain
 
 
 @dataclass
@@ -39,10 +40,11 @@ class Rollout:
 @torch.no_grad()
 def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: torch.Tensor,
                  deterministic: bool = False, seed: int | list[int] | None = None,
-                 reading_offset: torch.Tensor | None = None) -> Rollout:
+                 reading_offset: torch.Tensor | None = None, reading_gain: ReadingGain | None = None) -> Rollout:
     """One episode per slot acting with latent ``z[slot]``; ``seed`` reseeds the batch's
     generator first (None: it continues its stream). ``reading_offset`` (B, 2): a per-robot
-    calibration subtracted from the x, y of every frame the networks see (transfer.adapter)."""
+    calibration subtracted from the x, y of every frame the networks see (transfer.adapter);
+    ``reading_gain``: a noise-matching gain applied to them as well (learn/reading.py)."""
     T, B = batch.episode_length, batch.n
     window = model.spec.inference_window
     obs_np = batch.reset(task_ids, seed=seed)
@@ -57,12 +59,17 @@ def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: to
     observed = np.zeros((T + 1, B, 2))
     observed[0] = batch.reading[:, :2]
     action_window = torch.zeros(B, window, 2)
+    gain = None if reading_gain is None else GainFilter(reading_gain, batch)
+    if gain is not None:
+        gain.start(batch)
     sim_s = pol_s = 0.0
     for t in range(T):
         t0 = time.perf_counter()
         obs = torch.from_numpy(obs_np)
         if reading_offset is not None:
             shift_positions(obs, reading_offset, batch.window)
+        if gain is not None:
+            gain.apply(obs)
         dist = model.action_dist(obs, z)
         action = dist.mean if deterministic else dist.sample()
         action_window = torch.cat([action_window[:, 1:], action[:, None]], dim=1)
@@ -70,6 +77,8 @@ def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: to
         q_buf[t] = inference_input(obs, action_window, window, model.spec.position_scale)
         t1 = time.perf_counter()
         obs_np, reward, _, info = batch.step(action.numpy())
+        if gain is not None:
+            gain.step(action.numpy(), batch)
         rew_buf[t] = torch.from_numpy(reward)
         true_xy[t + 1], observed[t + 1] = info["true_position"], info["observed_position"]
         true_heading[t + 1] = info["true_heading"]

@@ -1,0 +1,103 @@
+"""Noise matching (learn/reading.py): the gain makes a noisier sensor look pretrained to the
+policy, on real PyBullet bodies, and leaves a pretrained-like sensor untouched."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from bullet_transfer.config import load_config
+from bullet_transfer.envs.nav_batch import FRAME, NavBatch
+from bullet_transfer.learn.reading import (GainFilter, ReadingGain, noise_gain, pretrained_covariance,
+                                           residual_covariance)
+
+PRE = np.diag([0.5, 0.5])
+
+
+def _profile(cfg, drive: str, bias, cov):
+    base = next(p for p in cfg.hardware if p.drive == drive) if any(p.drive == drive for p in cfg.hardware) \
+        else dataclasses.replace(cfg.hardware[0], drive=drive)
+    return dataclasses.replace(base, name="probe", sensor=dataclasses.replace(base.sensor, bias=tuple(bias),
+                                                                              covariance=cov))
+
+
+def test_gain_matches_the_pretrained_covariance_exactly():
+    for new in (np.diag([1.0, 1.0]), np.array([[0.5, 0.3], [0.3, 0.5]]), np.diag([0.1, 2.0])):
+        k = noise_gain(new, PRE, tolerance=0.25)
+        assert k is not None
+        np.testing.assert_allclose(k @ new @ k.T, PRE, atol=1e-9)
+
+
+def test_no_gain_within_the_tolerance():
+    assert noise_gain(np.diag([0.55, 0.46]), PRE, tolerance=0.25) is None
+    assert noise_gain(np.diag([0.7, 0.5]), PRE, tolerance=0.25) is not None
+    assert noise_gain(np.diag([5.0, 5.0]), PRE, tolerance=1e6) is None  # off
+
+
+def test_residual_covariance_removes_each_episode_mean():
+    rng = np.random.default_rng(0)
+    L = np.linalg.cholesky(np.array([[1.0, 0.3], [0.3, 0.5]]))
+    res = rng.standard_normal((41, 200, 2)) @ L.T + rng.uniform(-3, 3, (1, 200, 2))  # per-episode biases
+    np.testing.assert_allclose(residual_covariance(res), L @ L.T, atol=0.05)
+
+
+def test_pretrained_covariance_is_the_mean_of_the_same_drive():
+    cfg = load_config("paper")
+    np.testing.assert_allclose(pretrained_covariance(cfg.pretrain_profiles, "holonomic"), PRE)
+
+
+@pytest.mark.parametrize("drive", ["holonomic", "differential"])
+def test_filtered_readings_have_the_pretrained_noise(drive):
+    """Random actions on real bodies, a sensor with covariance 1.0 I and bias (1.5, -0.5): the
+    newest frame the policy would see, minus the true position, has mean = bias and covariance
+    = 0.5 I (holonomic: odometry exact; differential: within its odometry error)."""
+    cfg = load_config("mixed" if drive == "differential" else "paper")
+    bias, new = (1.5, -0.5), ((1.0, 0.0), (0.0, 1.0))
+    profile = _profile(cfg, drive, bias, new)
+    k = noise_gain(np.asarray(new), PRE, 0.25)
+    batch = NavBatch(cfg, [profile] * 64, rng=np.random.default_rng(1))
+    rng = np.random.default_rng(2)
+    try:
+        filt = GainFilter(ReadingGain(k, np.asarray(bias), 5.0), batch)
+        obs = torch.from_numpy(batch.reset(np.zeros(64, dtype=int)))
+        filt.start(batch)
+        newest = FRAME * (batch.window - 1)
+        errors = []
+        for t in range(30):
+            action = rng.uniform(-1, 1, (64, 2))
+            obs = torch.from_numpy(batch.step(action)[0]).double()
+            filt.step(action, batch)
+            filt.apply(obs)
+            errors.append(obs[:, newest:newest + 2].numpy() - batch.true_pose[:, :2])
+            # older frames carry their own step's correction: the oldest equals what the newest was
+    finally:
+        batch.close()
+    err = np.concatenate(errors)
+    np.testing.assert_allclose(err.mean(0), bias, atol=0.1)
+    tol = 0.08 if drive == "holonomic" else 0.15
+    np.testing.assert_allclose(np.cov(err.T), PRE, atol=tol)
+
+
+def test_window_frames_keep_their_own_corrections():
+    """The frame that was newest k steps ago is the oldest frame now, with the same value."""
+    cfg = load_config("paper")
+    profile = _profile(cfg, "holonomic", (0.3, 0.2), ((1.0, 0.0), (0.0, 1.0)))
+    batch = NavBatch(cfg, [profile] * 4, rng=np.random.default_rng(3))
+    try:
+        filt = GainFilter(ReadingGain(noise_gain(np.eye(2), PRE, 0.25), np.array([0.3, 0.2]), 5.0), batch)
+        batch.reset(np.zeros(4, dtype=int))
+        filt.start(batch)
+        w, seen = batch.window, []
+        for _ in range(w + 2):
+            a = np.full((4, 2), 0.5)
+            obs = torch.from_numpy(batch.step(a)[0]).double()
+            filt.step(a, batch)
+            filt.apply(obs)
+            seen.append(obs)
+        newest, oldest = FRAME * (w - 1), 0
+        torch.testing.assert_close(seen[-1][:, oldest:oldest + 2], seen[-w][:, newest:newest + 2])
+    finally:
+        batch.close()
