@@ -11,7 +11,7 @@ import torch
 
 from bullet_transfer.config import load_config
 from bullet_transfer.envs.nav_batch import FRAME, NavBatch
-from bullet_transfer.learn.reading import (GainFilter, ReadingGain, noise_gain, pretrained_covariance,
+from bullet_transfer.learn.reading import (CorrectionFilter, ReadingCorrection, noise_gain, pretrained_covariance,
                                            residual_covariance)
 
 PRE = np.diag([0.5, 0.5])
@@ -61,7 +61,7 @@ def test_filtered_readings_have_the_pretrained_noise(drive):
     batch = NavBatch(cfg, [profile] * 64, rng=np.random.default_rng(1))
     rng = np.random.default_rng(2)
     try:
-        filt = GainFilter(ReadingGain(k, np.asarray(bias), 5.0), batch)
+        filt = CorrectionFilter(ReadingCorrection(k, np.asarray(bias), 5.0), batch)
         obs = torch.from_numpy(batch.reset(np.zeros(64, dtype=int)))
         filt.start(batch)
         newest = FRAME * (batch.window - 1)
@@ -87,7 +87,7 @@ def test_window_frames_keep_their_own_corrections():
     profile = _profile(cfg, "holonomic", (0.3, 0.2), ((1.0, 0.0), (0.0, 1.0)))
     batch = NavBatch(cfg, [profile] * 4, rng=np.random.default_rng(3))
     try:
-        filt = GainFilter(ReadingGain(noise_gain(np.eye(2), PRE, 0.25), np.array([0.3, 0.2]), 5.0), batch)
+        filt = CorrectionFilter(ReadingCorrection(noise_gain(np.eye(2), PRE, 0.25), np.array([0.3, 0.2]), 5.0), batch)
         batch.reset(np.zeros(4, dtype=int))
         filt.start(batch)
         w, seen = batch.window, []

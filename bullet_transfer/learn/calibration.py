@@ -31,7 +31,8 @@ from bullet_transfer.learn.estimator import BiasToLatent, HardwareEstimator, cen
 from bullet_transfer.learn.latents import grid_task_index
 from bullet_transfer.learn.networks import GaussianEmbedding, SkillModel
 from bullet_transfer.learn.online import run_online
-from bullet_transfer.learn.reading import ReadingGain, noise_gain, pretrained_covariance, residual_covariance
+from bullet_transfer.learn.reading import (ReadingCorrection, heading_bias_estimate, noise_gain, pretrained_covariance,
+                                           residual_covariance)
 from bullet_transfer.learn.rollout import run_episodes
 from bullet_transfer.learn.transfer import new_embedding, task_latent
 
@@ -44,7 +45,7 @@ class CalibratedTransferResult:
     env_steps: int                   # on the new robot: identification, probes and training
     solved: bool
     noise_covariance: list[list[float]]  # the sensor noise covariance identified online
-    reading_gain: ReadingGain | None     # noise matching (learn/reading.py); None: not needed
+    reading_correction: ReadingCorrection | None     # noise matching (learn/reading.py); None: not needed
     history: list[dict[str, Any]] = field(default_factory=list)
 
     @property
@@ -57,14 +58,16 @@ def _log_prob(dist_of: GaussianEmbedding, x: torch.Tensor) -> torch.Tensor:
 
 
 def identify_bias(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
-                  task: int, batch: NavBatch) -> tuple[torch.Tensor, np.ndarray, int]:
+                  task: int, batch: NavBatch, heading_bias: float = 0.0) -> tuple[torch.Tensor, np.ndarray, int]:
     """The bias estimate pooled over ``batch.n`` online episodes on ``task`` (the product of
     their posteriors, with the shared prior counted once), the noise covariance of their
-    residuals (reading - odometry) and the env steps used."""
+    residuals (reading - odometry) and the env steps used. ``heading_bias``: already identified,
+    subtracted from the headings the odometry and the policy see."""
     pretrained, n = list(cfg.pretrain_profiles), batch.n
     prior = centroid_prior(pretrained, [profile.drive] * n, cfg.estimator.prior_std_scale)
     ro = run_online(model, batch, np.full(n, task), task_latent(model, cfg, task, n), estimator,
-                    BiasToLatent(model, pretrained), prior, cfg.estimator.diff_accel_limit)
+                    BiasToLatent(model, pretrained), prior, cfg.estimator.diff_accel_limit,
+                    heading_bias=np.full(n, heading_bias) if heading_bias else None)
     precision = ro.posterior.precision.sum(0) - (n - 1) * prior.precision[0]
     eta = ro.posterior.eta.sum(0) - (n - 1) * prior.eta[0]
     residuals = ro.features[..., :2].double().numpy() * estimator.position_scale
@@ -91,18 +94,25 @@ def _transfer_calibrated(model, cfg, profile, task, seed, estimator, progress) -
     try:
         scout = NavBatch(cfg, [profile] * tc.identify_episodes, rng=rng)
         try:
-            bias, noise_cov, steps = identify_bias(model, cfg, estimator, profile, task, scout)
+            heading = 0.0
+            if profile.drive == "differential":  # every episode starts at heading 0: read it standing
+                scout.reset(np.full(scout.n, task))
+                heading = heading_bias_estimate(scout.reading[:, 2])
+            bias, noise_cov, steps = identify_bias(model, cfg, estimator, profile, task, scout, heading)
         finally:
             scout.close()
         gain = noise_gain(noise_cov, pretrained_covariance(cfg.pretrain_profiles, profile.drive), tc.noise_tolerance)
-        reading_gain = None if gain is None else ReadingGain(gain, bias.double().numpy(), cfg.estimator.diff_accel_limit)
+        reading_correction = None
+        if gain is not None or heading:
+            reading_correction = ReadingCorrection(np.eye(2) if gain is None else gain, bias.double().numpy(),
+                                                   cfg.estimator.diff_accel_limit, heading)
         to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
         with torch.no_grad():
             emb.mean.copy_(to_latent(bias[None], profile.drive))
             emb.log_std.fill_(math.log(tc.calibration_init_std))
             offset.mean.copy_((bias - to_latent.clip(bias, profile.drive))[None])
         history.append({"stage": "identify", "env_steps": steps, "bias_estimate": bias.tolist(),
-                        "noise_gain": None if gain is None else gain.tolist()})
+                        "noise_gain": None if gain is None else gain.tolist(), "heading_bias": heading})
         opt = torch.optim.Adam([*emb.parameters(), *offset.parameters()], lr=tc.embedding_lr)
         T, n = cfg.episode_length, tc.episodes_per_iter
         while steps + tc.probe_episodes * T <= tc.max_env_steps:
@@ -110,7 +120,7 @@ def _transfer_calibrated(model, cfg, profile, task, seed, estimator, progress) -
             ro = run_episodes(model, probe, np.full(k, task),
                               torch.cat([task_latent(model, cfg, task, k), emb.mean.detach().expand(k, -1)], -1),
                               deterministic=True, reading_offset=offset.mean.detach().expand(k, -1),
-                              reading_gain=reading_gain)
+                              reading_correction=reading_correction)
             steps += ro.env_steps
             row = {"stage": "probe", "env_steps": steps, "probe_success": float(ro.success.mean()),
                    "z_e": emb.mean.detach()[0].tolist(), "offset": offset.mean.detach()[0].tolist()}
@@ -123,15 +133,15 @@ def _transfer_calibrated(model, cfg, profile, task, seed, estimator, progress) -
             if steps + n * T > tc.max_env_steps:
                 break
             batch = batch or NavBatch(cfg, [profile] * n, rng=rng)
-            steps += _policy_gradient_step(model, cfg, task, emb, offset, opt, batch, reading_gain)
+            steps += _policy_gradient_step(model, cfg, task, emb, offset, opt, batch, reading_correction)
     finally:
         probe.close()
         if batch is not None:
             batch.close()
-    return CalibratedTransferResult(emb, offset, bias.tolist(), steps, solved, noise_cov.tolist(), reading_gain, history)
+    return CalibratedTransferResult(emb, offset, bias.tolist(), steps, solved, noise_cov.tolist(), reading_correction, history)
 
 
-def _policy_gradient_step(model, cfg, task, emb, offset, opt, batch, reading_gain) -> int:
+def _policy_gradient_step(model, cfg, task, emb, offset, opt, batch, reading_correction) -> int:
     """One iteration of the clipped episode-level policy gradient on (p_rho, offset), both
     sampled per episode; the advantage is the episode return normalised over the batch."""
     L, n = cfg.learner, batch.n
@@ -140,7 +150,7 @@ def _policy_gradient_step(model, cfg, task, emb, offset, opt, batch, reading_gai
         z_e, c = emb.dist(ids).sample(), offset.dist(ids).sample()
         old = _log_prob(emb, z_e) + _log_prob(offset, c)
     ro = run_episodes(model, batch, np.full(n, task), torch.cat([task_latent(model, cfg, task, n), z_e], -1),
-                      deterministic=True, reading_offset=c, reading_gain=reading_gain)
+                      deterministic=True, reading_offset=c, reading_correction=reading_correction)
     ret = ro.rewards.sum(0)
     adv = (ret - ret.mean()) / (ret.std(unbiased=False) + 1e-8)
     for _ in range(cfg.transfer.embedding_epochs):

@@ -83,6 +83,7 @@ class BiasToLatent:
         self.weights: dict[str, torch.Tensor] = {}
         self.low: dict[str, torch.Tensor] = {}
         self.high: dict[str, torch.Tensor] = {}
+        self.hull: dict[str, np.ndarray | None] = {}
         for drive in sorted({p.drive for p in pretrained}):
             idx = [j for j, p in enumerate(pretrained) if p.drive == drive]
             bias = torch.tensor([pretrained[j].sensor.bias for j in idx], dtype=torch.float64)
@@ -92,15 +93,67 @@ class BiasToLatent:
             solution = np.linalg.lstsq(design.numpy(), means[idx].numpy(), rcond=None)[0]
             self.weights[drive] = torch.from_numpy(solution)  # (3, z_hw_dim)
             self.low[drive], self.high[drive] = bias.min(0).values.float(), bias.max(0).values.float()
+            self.hull[drive] = None if _fills_box(bias) else convex_hull(bias.numpy())
 
     def clip(self, bias: torch.Tensor, drive: str) -> torch.Tensor:
-        """The nearest point of the pretrained range (a box: the hull of a grid of biases)."""
-        return torch.maximum(torch.minimum(bias, self.high[drive]), self.low[drive])
+        """The nearest point of the pretrained range: the convex hull of the pretrained biases
+        (for a grid of them, the box; for the mixed grid's three, a triangle: the box's far
+        corner (1, 1) is as far from every pretrained sensor as (-0.4, 0.3) is)."""
+        hull = self.hull[drive]
+        if hull is None:
+            return torch.maximum(torch.minimum(bias, self.high[drive]), self.low[drive])
+        points = bias.detach().double().numpy().reshape(-1, 2)
+        inside = np.stack([nearest_in_hull(p, hull) for p in points])
+        return torch.as_tensor(inside, dtype=bias.dtype).reshape(bias.shape)
 
     def __call__(self, bias: torch.Tensor, drive: str) -> torch.Tensor:
         """z_e for the in-range part of ``bias`` (the policy never saw z_e outside that range)."""
         w = self.weights[drive]
         return (self.clip(bias, drive).double() @ w[:2] + w[2]).float()
+
+
+def _fills_box(points: torch.Tensor) -> bool:
+    """Whether the points include every corner of their bounding box (their hull is the box)."""
+    lo, hi = points.min(0).values, points.max(0).values
+    corners = torch.tensor([[a, b] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])], dtype=points.dtype)
+    return all(bool((points == c).all(1).any()) for c in corners)
+
+
+def _cross(u, v) -> float:
+    return float(u[0] * v[1] - u[1] * v[0])
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """(K, 2) points -> the hull's vertices in counter-clockwise order (monotone chain)."""
+    pts = sorted(set(map(tuple, np.asarray(points, dtype=float))))
+    if len(pts) < 3:
+        return np.asarray(pts)
+
+    def half(seq):
+        out: list = []
+        for p in seq:
+            while len(out) >= 2 and _cross(np.subtract(out[-1], out[-2]), np.subtract(p, out[-2])) <= 0:
+                out.pop()
+            out.append(p)
+        return out[:-1]
+    return np.asarray(half(pts) + half(pts[::-1]))
+
+
+def nearest_in_hull(p: np.ndarray, hull: np.ndarray) -> np.ndarray:
+    """The point of the convex polygon ``hull`` (counter-clockwise vertices; also 1 or 2 points)
+    nearest to ``p``: p itself when inside, else its projection onto the nearest edge."""
+    if len(hull) >= 3 and all(_cross(hull[(i + 1) % len(hull)] - hull[i], p - hull[i]) >= 0
+                              for i in range(len(hull))):
+        return p.copy()
+    best, best_d = hull[0], np.inf
+    for i in range(len(hull)):
+        a, b = hull[i], hull[(i + 1) % len(hull)]
+        d = b - a
+        t = 0.0 if not d.any() else float(np.clip((p - a) @ d / (d @ d), 0.0, 1.0))
+        q = a + t * d
+        if (q - p) @ (q - p) < best_d:
+            best, best_d = q, (q - p) @ (q - p)
+    return best
 
 
 class HardwareEstimator(nn.Module):

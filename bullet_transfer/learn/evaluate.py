@@ -17,7 +17,7 @@ from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.core import seeds
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.networks import SkillModel
-from bullet_transfer.learn.reading import ReadingGain
+from bullet_transfer.learn.reading import ReadingCorrection
 from bullet_transfer.learn.rollout import run_episodes
 
 
@@ -60,11 +60,11 @@ class BatchPool:
 def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profiles: Sequence[HardwareProfile],
                    latents: torch.Tensor, episodes: int, seed: int, keep_paths: int = 0,
                    pool: BatchPool | None = None, reading_offset: torch.Tensor | None = None,
-                   reading_gain: ReadingGain | None = None) -> CellResults:
+                   reading_correction: ReadingCorrection | None = None) -> CellResults:
     """Run ``episodes`` per cell; ``latents[i, j]`` is the full z for (tasks[i], profiles[j]).
     Episodes are stepped ``cfg.evaluation.max_batch`` at a time; profile j's noise comes from
     the stream ``seeds.profile_stream(seed, j)``. ``reading_offset`` (2,): the calibration of a
-    new robot (transfer.adapter), applied to every profile of this call, as is ``reading_gain``."""
+    new robot (transfer.adapter), applied to every profile of this call, as is ``reading_correction``."""
     own_pool = pool is None
     pool = pool or BatchPool(cfg)
     T, E = len(tasks), len(profiles)
@@ -86,7 +86,7 @@ def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profile
                 ro = run_episodes(model, batch, np.asarray(tasks)[padded], z, deterministic=True,
                                   seed=seeds.profile_stream(seed, j) if start == 0 else None,
                                   reading_offset=None if reading_offset is None else reading_offset.expand(chunk, 2),
-                                  reading_gain=reading_gain)
+                                  reading_correction=reading_correction)
                 ep = np.arange(start, start + k) % episodes
                 success[sel, j, ep] = ro.success[:k]
                 dist[sel, j, ep] = ro.final_distance[:k]

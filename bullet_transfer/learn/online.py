@@ -21,6 +21,7 @@ from bullet_transfer.envs.nav_batch import NavBatch, shift_positions
 from bullet_transfer.learn.estimator import (BiasToLatent, CommandOdometry, GaussianPosterior, HardwareEstimator,
                                              centroid_prior, jittered, new_estimator, posterior_nll)
 from bullet_transfer.learn.networks import SkillModel
+from bullet_transfer.learn.reading import rotate_headings
 from bullet_transfer.learn.transfer import task_latent
 
 
@@ -38,21 +39,25 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                estimator: HardwareEstimator, to_latent: BiasToLatent, prior: GaussianPosterior,
                diff_accel_limit: float, acting_z_e: torch.Tensor | None = None,
                reading_offset: torch.Tensor | None = None, deterministic: bool = True,
-               seed: list[int] | None = None, calibrate: bool = False) -> OnlineRollout:
+               seed: list[int] | None = None, calibrate: bool = False,
+               heading_bias: np.ndarray | None = None) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
     ``reading_offset`` (B, 2) is subtracted from the x, y of every frame the POLICY sees (a
     per-robot calibration, transfer.adapter); the estimator always reads the raw sensor.
     ``calibrate``: the offset follows the estimate instead, at every step: the part of the bias
-    estimate outside the pretrained range (transfer.adapter: calibration, without training)."""
+    estimate outside the pretrained range (transfer.adapter: calibration, without training).
+    ``heading_bias`` (B,): subtracted from every heading the odometry and the policy see."""
     T, B = batch.episode_length, batch.n
     drives = [p.drive for p in batch.profiles]
     groups = {d: torch.tensor([i for i, x in enumerate(drives) if x == d]) for d in sorted(set(drives))}
     odometry = CommandOdometry(batch, diff_accel_limit)
     posterior = prior.clone()
     obs_np = batch.reset(task_ids, seed=seed)
-    odometry.start(batch.reading[:, 2])
+    heading_bias = np.zeros(B) if heading_bias is None else np.asarray(heading_bias, dtype=float)
+    rotate = bool(np.any(heading_bias))
+    odometry.start(batch.reading[:, 2] - heading_bias)
     features = torch.empty(T + 1, B, 4)
     estimate = torch.empty(T + 1, B, model.spec.z_hw_dim)
 
@@ -74,11 +79,13 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
             shift_positions(obs, reading_offset, batch.window)
         if calibrate:
             shift_positions(obs, outside, batch.window)
+        if rotate:
+            rotate_headings(obs, torch.from_numpy(heading_bias), batch.window)
         z_e = estimate[t] if acting_z_e is None else acting_z_e
         dist = model.action_dist(obs, torch.cat([z_task, z_e], -1))
         action = (dist.mean if deterministic else dist.sample()).numpy()
         obs_np, _, _, info = batch.step(action)
-        odometry.step(action, batch.reading[:, 2])
+        odometry.step(action, batch.reading[:, 2] - heading_bias)
         absorb(t + 1)
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B)
 

@@ -15,6 +15,11 @@ odometry error enters scaled by (K - I)). Four numbers per robot, fixed from the
 identification; nothing is trained. Why: p_rho and the offset move the readings, but no z_e
 makes the policy average a noisier stream more (measured: covariance 1.0 I, task 0 reached
 0.893 on seed 0 with the offset alone).
+
+A differential robot's heading sensor may be biased too (the pretrained ones were not): every
+episode starts at heading 0, so the first readings of the scout episodes give the heading
+bias, and the policy then sees every heading with it subtracted (cos, sin of each frame
+rotated); the odometry moves along the corrected heading. One more number per robot.
 """
 
 from __future__ import annotations
@@ -31,22 +36,47 @@ from bullet_transfer.learn.estimator import CommandOdometry
 
 
 @dataclass(frozen=True)
-class ReadingGain:
-    """The innovation gain of one robot and the bias it is taken around."""
+class ReadingCorrection:
+    """One robot's identified sensor corrections: the innovation gain (identity: none), the
+    bias it is taken around and the heading bias subtracted from every heading reading."""
 
-    gain: np.ndarray       # (2, 2) K
-    bias: np.ndarray       # (2,) the identified sensor bias b_hat
+    gain: np.ndarray         # (2, 2) K
+    bias: np.ndarray         # (2,) the identified sensor bias b_hat
     diff_accel_limit: float  # of the odometry (identification.estimator.diff_accel_limit)
+    heading_bias: float = 0.0
 
     def to_payload(self) -> dict:
-        return {"gain": self.gain.tolist(), "bias": self.bias.tolist(), "diff_accel_limit": self.diff_accel_limit}
+        return {"gain": self.gain.tolist(), "bias": self.bias.tolist(), "diff_accel_limit": self.diff_accel_limit,
+                "heading_bias": self.heading_bias}
 
     @classmethod
-    def from_payload(cls, payload: dict | None) -> "ReadingGain | None":
+    def from_payload(cls, payload: dict | None) -> "ReadingCorrection | None":
         if payload is None:
             return None
         return cls(np.asarray(payload["gain"], dtype=float), np.asarray(payload["bias"], dtype=float),
-                   float(payload["diff_accel_limit"]))
+                   float(payload["diff_accel_limit"]), float(payload.get("heading_bias", 0.0)))
+
+
+def heading_bias_estimate(first_headings: np.ndarray, z: float = 4.0) -> float:
+    """The heading bias from the first readings of episodes that all start at heading 0 (their
+    circular mean), or 0.0 when it is within ``z`` standard errors of 0."""
+    mean = float(np.arctan2(np.sin(first_headings).mean(), np.cos(first_headings).mean()))
+    spread = np.angle(np.exp(1j * (first_headings - mean)))
+    stderr = float(spread.std()) / np.sqrt(max(len(first_headings), 1))
+    return mean if abs(mean) > z * stderr else 0.0
+
+
+def rotate_headings(obs: torch.Tensor, angle: torch.Tensor | float, window: int) -> torch.Tensor:
+    """Subtract ``angle`` (B,) or a scalar from the heading of every frame of ``obs``, in place
+    (each frame holds cos h, sin h)."""
+    a = torch.as_tensor(angle, dtype=torch.float64)
+    c, s = torch.cos(a).reshape(-1, 1), torch.sin(a).reshape(-1, 1)
+    cos_cols = [FRAME * k + 2 for k in range(window)]
+    sin_cols = [FRAME * k + 3 for k in range(window)]
+    ch, sh = obs[:, cos_cols].double(), obs[:, sin_cols].double()
+    obs[:, cos_cols] = (ch * c + sh * s).to(obs.dtype)
+    obs[:, sin_cols] = (sh * c - ch * s).to(obs.dtype)
+    return obs
 
 
 def _sqrt_psd(cov: np.ndarray, inverse: bool = False) -> np.ndarray:
@@ -81,14 +111,15 @@ def noise_gain(new_cov: np.ndarray, pre_cov: np.ndarray, tolerance: float) -> np
     return _sqrt_psd(pre_cov) @ _sqrt_psd(new_cov, inverse=True)
 
 
-class GainFilter:
-    """Applies a :class:`ReadingGain` to the x, y of every frame the networks see, during one
+class CorrectionFilter:
+    """Applies a :class:`ReadingCorrection` to the x, y of every frame the networks see, during one
     rollout: keeps the command odometry and the per-frame corrections of the observation window."""
 
-    def __init__(self, reading_gain: ReadingGain, batch: NavBatch):
-        self.delta = torch.as_tensor(reading_gain.gain - np.eye(2), dtype=torch.float64)
-        self.bias = reading_gain.bias
-        self.odometry = CommandOdometry(batch, reading_gain.diff_accel_limit)
+    def __init__(self, correction: ReadingCorrection, batch: NavBatch):
+        self.delta = torch.as_tensor(correction.gain - np.eye(2), dtype=torch.float64)
+        self.filter_noise = bool(torch.any(self.delta != 0))
+        self.bias, self.heading_bias = correction.bias, correction.heading_bias
+        self.odometry = CommandOdometry(batch, correction.diff_accel_limit)
         self.window = batch.window
         self.cols = [FRAME * k + j for k in range(batch.window) for j in (0, 1)]
         self.history = torch.zeros(batch.n, batch.window, 2, dtype=torch.float64)
@@ -99,14 +130,17 @@ class GainFilter:
 
     def start(self, batch: NavBatch) -> None:
         """After ``batch.reset``: every frame of the window is the first reading."""
-        self.odometry.start(batch.reading[:, 2])
+        self.odometry.start(batch.reading[:, 2] - self.heading_bias)
         self.history[:] = self._correction(batch.reading)[:, None]
 
     def step(self, action: np.ndarray, batch: NavBatch) -> None:
         """After ``batch.step(action)``: the newest frame's correction enters the window."""
-        self.odometry.step(action, batch.reading[:, 2])
+        self.odometry.step(action, batch.reading[:, 2] - self.heading_bias)
         self.history = torch.cat([self.history[:, 1:], self._correction(batch.reading)[:, None]], 1)
 
     def apply(self, obs: torch.Tensor) -> None:
         """Adds the corrections to ``obs`` (B, obs_size) in place, oldest frame first."""
-        obs[:, self.cols] += self.history.reshape(len(obs), -1).to(obs.dtype)
+        if self.filter_noise:
+            obs[:, self.cols] += self.history.reshape(len(obs), -1).to(obs.dtype)
+        if self.heading_bias:
+            rotate_headings(obs, self.heading_bias, self.window)

@@ -14,7 +14,7 @@ import torch
 
 from bullet_transfer.envs.nav_batch import NavBatch, shift_positions
 from bullet_transfer.learn.networks import SkillModel, inference_input
-from bullet_transfer.learn.reading import GainFilter, ReadingGain
+from bullet_transfer.learn.reading import CorrectionFilter, ReadingCorrection
 
 
 @dataclass
@@ -40,11 +40,11 @@ class Rollout:
 @torch.no_grad()
 def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: torch.Tensor,
                  deterministic: bool = False, seed: int | list[int] | None = None,
-                 reading_offset: torch.Tensor | None = None, reading_gain: ReadingGain | None = None) -> Rollout:
+                 reading_offset: torch.Tensor | None = None, reading_correction: ReadingCorrection | None = None) -> Rollout:
     """One episode per slot acting with latent ``z[slot]``; ``seed`` reseeds the batch's
     generator first (None: it continues its stream). ``reading_offset`` (B, 2): a per-robot
     calibration subtracted from the x, y of every frame the networks see (transfer.adapter);
-    ``reading_gain``: a noise-matching gain applied to them as well (learn/reading.py)."""
+    ``reading_correction``: a noise-matching gain applied to them as well (learn/reading.py)."""
     T, B = batch.episode_length, batch.n
     window = model.spec.inference_window
     obs_np = batch.reset(task_ids, seed=seed)
@@ -59,7 +59,7 @@ def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: to
     observed = np.zeros((T + 1, B, 2))
     observed[0] = batch.reading[:, :2]
     action_window = torch.zeros(B, window, 2)
-    gain = None if reading_gain is None else GainFilter(reading_gain, batch)
+    gain = None if reading_correction is None else CorrectionFilter(reading_correction, batch)
     if gain is not None:
         gain.start(batch)
     sim_s = pol_s = 0.0

@@ -14,7 +14,7 @@ from bullet_transfer.core.io import atomic_write, write_json
 from bullet_transfer.learn.checkpoint import load_embedding
 from bullet_transfer.learn.evaluate import BatchPool, CellResults, evaluate_cells
 from bullet_transfer.learn.latents import cell_latents
-from bullet_transfer.learn.reading import ReadingGain
+from bullet_transfer.learn.reading import ReadingCorrection
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import PRETRAIN_PREFIX, SeedFolder, cells_key, success_key, transfer_prefix
 from bullet_transfer.pipeline.provenance import provenance
@@ -59,7 +59,7 @@ def run_evaluation(folder: SeedFolder | str | Path, episodes: int | None = None)
             res = evaluate_cells(model, cfg, tasks, [cfg.profile(hw)], cell_latents(model, n_tasks, emb.mean.detach()),
                                  episodes, seed=seeds.new_hardware_eval(seed), keep_paths=ev.saved_trajectories,
                                  pool=pool, reading_offset=None if offset is None else torch.tensor(offset),
-                                 reading_gain=ReadingGain.from_payload(payload.get("reading_gain")))
+                                 reading_correction=ReadingCorrection.from_payload(payload.get("reading_correction")))
             arrays.update(cells_arrays(transfer_prefix(hw), res, ev.saved_trajectories))
             summary[success_key(transfer_prefix(hw))] = res.success_rate[:, 0].tolist()
     finally:

@@ -35,7 +35,7 @@ def run_transfer(folder: SeedFolder | str | Path, hardware: str | None = None, t
         res = transfer_calibrated(model, cfg, profile, task, seed, estimator, progress=progress)
         calibration = {"reading_offset": res.reading_offset.tolist(), "bias_estimate": res.bias_estimate,
                        "noise_covariance_estimate": res.noise_covariance,
-                       "reading_gain": None if res.reading_gain is None else res.reading_gain.to_payload()}
+                       "reading_correction": None if res.reading_correction is None else res.reading_correction.to_payload()}
     else:
         res = transfer(model, cfg, profile, task, seed, progress=progress)
     frozen = all(torch.equal(before[k], v) for k, v in model.state_dict().items())

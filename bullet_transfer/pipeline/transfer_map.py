@@ -26,7 +26,7 @@ from bullet_transfer.learn.checkpoint import load_estimator
 from bullet_transfer.learn.evaluate import BatchPool, evaluate_cells
 from bullet_transfer.learn.latents import cell_latents, grid_task_index
 from bullet_transfer.learn.networks import SkillModel
-from bullet_transfer.learn.reading import ReadingGain
+from bullet_transfer.learn.reading import ReadingCorrection
 from bullet_transfer.learn.transfer import transfer
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import RunFolder, SeedFolder
@@ -52,14 +52,14 @@ def transfer_map(model: SkillModel, cfg: Config, seed: int, adapter: str, estima
                                        sensor=dataclasses.replace(base.sensor, bias=mu))
             point_seed = seeds.transfer_map_point(seed, k)
             offset: torch.Tensor | None = None
-            gain: ReadingGain | None = None
+            gain: ReadingCorrection | None = None
             if adapter == "calibration":
                 res = transfer_calibrated(model, cfg, prof, cfg.transfer.task, point_seed, estimator)
-                offset, gain = res.reading_offset, res.reading_gain
+                offset, gain = res.reading_offset, res.reading_correction
             else:
                 res = transfer(model, cfg, prof, cfg.transfer.task, seed=point_seed)
             ev = evaluate_cells(model, cfg, tasks, [prof], cell_latents(model, len(tasks), res.embedding.mean.detach()),
-                                tm.episodes, seed=point_seed, pool=pool, reading_offset=offset, reading_gain=gain)
+                                tm.episodes, seed=point_seed, pool=pool, reading_offset=offset, reading_correction=gain)
             rate = ev.success_rate[:, 0]
             zero_shot[iy, ix] = rate[others].mean() if others else np.nan
             trained_success[iy, ix], steps[iy, ix] = rate[trained], res.env_steps
