@@ -101,3 +101,48 @@ def test_window_frames_keep_their_own_corrections():
         torch.testing.assert_close(seen[-1][:, oldest:oldest + 2], seen[-w][:, newest:newest + 2])
     finally:
         batch.close()
+
+
+def test_heading_bias_is_read_from_standing_robots():
+    """Real differential bodies with a 0.15 rad heading bias: the first readings (every episode
+    starts at heading 0) give it within 0.02; an unbiased sensor gives exactly 0."""
+    from bullet_transfer.learn.reading import heading_bias_estimate
+    cfg = load_config("mixed")
+    for true_bias, expect in ((0.15, 0.15), (0.0, 0.0)):
+        base = next(p for p in cfg.hardware if p.drive == "differential")
+        prof = dataclasses.replace(base, sensor=dataclasses.replace(base.sensor, heading_bias=true_bias))
+        batch = NavBatch(cfg, [prof] * 64, rng=np.random.default_rng(4))
+        try:
+            batch.reset(np.zeros(64, dtype=int))
+            est = heading_bias_estimate(batch.reading[:, 2])
+        finally:
+            batch.close()
+        assert abs(est - expect) < 0.02 and (expect != 0.0 or est == 0.0), est
+
+
+def test_rotate_headings_subtracts_the_angle_from_every_frame():
+    from bullet_transfer.learn.reading import rotate_headings
+    h = torch.tensor([[0.3, 1.0, -2.0], [0.0, 0.5, 3.0]], dtype=torch.float64)  # (B, window)
+    obs = torch.zeros(2, FRAME * 3 + 1, dtype=torch.float64)
+    obs[:, 2::FRAME][:, :3], obs[:, 3::FRAME][:, :3] = torch.cos(h), torch.sin(h)
+    rotate_headings(obs, torch.tensor([0.1, -0.2]), 3)
+    want = h - torch.tensor([[0.1], [-0.2]], dtype=torch.float64)
+    torch.testing.assert_close(torch.atan2(obs[:, 3::FRAME][:, :3], obs[:, 2::FRAME][:, :3]),
+                               torch.atan2(torch.sin(want), torch.cos(want)))
+
+
+def test_pretrained_range_is_the_convex_hull():
+    """The mixed grid's three differential sensors span a triangle: (0.8, 0.8) is outside it
+    and goes to the nearest point of its hypotenuse; a grid of four corners keeps the box."""
+    import torch as _t
+
+    from bullet_transfer.learn.estimator import _fills_box, convex_hull, nearest_in_hull
+    tri = convex_hull(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]))
+    np.testing.assert_allclose(nearest_in_hull(np.array([0.8, 0.8]), tri), [0.5, 0.5])
+    np.testing.assert_allclose(nearest_in_hull(np.array([-0.4, 0.3]), tri), [0.0, 0.3])
+    np.testing.assert_allclose(nearest_in_hull(np.array([2.0, -1.0]), tri), [1.0, 0.0])
+    np.testing.assert_allclose(nearest_in_hull(np.array([0.2, 0.3]), tri), [0.2, 0.3])
+    seg = convex_hull(np.array([[0.0, 0.0], [1.0, 1.0]]))
+    np.testing.assert_allclose(nearest_in_hull(np.array([1.0, 0.0]), seg), [0.5, 0.5])
+    assert _fills_box(_t.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]))
+    assert not _fills_box(_t.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]))
