@@ -45,3 +45,28 @@ def test_transfer_map_covers_the_grid(tmp_path):
     assert s.shape == (3, 3) and np.all((0 <= s) & (s <= 1))
     assert np.all(np.array(tm["transfer_env_steps"]) > 0)
     assert (tmp_path / "figures" / "transfer_map.png").exists()
+
+
+def test_finetune_map_trains_every_network_at_each_point(tmp_path):
+    """transfer_map.compare_finetune: the fine-tune-everything baseline mapped beside the
+    config's adapter, within the transfer budget, drawn as its own figure; the pretrained
+    model is left untouched."""
+    import torch
+
+    from bullet_transfer.pipeline.artifacts import load_seed
+    from bullet_transfer.pipeline.transfer_map import transfer_map
+    cfg = with_overrides(load_config("smoke"), {
+        "evaluation.episodes_per_cell": 8, "transfer_map.low": 0.0, "transfer_map.high": 0.5,
+        "transfer_map.step": 0.5, "transfer_map.episodes": 8, "transfer_map.compare_finetune": True,
+        "transfer.max_env_steps": 3000})
+    Runner(cfg, tmp_path, seeds=(0,), transfer_map=True, progress=False).run()
+    ft = json.loads((tmp_path / "transfer_map" / "finetune.json").read_text())
+    assert ft["adapter"] == "finetune" and ft["xs"] == [0.0, 0.5]
+    steps = np.array(ft["transfer_env_steps"])
+    assert np.all((steps > 0) & (steps <= 3000))
+    assert (tmp_path / "figures" / "transfer_map_finetune.png").exists()
+    model, cfg2, seed = load_seed(tmp_path / "seed_0")
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    again = transfer_map(model, cfg2, seed, "finetune", progress=False)
+    assert again["success"] == ft["success"]  # a point's seed fixes its numbers
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())

@@ -218,7 +218,8 @@ def test_finished_run_folder_holds_exactly_what_layout_declares(finished_run, sm
     from bullet_transfer.pipeline.layout import RunFolder
     from bullet_transfer.report.build import FIGURES
 
-    drawn = set(FIGURES) - {"transfer_map.png", "transfer_map_paper.png"}  # all but the optional maps
+    optional_maps = {"transfer_map.png", "transfer_map_paper.png", "transfer_map_finetune.png"}
+    drawn = set(FIGURES) - optional_maps
     expected = RunFolder(finished_run).expected_files(
         seeds=(0,), new_hardware=smoke.new_hardware, identified=smoke.new_hardware, figures=drawn,
         baselines=VARIANT_BASELINES, estimator=True)

@@ -81,7 +81,7 @@ def test_report_builds_and_references_existing_pngs(run_dir):
         assert (run_dir / href).is_file(), href
     # Everything whose inputs exist in this run is drawn, optional sections included.
     # every figure (the paper-mode transfer map only beside another adapter's map: not here)
-    assert {Path(s).name for s in refs.imgs} == set(FIGURES) - {"transfer_map_paper.png"}
+    assert {Path(s).name for s in refs.imgs} == set(FIGURES) - {"transfer_map_paper.png", "transfer_map_finetune.png"}
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["claims"] and all("passed" in c for c in summary["claims"])
     csv_lines = (run_dir / "summary.csv").read_text().strip().splitlines()

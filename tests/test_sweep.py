@@ -78,6 +78,25 @@ def test_local_sweep_layout_and_retry(local_sweep):
     assert all(c["n_seeds"] == 2 for c in summary["cells"])
 
 
+def test_sweep_summary_links_every_run_summary(local_sweep):
+    """The aggregate summary.json links sweep.json and each seed's own run summary; all of them
+    fit the summary schema, and each run's summary holds its one seed."""
+    from bullet_transfer.report.schema import validate_summary
+
+    out = local_sweep
+    summary = json.loads((out / "summary.json").read_text())
+    validate_summary(summary)
+    links = summary["links"]
+    assert links["sweep"] == "sweep.json" and (out / links["sweep"]).is_file()
+    assert links["runs"] == [{"seed": s, "summary": f"runs/seed_{s}/summary.json"} for s in (0, 1)]
+    for run in links["runs"]:
+        one = json.loads((out / run["summary"]).read_text())
+        validate_summary(one)
+        assert one["seeds"] == [run["seed"]] and one["config_hash"] == summary["config_hash"]
+        assert "runs" not in one.get("links", {})
+    assert all((out / p).is_file() for p in links["identification"]["new"])
+
+
 def test_ray_sweep_matches_local(local_sweep, tmp_path):
     if not os.environ.get("CI"):
         pytest.importorskip("ray")  # in CI the ray extra is installed and this must run

@@ -268,6 +268,9 @@ class TransferMapConfig:
     """Evaluation episodes per task and point."""
     compare_paper_mode: bool = True
     """With transfer.adapter other than none, also map the paper's p_rho-only transfer."""
+    compare_finetune: bool = False
+    """Also map the fine-tune-everything baseline (every network trained on the transfer task at
+    each point, within transfer.max_env_steps): the costliest map, so off by default."""
 
     def axis(self) -> list[float]:
         n = int(round((self.high - self.low) / self.step)) + 1

@@ -13,22 +13,24 @@ import dataclasses
 import numpy as np
 import torch
 
-from bullet_transfer.config import Config
-from bullet_transfer.learn.latents import grid_task_index
+from bullet_transfer.config import Config, HardwareProfile
+from bullet_transfer.learn.latents import cell_latents, grid_task_index
 from bullet_transfer.learn.networks import SkillModel
 from bullet_transfer.learn.ppo import Trainer, TrainingGrid
 from bullet_transfer.learn.transfer import new_embedding
 
 
-def finetune_model(cfg: Config, pretrained: SkillModel) -> SkillModel:
-    """The pretrained model with one more hardware row for the new robot, critic re-initialised."""
+def finetune_model(cfg: Config, pretrained: SkillModel, profile: HardwareProfile | None = None) -> SkillModel:
+    """The pretrained model with one more hardware row for the new robot (default: the
+    transfer target), critic re-initialised."""
     src, E = pretrained, pretrained.spec.num_hardware
+    profile = profile or cfg.profile(cfg.transfer.hardware)
     spec = dataclasses.replace(src.spec, num_hardware=E + 1, grid_hardware=E + 1)
     model = SkillModel(spec)
     state = {k: v for k, v in src.state_dict().items() if not k.startswith(("critic.", "hw_embedding."))}
     model.load_state_dict(state, strict=False)
     with torch.no_grad():
-        row = new_embedding(src, cfg.profile(cfg.transfer.hardware), grid_task_index(cfg, cfg.transfer.task),
+        row = new_embedding(src, profile, grid_task_index(cfg, cfg.transfer.task),
                             cfg.pretrain_profiles, cfg.transfer.init_std_floor)
         model.hw_embedding.mean.copy_(torch.cat([src.hw_embedding.mean, row.mean]))
         model.hw_embedding.log_std.copy_(torch.cat([src.hw_embedding.log_std, row.log_std]))
@@ -36,11 +38,32 @@ def finetune_model(cfg: Config, pretrained: SkillModel) -> SkillModel:
     return model
 
 
-def finetune_trainer(cfg: Config, seed: int, rng: np.random.Generator, pretrained: SkillModel) -> Trainer:
+def finetune_trainer(cfg: Config, seed: int, rng: np.random.Generator, pretrained: SkillModel,
+                     profile: HardwareProfile | None = None) -> Trainer:
     """A Trainer whose every slot is (transfer task, new hardware), ``transfer.episodes_per_iter`` of them."""
-    model = finetune_model(cfg, pretrained)
+    profile = profile or cfg.profile(cfg.transfer.hardware)
+    model = finetune_model(cfg, pretrained, profile)
     n, new_hw = cfg.transfer.episodes_per_iter, model.spec.num_hardware - 1
     grid = TrainingGrid.build(cfg, model.spec, rng, np.full(n, grid_task_index(cfg, cfg.transfer.task)),
                               np.full(n, new_hw), np.zeros(n, dtype=np.int64),
-                              [cfg.profile(cfg.transfer.hardware)] * n)
+                              [profile] * n)
     return Trainer(cfg, seed, rng, model=model, grid=grid)
+
+
+def finetune(tuner: Trainer, cfg: Config, progress=None) -> SkillModel:
+    """Iterate until the training success reaches the target or the transfer budget
+    (``transfer.max_env_steps``) would be exceeded; returns the tuned model."""
+    batch = tuner.grid.batch
+    while tuner.env_steps + batch.n * batch.episode_length <= cfg.transfer.max_env_steps:
+        row = tuner.iterate()
+        if progress:
+            progress(row)
+        if row["train_success_mean"] >= cfg.learner.success_target:
+            break
+    return tuner.model
+
+
+def new_row_latents(model: SkillModel, n_tasks: int) -> torch.Tensor:
+    """(tasks, 1, z) latents of the fine-tuned model's new hardware row (its last)."""
+    E = model.spec.num_hardware - 1
+    return cell_latents(model, n_tasks, model.hw_embedding.mean.detach()[E:E + 1])

@@ -245,6 +245,11 @@ class RunFolder:
         """The paper mode's map beside another adapter's (transfer_map.compare_paper_mode)."""
         return self.transfer_map_dir / "paper.json"
 
+    @property
+    def transfer_map_finetune(self) -> Path:
+        """The fine-tune-everything baseline's map (transfer_map.compare_finetune)."""
+        return self.transfer_map_dir / "finetune.json"
+
     # sweeps
     @property
     def sweep_record(self) -> Path:

@@ -5,7 +5,9 @@ calibration``, a reading offset) is trained on the transfer task with every pret
 frozen, within the transfer budget; then the other tasks run zero-shot. Writes the map of the
 config's adapter to ``transfer_map/summary.json`` of the run folder (first seed) and, when that
 adapter is not the paper's and ``transfer_map.compare_paper_mode`` is set, the paper mode's
-map to ``transfer_map/paper.json``, for the report's side-by-side heatmaps.
+map to ``transfer_map/paper.json``, and with ``transfer_map.compare_finetune`` the
+fine-tune-everything baseline's map to ``transfer_map/finetune.json``, for the report's
+side-by-side heatmaps.
 """
 
 from __future__ import annotations
@@ -26,11 +28,32 @@ from bullet_transfer.learn.checkpoint import load_estimator
 from bullet_transfer.learn.evaluate import BatchPool, evaluate_cells
 from bullet_transfer.learn.latents import cell_latents, grid_task_index
 from bullet_transfer.learn.networks import SkillModel
-from bullet_transfer.learn.reading import ReadingCorrection
+from bullet_transfer.learn.finetune import finetune, finetune_trainer, new_row_latents
 from bullet_transfer.learn.transfer import transfer
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import RunFolder, SeedFolder
 from bullet_transfer.pipeline.provenance import provenance
+
+
+def _transfer_point(model: SkillModel, cfg: Config, adapter: str, prof, point_seed: int, estimator):
+    """One point of the map: the model to evaluate, its (tasks, 1, z) latents, the reading
+    offset and correction (calibration) and the env steps spent on the new robot."""
+    n_tasks = len(cfg.pretrain.tasks)
+    if adapter == "finetune":  # the fine-tune-everything baseline: every network trained
+        with torch.random.fork_rng():
+            torch.manual_seed(point_seed)
+            tuner = finetune_trainer(cfg, point_seed, np.random.default_rng(point_seed), model, prof)
+            try:
+                tuned = finetune(tuner, cfg)
+            finally:
+                tuner.close()
+        return tuned, new_row_latents(tuned, n_tasks), None, None, tuner.env_steps
+    if adapter == "calibration":
+        res = transfer_calibrated(model, cfg, prof, cfg.transfer.task, point_seed, estimator)
+        latents = cell_latents(model, n_tasks, res.embedding.mean.detach())
+        return model, latents, res.reading_offset, res.reading_correction, res.env_steps
+    res = transfer(model, cfg, prof, cfg.transfer.task, seed=point_seed)
+    return model, cell_latents(model, n_tasks, res.embedding.mean.detach()), None, None, res.env_steps
 
 
 def transfer_map(model: SkillModel, cfg: Config, seed: int, adapter: str, estimator=None,
@@ -51,18 +74,13 @@ def transfer_map(model: SkillModel, cfg: Config, seed: int, adapter: str, estima
             prof = dataclasses.replace(base, name=f"mu=({mu[0]:g},{mu[1]:g})",
                                        sensor=dataclasses.replace(base.sensor, bias=mu))
             point_seed = seeds.transfer_map_point(seed, k)
-            offset: torch.Tensor | None = None
-            gain: ReadingCorrection | None = None
-            if adapter == "calibration":
-                res = transfer_calibrated(model, cfg, prof, cfg.transfer.task, point_seed, estimator)
-                offset, gain = res.reading_offset, res.reading_correction
-            else:
-                res = transfer(model, cfg, prof, cfg.transfer.task, seed=point_seed)
-            ev = evaluate_cells(model, cfg, tasks, [prof], cell_latents(model, len(tasks), res.embedding.mean.detach()),
-                                tm.episodes, seed=point_seed, pool=pool, reading_offset=offset, reading_correction=gain)
+            ev_model, latents, offset, correction, env_steps = _transfer_point(model, cfg, adapter, prof,
+                                                                                point_seed, estimator)
+            ev = evaluate_cells(ev_model, cfg, tasks, [prof], latents, tm.episodes, seed=point_seed, pool=pool,
+                                reading_offset=offset, reading_correction=correction)
             rate = ev.success_rate[:, 0]
             zero_shot[iy, ix] = rate[others].mean() if others else np.nan
-            trained_success[iy, ix], steps[iy, ix] = rate[trained], res.env_steps
+            trained_success[iy, ix], steps[iy, ix] = rate[trained], env_steps
     finally:
         pool.close()
     return {"adapter": adapter, "xs": axis, "ys": axis, "success": zero_shot.tolist(),
@@ -81,4 +99,6 @@ def run_transfer_map(folder: SeedFolder | str | Path, run: RunFolder | str | Pat
     write_json(run.transfer_map_summary, summary)
     if adapter != "none" and cfg.transfer_map.compare_paper_mode:
         write_json(run.transfer_map_paper, transfer_map(model, cfg, seed, "none", progress=progress))
+    if cfg.transfer_map.compare_finetune:
+        write_json(run.transfer_map_finetune, transfer_map(model, cfg, seed, "finetune", progress=progress))
     return summary

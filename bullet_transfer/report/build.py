@@ -5,7 +5,9 @@
     run_dir/index.html          summary of claims, figures, tables, config and provenance
     run_dir/figures/*.png       one PNG per figure (see FIGURES)
     run_dir/figures/.hashes.json  input hash per PNG; a PNG whose inputs are unchanged is not redrawn
-    run_dir/summary.json, summary.csv  per-cell success with CIs (pretraining grid + transferred profile)
+    run_dir/summary.json, summary.csv  per-cell success with CIs (pretraining grid + every new profile);
+                                summary.json also claims, transfer, identification and ``links`` to the
+                                optional artifacts (layout: report/summary.schema.json, ``schema_version``)
 
 Every file is written atomically. Optional artifacts (``baselines/summary.json``,
 ``transfer_map/summary.json``, ``run.json``, identification curves) get their section only

@@ -70,6 +70,7 @@ class ReportData:
     baselines: list[BaselineRow] | None
     transfer_map: Any                       # transfer_map/summary.json
     transfer_map_paper: Any                 # transfer_map/paper.json (beside another adapter's map)
+    transfer_map_finetune: Any              # transfer_map/finetune.json (transfer_map.compare_finetune)
     run_record: Any                         # run.json
     run_provenance: dict | None             # provenance the run stored with its artifacts
 
@@ -149,5 +150,6 @@ def collect(run_dir: Path) -> ReportData:
         identification={hw: [read_json(sd.identification(hw)) for sd in seed_dirs] for hw in cfg.new_hardware},
         baselines=baseline_rows(read_json(run.baselines_summary)),
         transfer_map=read_json(run.transfer_map_summary), transfer_map_paper=read_json(run.transfer_map_paper),
+        transfer_map_finetune=read_json(run.transfer_map_finetune),
         run_record=read_json(run.record),
         run_provenance=_run_provenance(seed_dirs[0], transfer_hw))

@@ -39,6 +39,7 @@ FIGURES = {
     "baselines.png": "Baselines: success per task with 95% CI",
     "transfer_map.png": "Transfer over a grid of sensor biases (the config's transfer.adapter)",
     "transfer_map_paper.png": "The same map with the paper's transfer (p_rho alone), side by side",
+    "transfer_map_finetune.png": "The same map with the fine-tune-everything baseline (every network trained)",
     "identification.png": "Identifying each new robot without gradient training: success on every task vs env steps "
                           "on it (q pooling, CEM, online; the p_rho transfer for reference; band: min-max over seeds)",
 }
@@ -377,6 +378,7 @@ def figure_specs(data: ReportData) -> dict[str, FigureSpec]:
         "baselines.png": _baselines(data),
         "transfer_map.png": _transfer_map(data, data.transfer_map, f"adapter {cfg.transfer.adapter}"),
         "transfer_map_paper.png": _transfer_map(data, data.transfer_map_paper, "adapter none (the paper)"),
+        "transfer_map_finetune.png": _transfer_map(data, data.transfer_map_finetune, "fine-tune everything"),
         "identification.png": _identification(data),
     }
     return {k: v for k, v in specs.items() if v is not None}

@@ -3,20 +3,28 @@
 One :class:`SummaryRow` per (hardware, task) cell: the pretraining grid, then every transferred
 profile (the transfer target and each ``transfer.also_hardware``). summary.json adds the claims and the transfer section; its layout is what
 downstream scripts read, so it is kept key for key.
+
+Its layout is versioned (``schema_version``) and documented, key by key, in the JSON Schema
+``summary.schema.json`` beside this module (:mod:`bullet_transfer.report.schema`). Results kept
+in files of their own (baselines, transfer map, the per-seed identification files, a sweep's
+per-run summaries) are linked from its ``links`` by paths relative to the summary's folder.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from bullet_transfer.analysis.results import identification_section
 from bullet_transfer.core.io import write_csv, write_json
 from bullet_transfer.pipeline.layout import PRETRAIN_PREFIX, RunFolder, cells_key, transfer_prefix
 from bullet_transfer.report.collect import ReportData
+from bullet_transfer.report.schema import SCHEMA_VERSION
 
-__all__ = ["SummaryRow", "summary_document", "summary_rows", "write_summary"]
+__all__ = ["SCHEMA_VERSION", "SummaryRow", "summary_document", "summary_links", "summary_rows", "write_summary"]
 
 
 @dataclass(frozen=True)
@@ -59,13 +67,46 @@ def summary_rows(data: ReportData) -> list[SummaryRow]:
     return rows
 
 
+def _relative(path: Path, root: Path) -> str:
+    """``path`` relative to ``root``, '/'-separated (lexically: a sweep's seed links stay links)."""
+    return Path(os.path.relpath(path, root)).as_posix()
+
+
+def summary_links(data: ReportData) -> dict[str, Any]:
+    """summary.json's ``links``: each artifact kept in a file of its own that exists in this run
+    folder, by its path relative to the folder (the schema documents every key)."""
+    run, root = RunFolder(data.run_dir), Path(data.run_dir)
+    links: dict[str, Any] = {}
+    for key, path in (("baselines", run.baselines_summary), ("transfer_map", run.transfer_map_summary),
+                      ("transfer_map_paper", run.transfer_map_paper)):
+        if path.is_file():
+            links[key] = _relative(path, root)
+    identified = dict.fromkeys(r.hardware for r in data.results.identification)  # profiles with pooled results
+    if identified:
+        links["identification"] = {hw: [_relative(sd.identification(hw), root) for sd in data.seed_dirs]
+                                   for hw in identified}
+    if run.sweep_record.is_file():  # a sweep's aggregate: the run behind each seed, with its own summary
+        links["sweep"] = _relative(run.sweep_record, root)
+        runs = []
+        for seed in data.seeds:
+            one = run.sweep_run(seed)
+            if one.summary_json.is_file():
+                runs.append({"seed": seed, "summary": _relative(one.summary_json, root),
+                             **({"baselines": _relative(one.baselines_summary, root)}
+                                if one.baselines_summary.is_file() else {})})
+        links["runs"] = runs
+    return links
+
+
 def summary_document(data: ReportData, rows: list[SummaryRow]) -> dict[str, Any]:
-    """The content of summary.json."""
-    res = data.results
-    return {"config": data.cfg.name, "config_hash": data.cfg.hash(), "seeds": res.seeds, "target": res.target,
+    """The content of summary.json (layout: summary.schema.json, version ``SCHEMA_VERSION``)."""
+    res, links = data.results, summary_links(data)
+    return {"schema_version": SCHEMA_VERSION,
+            "config": data.cfg.name, "config_hash": data.cfg.hash(), "seeds": res.seeds, "target": res.target,
             "claims": [dataclasses.asdict(c) for c in res.claims], "cells": [dataclasses.asdict(r) for r in rows],
             "transfer": res.transfer.to_dict() if res.transfer is not None else {},
-            **({"identification": identification_section(res.identification)} if res.identification else {})}
+            **({"identification": identification_section(res.identification)} if res.identification else {}),
+            **({"links": links} if links else {})}
 
 
 def write_summary(run: RunFolder, data: ReportData, rows: list[SummaryRow]) -> None:

@@ -25,7 +25,8 @@ from bullet_transfer.config import Config, with_overrides
 from bullet_transfer.core import seeds
 from bullet_transfer.core.io import write_json
 from bullet_transfer.learn.evaluate import BatchPool, evaluate_cells
-from bullet_transfer.learn.finetune import finetune_trainer
+from bullet_transfer.learn.finetune import finetune as run_finetune
+from bullet_transfer.learn.finetune import finetune_trainer, new_row_latents
 from bullet_transfer.learn.latents import cell_latents, grid_task_index
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.evaluate import run_evaluation
@@ -57,18 +58,12 @@ def finetune(folder: SeedFolder | str | Path, progress=None) -> dict[str, Any]:
     rng = seeds.seed_everything(seed, cfg.learner.torch_threads)
     tuner = finetune_trainer(cfg, seed, rng, model)
     tasks, new = list(cfg.pretrain.tasks), cfg.profile(cfg.transfer.hardware)
-    episodes, batch = cfg.evaluation.episodes_per_cell, tuner.grid.batch
+    episodes = cfg.evaluation.episodes_per_cell
     pool = BatchPool(cfg)
     try:
-        while tuner.env_steps + batch.n * batch.episode_length <= cfg.transfer.max_env_steps:
-            row = tuner.iterate()
-            if progress:
-                progress(row)
-            if row["train_success_mean"] >= cfg.learner.success_target:
-                break
-        m = tuner.model
+        m = run_finetune(tuner, cfg, progress)
         E = m.spec.num_hardware - 1
-        new_z = cell_latents(m, len(tasks), m.hw_embedding.mean.detach()[E:E + 1])
+        new_z = new_row_latents(m, len(tasks))
         after_new = evaluate_cells(m, cfg, tasks, [new], new_z, episodes, seeds.new_hardware_eval(seed), pool=pool)
         pre_z = cell_latents(m, len(tasks), m.hw_embedding.mean.detach()[:E])
         after_pre = evaluate_cells(m, cfg, tasks, list(cfg.pretrain_profiles), pre_z, episodes,
