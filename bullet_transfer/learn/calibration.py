@@ -4,14 +4,16 @@ online first, then train only hardware-specific parameters on one task.
 Per new robot, besides p_rho (the paper's new hardware embedding: 2 means + 2 log-stds for
 z_e of size 2), a reading calibration: a 2-D offset subtracted from every position reading the
 policy sees (2 numbers; its sampling distribution adds 2 log-stds while it is trained).
-Nothing shared is trained: policy, critic, task embedding and q stay frozen.
+Nothing shared is trained: policy, critic, task embedding and q stay frozen. Fixed from the
+identification, not trained: the noise-matching gain and the heading bias of learn/reading.py
+(a noisier or correlated sensor, a differential robot's biased heading).
 
 Why: the policy only ever saw z_e inside the range of the pretrained sensors, so a bias
 outside it needs a z_e the policy never learned to use and p_rho alone fails (0.01-0.08 on
 task 0 at the corners of [-1, 2]^2 after 92,160 env steps). The estimator (learn/estimator.py)
 reads the bias from a few episodes; its in-range part goes to p_rho's mean through the
 bias -> z_e map, its out-of-range part into the offset, which makes the robot look like one
-inside the range. Then the paper's probe rule; only if the probes fail do p_rho and the offset
+inside the range ("the range": the convex hull of the pretrained biases). Then the paper's probe rule; only if the probes fail do p_rho and the offset
 train together by the same clipped episode-level policy gradient as the paper's transfer.
 """
 
