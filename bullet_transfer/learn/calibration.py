@@ -13,8 +13,9 @@ outside it needs a z_e the policy never learned to use and p_rho alone fails (0.
 task 0 at the corners of [-1, 2]^2 after 92,160 env steps). The estimator (learn/estimator.py)
 reads the bias from a few episodes; its in-range part goes to p_rho's mean through the
 bias -> z_e map, its out-of-range part into the offset, which makes the robot look like one
-inside the range ("the range": the convex hull of the pretrained biases). Then the paper's probe rule; only if the probes fail do p_rho and the offset
-train together by the same clipped episode-level policy gradient as the paper's transfer.
+inside the range (the convex hull of the pretrained biases). Then the paper's probe rule;
+only if the probes fail do p_rho and the offset train together by the same clipped
+episode-level policy gradient as the paper's transfer.
 """
 
 from __future__ import annotations
