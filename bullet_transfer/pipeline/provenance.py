@@ -1,7 +1,8 @@
-"""What produced an artifact: seed, config hash, package versions and git commit."""
+"""What produced an artifact: seed, config hash, package versions and the git checkout."""
 
 from __future__ import annotations
 
+import os
 import platform
 import subprocess
 from functools import lru_cache
@@ -25,18 +26,54 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-@lru_cache(maxsize=1)
-def git_commit() -> str:
-    repo = Path(__file__).resolve().parents[2]
+# The installed package's folder: in an editable install (or a run from the source tree) a
+# git checkout; after a plain ``pip install .`` site-packages, which is none.
+PACKAGE_DIR = Path(__file__).resolve().parents[1]
+NO_CHECKOUT = "not run from a git checkout"
+
+
+def _git(folder: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["git", "-C", str(folder), *args], capture_output=True, text=True, timeout=5)
+
+
+@lru_cache(maxsize=8)
+def _git_state(cwd: str, package_dir: str) -> tuple[tuple[str, Any], ...]:
     try:
-        proc = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
-    except (OSError, subprocess.TimeoutExpired):
+        for where, folder in (("working directory", Path(cwd)), ("package directory", Path(package_dir))):
+            head = _git(folder, "rev-parse", "HEAD")
+            if head.returncode == 0 and head.stdout.strip():
+                dirty = _git(folder, "status", "--porcelain", "--untracked-files=no")
+                return (("git_commit", head.stdout.strip()),
+                        ("git_dirty", bool(dirty.stdout.strip()) if dirty.returncode == 0 else None),
+                        ("git_source", where))
+    except FileNotFoundError:
+        return ("git_commit", None), ("git_dirty", None), ("git_note", "git is not installed")
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return ("git_commit", None), ("git_dirty", None), ("git_note", f"git failed: {type(exc).__name__}")
+    return ("git_commit", None), ("git_dirty", None), ("git_note", NO_CHECKOUT)
+
+
+def git_state() -> dict[str, Any]:
+    """The git checkout the command runs from: the current working directory's, else the
+    package folder's (an editable install). ``git_commit`` (HEAD), ``git_dirty`` (tracked
+    files modified) and ``git_source`` (which of the two); with neither a checkout,
+    ``git_commit`` and ``git_dirty`` are None and ``git_note`` says why."""
+    return dict(_git_state(os.getcwd(), str(PACKAGE_DIR)))
+
+
+def git_commit() -> str:
+    """One line for people: the commit with ``-dirty`` when modified, or why there is none."""
+    return describe_git(git_state())
+
+
+def describe_git(prov: Any) -> str:
+    """A provenance's git fields as one line (older records held one string)."""
+    if not isinstance(prov, dict):
         return "unknown"
-    if proc.returncode != 0:
-        return "unknown"
-    dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
-                           capture_output=True, text=True, timeout=5).stdout.strip()
-    return proc.stdout.strip() + ("-dirty" if dirty else "")
+    commit = prov.get("git_commit")
+    if not commit:
+        return str(prov.get("git_note") or "unknown")
+    return f"{commit}{'-dirty' if prov.get('git_dirty') else ''}"
 
 
 @lru_cache(maxsize=1)
@@ -55,5 +92,5 @@ def cpu_model() -> str:
 
 def provenance(cfg: Config, seed: int | None = None) -> dict[str, Any]:
     return {"config_name": cfg.name, "config_hash": cfg.hash(), "seed": seed,
-            "packages": package_versions(), "git_commit": git_commit(), "platform": platform.platform(),
+            "packages": package_versions(), **git_state(), "platform": platform.platform(),
             "cpu": cpu_model()}

@@ -13,6 +13,7 @@ import math
 from typing import Any, Iterable, Sequence
 
 from bullet_transfer.analysis.results import RunResults
+from bullet_transfer.pipeline.provenance import describe_git
 from bullet_transfer.report.collect import BaselineRow, ReportData
 
 __all__ = ["esc", "render_page", "table"]
@@ -195,7 +196,7 @@ def _provenance(data: ReportData, report_provenance: dict) -> list[str]:
                 ["config name", cfg.name], ["config hash", cfg.hash()], ["config source", cfg.source],
                 ["seeds", ", ".join(map(str, data.seeds))],
                 ["git commit (report)", report_provenance.get("git_commit", "unknown")],
-                ["git commit (run)", run_prov.get("git_commit", "unknown")],
+                ["git commit (run)", describe_git(run_prov)],
                 ["platform (run)", run_prov.get("platform", "unknown")],
                 # torch rounds differently per CPU type: a seed's numbers reproduce on this one
                 ["CPU (run)", run_prov.get("cpu", "not recorded")]]),
