@@ -33,9 +33,10 @@ _import_pybullet_quietly()
 
 import yaml  # noqa: E402
 
-from bullet_transfer.config import MAX_SEED, ConfigError, load_config, with_overrides  # noqa: E402
-from bullet_transfer.core.io import OutputError  # noqa: E402
-from bullet_transfer.learn.checkpoint import CheckpointError  # noqa: E402
+from bullet_transfer.config import (MAX_SEED, ConfigError, EvaluationConfig, load_config,  # noqa: E402
+                                    with_overrides)
+from bullet_transfer.core.io import OutputError, check_output_path  # noqa: E402
+from bullet_transfer.learn.checkpoint import CheckpointError, NonFiniteCheckpointError  # noqa: E402
 
 USER_ERRORS = (ConfigError, CheckpointError, OutputError)
 
@@ -60,17 +61,38 @@ def _load(args: argparse.Namespace):
     return with_overrides(cfg, overrides) if overrides else cfg
 
 
+def _out(text: str) -> Path:
+    """--out as a Path: "" (the current folder) and a filesystem root are refused."""
+    return check_output_path(text)
+
+
+def _locked(path: str | Path, command: str):
+    """The locks of the run folder ``command`` writes into (see pipeline.lock.lock_folders)."""
+    from bullet_transfer.pipeline.lock import lock_folders
+
+    return lock_folders(path, command)
+
+
 def _pretrain(args: argparse.Namespace) -> int:
     from bullet_transfer.pipeline.pretrain import pretrain_run
 
+    out = _out(args.out)
     cfg = _load(args)
     seed = cfg.seeds[0] if args.seed is None else args.seed
     if not 0 <= seed <= MAX_SEED:
         raise ConfigError(f"--seed {seed}: allowed [0, {MAX_SEED}]")
-    row = pretrain_run(cfg, Path(args.out), seed, resume=args.resume, progress=not args.quiet)
+    with _locked(out, "pretrain"):
+        row = pretrain_run(cfg, out, seed, resume=args.resume, progress=not args.quiet)
     print(f"pretrain {cfg.name} seed {seed}: {row['env_steps']} env steps, "
           f"eval min success {row.get('eval_success_min', float('nan')):.3f}, solved={row.get('solved', False)}")
     return 0
+
+
+def _field_range(section, name: str) -> tuple[int, int]:
+    """The allowed range of a config field (schema metadata): one source for CLI limits."""
+    import dataclasses
+
+    return next(f.metadata["range"] for f in dataclasses.fields(section) if f.name == name)
 
 
 def _run_dir(path: str) -> Path:
@@ -81,13 +103,19 @@ def _run_dir(path: str) -> Path:
 
 
 def _transfer(args: argparse.Namespace) -> int:
+    run_dir = _run_dir(args.run_dir)
+    with _locked(run_dir, "transfer"):
+        return _transfer_seeds(args, run_dir)
+
+
+def _transfer_seeds(args: argparse.Namespace, run_dir: Path) -> int:
     from bullet_transfer.pipeline.artifacts import load_seed, seed_folders
     from bullet_transfer.pipeline.transfer import run_transfer
 
-    for sd in seed_folders(_run_dir(args.run_dir)):
+    for sd in seed_folders(run_dir):
         _, cfg, _ = load_seed(sd)
         if args.hardware is not None and args.hardware not in [h.name for h in cfg.hardware]:
-            raise ConfigError(f"--hardware {args.hardware!r}: unknown profile; defined: "
+            raise ConfigError(f"--hardware {args.hardware[:80]!r}: unknown profile; defined: "
                               f"{[h.name for h in cfg.hardware]}")
         if args.task is not None and args.task not in cfg.pretrain.tasks:
             raise ConfigError(f"--task {args.task}: must be one of {list(cfg.pretrain.tasks)}")
@@ -103,9 +131,14 @@ def _evaluate(args: argparse.Namespace) -> int:
     from bullet_transfer.pipeline.evaluate import run_evaluation
 
     run_dir = _run_dir(args.run_dir)
-    for sd in seed_folders(run_dir):
-        run_evaluation(sd, episodes=args.episodes)
-    print(format_summary(aggregate_run(run_dir)))
+    if args.episodes is not None:
+        lo, hi = _field_range(EvaluationConfig, "episodes_per_cell")
+        if not lo <= args.episodes <= hi:
+            raise ConfigError(f"--episodes {args.episodes}: allowed [{lo}, {hi}] per cell")
+    with _locked(run_dir, "evaluate"):
+        for sd in seed_folders(run_dir):
+            run_evaluation(sd, episodes=args.episodes)
+        print(format_summary(aggregate_run(run_dir)))
     return 0
 
 
@@ -114,13 +147,14 @@ def _run(args: argparse.Namespace) -> int:
     from bullet_transfer.run.runner import Runner, parse_seeds
     from bullet_transfer.run.workers import available_cpus
 
+    out = _out(args.out)
     cfg = _load(args)
     seeds = parse_seeds(args.seeds) if args.seeds else None
     n_seeds = len(seeds or cfg.seeds)
     workers = args.workers if args.workers is not None else min(n_seeds, available_cpus())
     if workers < 1:
         raise ConfigError(f"--workers {workers}: must be at least 1")
-    record = Runner(cfg, Path(args.out), seeds, baselines=args.baselines, transfer_map=args.transfer_map,
+    record = Runner(cfg, out, seeds, baselines=args.baselines, transfer_map=args.transfer_map,
                     progress=not args.quiet, workers=workers).run()
     print(f"run {cfg.name}: report at {RunFolder(args.out).index} "
           f"({record['last_run_seconds']:.0f} s this invocation)")
@@ -130,7 +164,9 @@ def _run(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from bullet_transfer.report.build import build_report
 
-    print(build_report(_run_dir(args.run_dir)))
+    run_dir = _run_dir(args.run_dir)
+    with _locked(run_dir, "report"):
+        print(build_report(run_dir))
     return 0
 
 
@@ -138,10 +174,11 @@ def _sweep(args: argparse.Namespace) -> int:
     from bullet_transfer.run.runner import parse_seeds
     from bullet_transfer.run.sweep import RayNotInstalled, format_summary, run_sweep
 
+    out = _out(args.out)
     cfg = _load(args)
     seeds = parse_seeds(args.seeds) if args.seeds else cfg.seeds
     try:
-        res = run_sweep(cfg, seeds, Path(args.out), backend=args.backend, workers=args.workers,
+        res = run_sweep(cfg, seeds, out, backend=args.backend, workers=args.workers,
                         cpus_per_run=args.cpus_per_run, progress=not args.quiet)
     except RayNotInstalled as exc:
         print(f"bullet-transfer: error: {exc}", file=sys.stderr)
@@ -213,6 +250,9 @@ def main(argv: list[str] | None = None) -> int:
     except USER_ERRORS as exc:
         print(f"bullet-transfer: error: {exc}", file=sys.stderr)
         return 2
+    except NonFiniteCheckpointError as exc:  # NaN / inf weights in a file read back
+        print(f"bullet-transfer: error: {exc}", file=sys.stderr)
+        return 3
     except FloatingPointError as exc:  # ppo.NonFiniteError: training diverged
         print(f"bullet-transfer: training stopped: {exc}", file=sys.stderr)
         return 3

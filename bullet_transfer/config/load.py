@@ -40,6 +40,21 @@ class ConfigError(ValueError):
     """A config file (or a value in it) is invalid. The message is meant for the user."""
 
 
+# Size limits, checked before anything is built from a list (a hostile file with 10,000 tasks
+# reached 15 GB). Not tuning knobs: no valid experiment comes near them, no result depends on them.
+MAX_SEEDS = 1000
+"""Seeds of one config or one ``--seeds`` range."""
+MAX_ITEMS = {"seeds": MAX_SEEDS, "tasks": 64, "hardware": 64}
+"""Items of these lists; any other list of a config holds at most MAX_LIST_ITEMS."""
+MAX_LIST_ITEMS = 1000
+MAX_GRID_CELLS = 1024
+"""tasks x hardware: the evaluation grid of a run."""
+MAX_NAME_LENGTH = 64
+"""Characters of any string of a config (names, choices)."""
+MAX_NAME_BYTES = 200
+"""UTF-8 bytes of a hardware name: a file name (identification/<name>.json) holds 255."""
+
+
 
 
 def _fail(src: str, key: str, msg: str) -> typing.NoReturn:
@@ -97,6 +112,9 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
         if not isinstance(value, (list, tuple)):
             _fail(src, key, f"expected a list, got {type(value).__name__}")
         if len(args) == 2 and args[1] is Ellipsis:
+            limit = MAX_ITEMS.get(key, MAX_LIST_ITEMS)
+            if len(value) > limit:  # before building any item
+                _fail(src, key, f"{len(value)} items; at most {limit} allowed")
             return tuple(_build(args[0], v, src, f"{key}[{i}]", meta) for i, v in enumerate(value))
         if len(value) != len(args):
             _fail(src, key, f"expected a list of {len(args)} items, got {len(value)}")
@@ -124,6 +142,10 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
     if tp is str:
         if not isinstance(value, str) or not value.strip():
             _fail(src, key, f"expected a non-empty string, got {_show(value)}")
+        if len(value) > MAX_NAME_LENGTH:
+            _fail(src, key, f"{_show(value)} is {len(value)} characters long; at most {MAX_NAME_LENGTH} allowed")
+        if not value.isprintable():  # control characters would reach folder names and terminals
+            _fail(src, key, f"{_show(value)} contains a control or non-printable character")
         _check_range(src, key, value, meta)
         return value
     raise TypeError(f"unsupported config type {tp!r} at {key}")  # a schema bug, not user input
@@ -134,6 +156,9 @@ def _check_semantics(cfg: Config) -> None:
     src = cfg.source
     if not cfg.tasks:
         _fail(src, "tasks", "at least one task is required")
+    if len(cfg.tasks) * len(cfg.hardware) > MAX_GRID_CELLS:
+        _fail(src, "tasks", f"{len(cfg.tasks)} tasks x {len(cfg.hardware)} hardware profiles = "
+                            f"{len(cfg.tasks) * len(cfg.hardware)} cells; at most {MAX_GRID_CELLS} allowed")
     lengths = {t.episode_length for t in cfg.tasks}
     if len(lengths) != 1:
         # Rollouts are episode-synchronous: every slot of a batch ends at the same step.
@@ -144,6 +169,9 @@ def _check_semantics(cfg: Config) -> None:
         if n.strip() in (".", "..") or any(c in n for c in "/\\\0"):
             _fail(src, f"hardware[{i}].name", f"{_show(n)} cannot be used as a file name "
                                               f"(no '/', '\\', NUL, '.' or '..')")
+        if len(n.encode("utf-8")) > MAX_NAME_BYTES:
+            _fail(src, f"hardware[{i}].name", f"{_show(n)} is too long for a file name "
+                                              f"({len(n.encode('utf-8'))} UTF-8 bytes; at most {MAX_NAME_BYTES})")
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         _fail(src, "hardware", f"duplicate hardware name {dup!r}")

@@ -20,11 +20,27 @@ class OutputError(OSError):
 MIN_FREE_BYTES = 20 * 1024 * 1024
 
 
+def check_output_path(path: str | Path) -> Path:
+    """``path`` as a Path; OutputError for "" (which would be the current folder) and for a
+    filesystem root (``/``, ``/..``, ``//``): a run never writes its files straight there."""
+    if isinstance(path, str) and not path.strip():
+        raise OutputError(f"output folder {path!r} is empty; give the run its own folder")
+    path = Path(path)
+    try:
+        resolved = path.resolve()
+    except (OSError, ValueError, RuntimeError):  # NUL byte, symlink loop: prepare_output_dir says why
+        return path
+    if resolved == Path(resolved.anchor):
+        raise OutputError(f"output folder {path} is the root of the filesystem ({resolved}); "
+                          f"give the run its own folder")
+    return path
+
+
 def prepare_output_dir(path: str | Path) -> Path:
     """Create ``path`` if needed and check it can take artifacts; OutputError otherwise."""
     import shutil
 
-    path = Path(path)
+    path = check_output_path(path)
     try:
         if path.exists() and not path.is_dir():
             raise OutputError(f"output folder {path} exists and is not a folder")

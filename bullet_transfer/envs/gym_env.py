@@ -8,6 +8,7 @@ called any number of times. Episodes end by truncation after the task's episode 
 
 from __future__ import annotations
 
+import operator
 from typing import Any
 
 import gymnasium as gym
@@ -32,8 +33,44 @@ def _as_config(config: Config | str) -> Config:
     return config if isinstance(config, Config) else load_config(config)
 
 
+def _index(value: Any, what: str, count: int) -> int:
+    """An integer index in [0, count - 1]; ValueError (naming the range) otherwise. Negative
+    indices are refused: -1 would silently pick the last entry."""
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{what} must be an integer, got {value!r}")
+    try:
+        i = operator.index(value)
+    except TypeError:
+        raise ValueError(f"{what} must be an integer, got {type(value).__name__}") from None
+    if not 0 <= i < count:
+        raise ValueError(f"{what} {i} out of range [0, {count - 1}]")
+    return i
+
+
 def _hardware_index(cfg: Config, hardware: str | int) -> str:
-    return cfg.hardware[hardware].name if isinstance(hardware, int) else cfg.profile(hardware).name
+    """A profile name, from a name or an index into ``cfg.hardware``."""
+    names = [h.name for h in cfg.hardware]
+    if isinstance(hardware, str):
+        if hardware not in names:
+            raise ValueError(f"hardware {hardware[:80]!r} is not a profile of this config; defined: {names}")
+        return hardware
+    return names[_index(hardware, "hardware index", len(names))]
+
+
+def _action(action: Any) -> np.ndarray:
+    """One env's action as a (1, 2) float64 array for the batch (which checks finiteness)."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ValueError(f"action must be 2 numbers, got {type(action).__name__} ({exc})") from None
+    if a.shape != (2,):
+        raise ValueError(f"action must have shape (2,), got {a.shape}")
+    return a[None]
+
+
+def _check_started(batch: NavBatch) -> None:
+    if not batch.started:
+        raise gym.error.ResetNeeded("Cannot call env.step() before calling env.reset()")
 
 
 class NavEnv(gym.Env):
@@ -48,22 +85,24 @@ class NavEnv(gym.Env):
 
     def __init__(self, config: Config | str = "paper", task: int = 0, hardware: str | int = 0):
         self.cfg = _as_config(config)
-        if not 0 <= task < len(self.cfg.tasks):
-            raise ValueError(f"task {task} out of range [0, {len(self.cfg.tasks) - 1}]")
-        self.task = task
+        self.task = _index(task, "task", len(self.cfg.tasks))
         self.profile = self.cfg.profile(_hardware_index(self.cfg, hardware))
         self.observation_space, self.action_space = _spaces(self.cfg)
         self._batch = NavBatch(self.cfg, [self.profile])
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options and "task" in options:  # checked before the reset changes anything
+            task = _index(options["task"], "options['task']", len(self.cfg.tasks))
+        else:
+            task = self.task
         super().reset(seed=seed)
-        if options and "task" in options:
-            self.task = int(options["task"])
+        self.task = task
         obs = self._batch.reset([self.task], seed=self.np_random)
         return obs[0], {"task": self.task, "hardware": self.profile.name}
 
     def step(self, action):
-        obs, reward, truncated, info = self._batch.step(np.asarray(action)[None])
+        _check_started(self._batch)
+        obs, reward, truncated, info = self._batch.step(_action(action))
         single = {k: v[0] for k, v in info.items()}
         return obs[0], float(reward[0]), False, bool(truncated[0]), single
 
@@ -85,14 +124,19 @@ class NavVectorEnv(VectorEnv):
                  task: int | None = None):
         del task  # accepted so make_vec's single-env kwargs also work here
         self.cfg = _as_config(config)
-        self.num_envs = num_envs
+        if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer of at least 1, got {num_envs!r}")
+        self.num_envs = num_envs = int(num_envs)
         grid_hw, grid_tasks = self.cfg.pretrain.hardware, self.cfg.pretrain.tasks
         names = [grid_hw[i % len(grid_hw)] for i in range(num_envs)] if hardware is None else \
             [_hardware_index(self.cfg, h) for h in hardware]
-        self.env_tasks = np.array(tasks if tasks is not None else
-                                  [grid_tasks[(i // len(grid_hw)) % len(grid_tasks)] for i in range(num_envs)])
+        self.env_tasks = np.array([grid_tasks[(i // len(grid_hw)) % len(grid_tasks)] for i in range(num_envs)]
+                                  if tasks is None else
+                                  [_index(t, f"tasks[{j}]", len(self.cfg.tasks)) for j, t in enumerate(tasks)],
+                                  dtype=np.int64)
         if len(names) != num_envs or len(self.env_tasks) != num_envs:
-            raise ValueError("tasks and hardware must have num_envs entries")
+            raise ValueError(f"tasks and hardware must have num_envs = {num_envs} entries, "
+                             f"got {len(self.env_tasks)} and {len(names)}")
         self._batch = NavBatch(self.cfg, [self.cfg.profile(n) for n in names])
         self.single_observation_space, self.single_action_space = _spaces(self.cfg)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -105,6 +149,7 @@ class NavVectorEnv(VectorEnv):
         return self._batch.reset(self.env_tasks, seed=self.np_random), {}
 
     def step(self, actions):
+        _check_started(self._batch)
         done_before = self._needs_reset.copy()
         obs, reward, truncated, info = self._batch.step(actions)
         if done_before.any():

@@ -81,6 +81,7 @@ class NavBatch:
         self._obs = np.zeros((self.n, self.obs_size), dtype=np.float32)
         self.true_pose = np.zeros((self.n, 3))
         self.reading = np.zeros((self.n, 3))
+        self.started = False  # set by the first reset(); step() before it is refused
         self._closed = False
 
     def _set_actuators(self) -> None:
@@ -109,10 +110,9 @@ class NavBatch:
         ``seed``: a new generator for this and every later draw (an int or int sequence for
         ``np.random.default_rng``, or a Generator to draw from, e.g. a Gymnasium env's
         ``np_random``); None keeps the current one."""
+        slots, task_ids = self._check_reset(task_ids, slots)  # before anything changes
         if seed is not None:
             self.np_random = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-        slots = np.arange(self.n) if slots is None else np.asarray(slots, dtype=np.int64)
-        task_ids = np.broadcast_to(np.asarray(task_ids, dtype=np.int64), slots.shape)
         for world, chunk in self.worlds:
             mask = np.isin(chunk, slots)
             if mask.any():
@@ -127,13 +127,47 @@ class NavBatch:
         self.reading[slots] = first
         self._obs[slots, :-1] = np.tile(_frame(first), self.window)
         self._obs[slots, -1] = 0.0
+        self.started = True
         return self.observation()
+
+    def _check_reset(self, task_ids, slots) -> tuple[np.ndarray, np.ndarray]:
+        """Slots and task indices as int64 arrays, ValueError (nothing changed yet) when a
+        slot or task index is out of range or not an integer."""
+        slots = np.arange(self.n) if slots is None else _indices(slots, "slots")
+        if slots.ndim != 1 or (len(slots) and not (0 <= slots.min() and slots.max() < self.n)):
+            raise ValueError(f"slots must be a 1-D array of indices in [0, {self.n - 1}], got {_short(slots)}")
+        task_ids = _indices(task_ids, "task_ids")
+        try:
+            task_ids = np.broadcast_to(task_ids, slots.shape)
+        except ValueError:
+            raise ValueError(f"task_ids of shape {task_ids.shape} do not match {len(slots)} slots") from None
+        if len(task_ids) and not (0 <= task_ids.min() and task_ids.max() < len(self.tasks)):
+            raise ValueError(f"task index out of range [0, {len(self.tasks) - 1}]: {_short(task_ids)}")
+        return slots, task_ids
+
+    def _check_actions(self, actions) -> np.ndarray:
+        """``actions`` as a (N, 2) float64 array; ValueError before anything reaches PyBullet
+        when they are not numbers, not of that shape, or not finite (NaN, inf, None). The hot
+        path costs one conversion (none for a float64 array) and one isfinite over the batch."""
+        if not self.started:
+            raise RuntimeError("NavBatch.step() called before reset(): call reset() first")
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValueError(f"actions must be numbers of shape ({self.n}, 2): {exc}") from None
+        if a.shape != (self.n, 2):
+            raise ValueError(f"actions must have shape ({self.n}, 2), got {a.shape}")
+        if not np.isfinite(a).all():
+            bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
+            raise ValueError(f"actions must be finite numbers; NaN, inf or None in slot(s) "
+                             f"{bad[:8].tolist()}{' ...' if len(bad) > 8 else ''} (the env is unchanged)")
+        return a
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Advance every slot one control step. Returns obs, reward, truncated, info; info has
         the true position and heading, the observed position, the true distance to the goal
         and success (true distance below the radius), one entry per slot."""
-        a = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
+        a = self._check_actions(actions)
         cmd = np.minimum(np.maximum(a, -1.0), 1.0) * self.command_scale
         for world, part in self._world_parts:
             world.apply_commands(cmd[part])
@@ -184,6 +218,22 @@ def _frame(reading: np.ndarray) -> np.ndarray:
     np.cos(reading[:, 2], out=frame[:, 2])
     np.sin(reading[:, 2], out=frame[:, 3])
     return frame
+
+
+def _indices(values, what: str) -> np.ndarray:
+    """Integer indices as an int64 array; ValueError for floats, bools, None or strings."""
+    arr = np.asarray(values)
+    if arr.dtype.kind not in "iu":
+        if arr.size == 0 and arr.dtype.kind == "f":  # np.asarray([]) is float64
+            return arr.astype(np.int64)
+        raise ValueError(f"{what} must be integers, got {_short(arr)} ({arr.dtype})")
+    return arr.astype(np.int64, copy=False)
+
+
+def _short(arr: np.ndarray) -> str:
+    """A bounded rendering of an index array for messages."""
+    flat = np.asarray(arr).ravel()
+    return str(flat[:8].tolist())[:-1] + (", ...]" if flat.size > 8 else "]")
 
 
 def _as_slice(index: np.ndarray) -> slice | np.ndarray:

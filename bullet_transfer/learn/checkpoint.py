@@ -14,6 +14,7 @@ import torch
 
 from bullet_transfer.core.io import atomic_write
 from bullet_transfer.learn.estimator import HardwareEstimator
+from bullet_transfer.learn.losses import NonFiniteError
 from bullet_transfer.learn.networks import GaussianEmbedding, ModelSpec, SkillModel
 
 FORMAT = "bullet-transfer/skill-model"
@@ -24,6 +25,11 @@ VERSION = 2
 
 class CheckpointError(ValueError):
     """A checkpoint is missing, corrupt, unsafe or of another format. Message is for the user."""
+
+
+class NonFiniteCheckpointError(NonFiniteError):
+    """A checkpoint, embedding or estimator file holds NaN or inf weights: the training that
+    wrote it diverged, or the file was altered. The CLI exits 3, as for a diverged training."""
 
 
 def save_checkpoint(path: str | Path, model: SkillModel, extra: dict[str, Any]) -> Path:
@@ -74,7 +80,28 @@ def _load(path: str | Path, what: str, fmt: str) -> dict[str, Any]:
         raise CheckpointError(f"{path}: {what} version {payload.get('version')} is not supported "
                               f"(this bullet-transfer reads version {VERSION}); re-run the experiment "
                               f"into a new folder")
+    bad = _non_finite_tensor(payload)
+    if bad is not None:
+        raise NonFiniteCheckpointError(f"{path}: {what} parameter '{bad}' is not finite (NaN or inf): the "
+                                       f"training that wrote it diverged or the file was altered; "
+                                       f"re-run it into a new folder")
     return payload
+
+
+def _non_finite_tensor(payload: Any) -> str | None:
+    """The dotted name of the first floating-point tensor holding a NaN or inf anywhere in
+    ``payload`` (state dicts, optimizer states, nested lists), None when all are finite."""
+    todo: list[tuple[str, Any]] = [("", payload)]
+    while todo:
+        name, value = todo.pop()
+        if isinstance(value, torch.Tensor):
+            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                return name
+        elif isinstance(value, dict):
+            todo += reversed([(f"{name}.{k}" if name else str(k), v) for k, v in value.items()])
+        elif isinstance(value, (list, tuple)):
+            todo += reversed([(f"{name}[{i}]", v) for i, v in enumerate(value)])
+    return None
 
 
 def load_embedding(path: str | Path) -> tuple[GaussianEmbedding, dict[str, Any]]:

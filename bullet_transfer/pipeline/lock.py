@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import fcntl
 import os
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -15,8 +17,9 @@ class RunLock:
     """An exclusive flock on ``run_dir/.lock``: released by the kernel if the process dies,
     so a crashed run never leaves the folder locked."""
 
-    def __init__(self, run_dir: str | Path):
+    def __init__(self, run_dir: str | Path, command: str | None = None):
         self.path = RunFolder(run_dir).lock
+        self.command = command  # a command on an existing folder (report, evaluate): its wording
         self._fh = None
 
     def __enter__(self) -> "RunLock":
@@ -29,8 +32,12 @@ class RunLock:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             fh.close()
-            raise OutputError(f"{self.path.parent} is in use by another bullet-transfer process "
-                              f"(lock {self.path}); wait for it or choose another --out") from None
+            if self.command is None:
+                raise OutputError(f"{self.path.parent} is in use by another bullet-transfer process "
+                                  f"(lock {self.path}); wait for it or choose another --out") from None
+            raise OutputError(f"{self.path.parent} is in use: a run is in progress there ({_holder(self.path)} "
+                              f"holds {self.path}); run `{self.command}` again when it has finished "
+                              f"(nothing was written)") from None
         fh.seek(0)
         fh.truncate()
         fh.write(f"{os.getpid()}\n")
@@ -43,3 +50,42 @@ class RunLock:
             fcntl.flock(self._fh, fcntl.LOCK_UN)
             self._fh.close()
             self._fh = None
+
+
+def _holder(lock: Path) -> str:
+    """'process <pid>' from the lock file the holder wrote, else 'another process'."""
+    try:
+        first = lock.read_text()[:32].split("\n", 1)[0].strip()
+    except (OSError, ValueError):
+        first = ""
+    return f"bullet-transfer process {first}" if first.isdigit() else "another process"
+
+
+def _is_run_folder(path: Path) -> bool:
+    folder = RunFolder(path)
+    return folder.record.is_file() or folder.sweep_record.is_file()
+
+
+def folders_to_lock(path: str | Path) -> list[Path]:
+    """The folders whose locks a command writing into ``path`` takes, outermost first: every run
+    or sweep folder among the 3 folders above it (``RUN`` for ``RUN/seed_0``, the sweep for
+    ``SWEEP/runs/seed_0``), and ``path`` itself unless it is a plain seed folder of one."""
+    given = Path(path)
+    try:
+        here = given.resolve()
+    except (OSError, ValueError, RuntimeError):  # NUL byte, symlink loop: RunLock says why
+        return [given]
+    above = [p for p in list(here.parents)[:3] if _is_run_folder(p)]
+    own = [given] if not above or _is_run_folder(here) else []
+    return above[::-1] + own
+
+
+@contextmanager
+def lock_folders(path: str | Path, command: str) -> Iterator[None]:
+    """Hold the locks of :func:`folders_to_lock` while ``command`` (a CLI command other than
+    ``run`` / ``sweep``, which lock their own folder) writes into ``path``; OutputError
+    naming the command when a live process holds one of them."""
+    with ExitStack() as stack:
+        for folder in folders_to_lock(path):
+            stack.enter_context(RunLock(folder, command))
+        yield

@@ -24,6 +24,7 @@ from typing import Any
 from tqdm import tqdm
 
 from bullet_transfer.config import MAX_SEED, Config, ConfigError, config_from_dict
+from bullet_transfer.config.load import MAX_SEEDS
 from bullet_transfer.core.io import write_json
 from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.pipeline.lock import RunLock
@@ -35,21 +36,28 @@ from bullet_transfer.run.workers import process_pool, worker_threads
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
-    """'0-4' -> (0, 1, 2, 3, 4); '0,2,5' -> (0, 2, 5)."""
-    seeds: list[int] = []
+    """'0-4' -> (0, 1, 2, 3, 4); '0,2,5' -> (0, 2, 5). At most MAX_SEEDS seeds, counted from
+    the bounds before any list is built ('1-99999999999' is refused at once)."""
+    shown = repr(text) if len(text) <= 60 else repr(text[:57] + "...")
+    bounds: list[tuple[int, int]] = []
     try:
         for part in text.split(","):
             part = part.strip()
             if "-" in part[1:]:
                 lo, hi = part.split("-", 1)
-                seeds += range(int(lo), int(hi) + 1)
+                bounds.append((int(lo), int(hi)))
             elif part:
-                seeds.append(int(part))
+                bounds.append((int(part), int(part)))
     except ValueError:
-        raise ConfigError(f"--seeds {text!r}: expected e.g. '0-4' or '0,2,5'") from None
-    if not seeds or any(not 0 <= s <= MAX_SEED for s in seeds):
-        raise ConfigError(f"--seeds {text!r}: expected integers in [0, {MAX_SEED}]")
-    return tuple(dict.fromkeys(seeds))
+        raise ConfigError(f"--seeds {shown}: expected e.g. '0-4' or '0,2,5'") from None
+    if not bounds or any(not (0 <= lo <= MAX_SEED and 0 <= hi <= MAX_SEED) for lo, hi in bounds):
+        raise ConfigError(f"--seeds {shown}: expected integers in [0, {MAX_SEED}]")
+    if any(lo > hi for lo, hi in bounds):
+        raise ConfigError(f"--seeds {shown}: a range runs low-high, e.g. '0-4'")
+    count = sum(hi - lo + 1 for lo, hi in bounds)
+    if count > MAX_SEEDS:
+        raise ConfigError(f"--seeds {shown}: {count} seeds; at most {MAX_SEEDS} in one run or sweep")
+    return tuple(dict.fromkeys(s for lo, hi in bounds for s in range(lo, hi + 1)))
 
 
 def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int,
