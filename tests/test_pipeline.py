@@ -230,11 +230,15 @@ def test_finished_run_folder_holds_exactly_what_layout_declares(finished_run, sm
 PINNED = Path(__file__).with_name("pinned_numbers.json")
 
 
+# Not results: hashes, provenance, the layout's version and the paths of linked files.
+METADATA = ("config_hash", "provenance", "schema_version", "links")
+
+
 def _numbers(doc, path=""):
-    """Every number and string of a summary, by its path (hashes and provenance left out)."""
+    """Every number and string of a summary, by its path (METADATA left out)."""
     if isinstance(doc, dict):
         for k in sorted(doc):
-            if k not in ("config_hash", "provenance"):
+            if k not in METADATA:
                 yield from _numbers(doc[k], f"{path}.{k}")
     elif isinstance(doc, list):
         for i, v in enumerate(doc):
@@ -260,6 +264,49 @@ def test_smoke_numbers_match_the_pinned_digest(finished_run):
     if key not in pins:
         pytest.skip(f"no digest pinned for {key!r}; this machine's is {digest}: add it to {PINNED.name}")
     assert digest == pins[key], f"smoke numbers moved on {key!r}: digest {digest}, pinned {pins[key]}"
+
+
+def test_finished_runs_summary_fits_its_schema_and_links_what_ran(finished_run):
+    """summary.json of a complete run (baselines and identification included) validates against
+    the shipped JSON Schema, carries its version, and every linked file exists."""
+    from bullet_transfer.report.schema import SCHEMA_VERSION, validate_summary
+
+    summary = json.loads((finished_run / "summary.json").read_text())
+    validate_summary(summary)
+    assert summary["schema_version"] == SCHEMA_VERSION
+    links = summary["links"]
+    assert links["baselines"] == "baselines/summary.json"
+    assert links["identification"] == {"new": ["seed_0/identification/new.json"]}
+    assert set(links["identification"]) == set(summary["identification"])
+    assert "transfer_map" not in links and "sweep" not in links and "runs" not in links  # not run here
+    for rel in [links["baselines"], *links["identification"]["new"]]:
+        assert (finished_run / rel).is_file(), rel
+
+
+@pytest.mark.parametrize("damage", ["no cells", "success above 1", "unknown version", "undocumented key",
+                                    "absolute link", "cell without episodes"])
+def test_damaged_summary_fails_its_schema(finished_run, damage):
+    import copy
+
+    from jsonschema import ValidationError
+
+    from bullet_transfer.report.schema import validate_summary
+
+    doc = copy.deepcopy(json.loads((finished_run / "summary.json").read_text()))
+    if damage == "no cells":
+        del doc["cells"]
+    elif damage == "success above 1":
+        doc["cells"][0]["success"] = 1.5
+    elif damage == "unknown version":
+        doc["schema_version"] = 99
+    elif damage == "undocumented key":
+        doc["extra"] = 1
+    elif damage == "absolute link":
+        doc["links"]["baselines"] = str(finished_run / "baselines" / "summary.json")
+    else:
+        del doc["cells"][-1]["episodes_per_seed"]
+    with pytest.raises(ValidationError):
+        validate_summary(doc)
 
 
 # --------------------------------------------------------------------------- online identification, adapter

@@ -93,6 +93,28 @@ def test_report_builds_and_references_existing_pngs(run_dir):
     assert "http://" not in text and "https://" not in text and "<script" not in text.lower()
 
 
+def test_summary_links_the_optional_artifacts_and_fits_its_schema(run_dir):
+    """Baselines and the transfer map, present in this run, are linked from summary.json by
+    their documented keys; the transfer map's paper-mode file is not (not written here)."""
+    from bullet_transfer.report.schema import validate_summary
+
+    summary = json.loads((run_dir / "summary.json").read_text())
+    validate_summary(summary)
+    assert summary["links"]["baselines"] == "baselines/summary.json"
+    assert summary["links"]["transfer_map"] == "transfer_map/summary.json"
+    assert "transfer_map_paper" not in summary["links"] and "runs" not in summary["links"]
+
+
+def test_fine_tuning_map_is_linked_when_written(run_dir, tmp_path):
+    from bullet_transfer.report.collect import collect
+    from bullet_transfer.report.summary import summary_links
+
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    shutil.copy(copy / "transfer_map" / "summary.json", copy / "transfer_map" / "finetune.json")
+    assert summary_links(collect(copy))["transfer_map_finetune"] == "transfer_map/finetune.json"
+
+
 def test_config_strings_are_escaped(run_dir):
     text = (run_dir / "index.html").read_text()
     assert "<script>" not in text
@@ -191,7 +213,7 @@ def test_page_renders_in_headless_chromium(run_dir, tmp_path):
         assert driver.title.startswith("bullet-transfer report")
         assert EVIL in driver.title  # escaped in the source, shown literally by the browser
         imgs = driver.find_elements("tag name", "img")
-        assert len(imgs) == len(FIGURES) - 1  # all but the paper-mode map (drawn only beside an adapter's)
+        assert len(imgs) == len(FIGURES) - 2  # all but the paper-mode and fine-tuning maps (not written here)
         for img in imgs:
             ok = driver.execute_script("return arguments[0].complete && arguments[0].naturalWidth > 0;", img)
             assert ok, img.get_attribute("src")

@@ -78,7 +78,8 @@ def summary_links(data: ReportData) -> dict[str, Any]:
     run, root = RunFolder(data.run_dir), Path(data.run_dir)
     links: dict[str, Any] = {}
     for key, path in (("baselines", run.baselines_summary), ("transfer_map", run.transfer_map_summary),
-                      ("transfer_map_paper", run.transfer_map_paper)):
+                      ("transfer_map_paper", run.transfer_map_paper),
+                      ("transfer_map_finetune", run.transfer_map_finetune)):
         if path.is_file():
             links[key] = _relative(path, root)
     identified = dict.fromkeys(r.hardware for r in data.results.identification)  # profiles with pooled results
