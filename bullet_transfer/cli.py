@@ -75,14 +75,17 @@ def _locked(path: str | Path, command: str):
 
 def _pretrain(args: argparse.Namespace) -> int:
     from bullet_transfer.pipeline.pretrain import pretrain_run
+    from bullet_transfer.pipeline.tensorboard import require_tensorboard
 
     out = _out(args.out)
     cfg = _load(args)
     seed = cfg.seeds[0] if args.seed is None else args.seed
     if not 0 <= seed <= MAX_SEED:
         raise ConfigError(f"--seed {seed}: allowed [0, {MAX_SEED}]")
+    if args.tensorboard:
+        require_tensorboard()  # before the folder is locked or written
     with _locked(out, "pretrain"):
-        row = pretrain_run(cfg, out, seed, resume=args.resume, progress=not args.quiet)
+        row = pretrain_run(cfg, out, seed, resume=args.resume, progress=not args.quiet, tensorboard=args.tensorboard)
     print(f"pretrain {cfg.name} seed {seed}: {row['env_steps']} env steps, "
           f"eval min success {row.get('eval_success_min', float('nan')):.3f}, solved={row.get('solved', False)}")
     return 0
@@ -155,7 +158,7 @@ def _run(args: argparse.Namespace) -> int:
     if workers < 1:
         raise ConfigError(f"--workers {workers}: must be at least 1")
     record = Runner(cfg, out, seeds, baselines=args.baselines, transfer_map=args.transfer_map,
-                    progress=not args.quiet, workers=workers).run()
+                    progress=not args.quiet, workers=workers, tensorboard=args.tensorboard).run()
     print(f"run {cfg.name}: report at {RunFolder(args.out).index} "
           f"({record['last_run_seconds']:.0f} s this invocation)")
     return 0
@@ -187,6 +190,10 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0 if res.ok else 1
 
 
+TENSORBOARD_HELP = ("also write pretraining's metrics as TensorBoard event files to seed_<s>/tensorboard/ "
+                    "(pip install 'bullet-transfer[tensorboard]'; view: tensorboard --logdir OUT)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bullet-transfer", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -197,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--seed", type=int, default=None, help="default: the config's first seed")
     pt.add_argument("--resume", action="store_true", help="continue from the folder's checkpoint")
     pt.add_argument("--quiet", action="store_true", help="no progress bar")
+    pt.add_argument("--tensorboard", action="store_true", help=TENSORBOARD_HELP)
     pt.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     pt.set_defaults(func=_pretrain)
 
@@ -220,6 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--workers", type=int, default=None,
                     help="seeds run in parallel processes (default: min(seeds, CPU count)); 1: one after another")
     rn.add_argument("--quiet", action="store_true")
+    rn.add_argument("--tensorboard", action="store_true", help=TENSORBOARD_HELP)
     rn.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     rn.set_defaults(func=_run)
 

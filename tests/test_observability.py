@@ -43,3 +43,89 @@ def test_provenance_says_plainly_when_there_is_no_checkout(tmp_path, monkeypatch
     assert prov["git_note"] == "not run from a git checkout"
     assert P.git_commit() == "not run from a git checkout"
     assert P.describe_git({"git_commit": "abc"}) == "abc" and P.describe_git(None) == "unknown"
+
+
+# --------------------------------------------------------------------------- TensorBoard
+SHORT = ["--set", "learner.max_env_steps=3000", "--quiet"]  # 4 iterations of 768 env steps
+
+
+def test_pretrain_tensorboard_event_files_hold_every_metrics_column(tmp_path):
+    pytest.importorskip("tensorboard")
+    import csv
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from bullet_transfer.cli import main
+    from bullet_transfer.learn.metrics import tensorboard_tag
+
+    out = tmp_path / "pre"
+    assert main(["pretrain", "smoke", "--out", str(out), "--seed", "0", "--tensorboard", *SHORT]) == 0
+    rows = list(csv.DictReader(open(out / "metrics.csv", newline="")))
+    files = list((out / "tensorboard").glob("events.out.tfevents.*"))
+    assert len(rows) == 4 and len(files) == 1
+    acc = EventAccumulator(str(out / "tensorboard"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {t.split("/")[0] for t in tags} == {"train", "losses", "embedding", "eval"}
+    for column in rows[0]:
+        tag = tensorboard_tag(column)
+        if tag is None:
+            continue
+        filled = [r for r in rows if r[column] != ""]
+        events = acc.Scalars(tag)
+        assert [e.step for e in events] == [int(r["env_steps"]) for r in filled], column
+        if column not in ("solved",):
+            assert [e.value for e in events] == pytest.approx([float(r[column]) for r in filled], rel=1e-5), column
+    assert len(acc.Scalars("train/success_mean")) == 4 and len(acc.Scalars("eval/success_min")) == 2
+    assert "embedding/task0/mean0" in tags and "losses/policy_loss" in tags
+
+
+def test_tensorboard_asked_for_but_missing_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
+    from bullet_transfer.cli import main
+    from bullet_transfer.pipeline import tensorboard
+
+    monkeypatch.setattr(tensorboard, "tensorboard_installed", lambda: False)
+    for cmd in (["pretrain", "smoke", "--out", str(tmp_path / "p")], ["run", "smoke", "--out", str(tmp_path / "r")]):
+        assert main([*cmd, "--tensorboard", "--quiet"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == ["bullet-transfer: error: " + tensorboard.INSTALL_HINT]
+    assert not (tmp_path / "p").exists() and not (tmp_path / "r").exists()
+
+
+# --------------------------------------------------------------------------- live progress
+def test_two_workers_send_live_progress_of_both_seeds(tmp_path, capsys):
+    from bullet_transfer.config import with_overrides
+    from bullet_transfer.run.runner import Runner
+
+    cfg = with_overrides(load_config("smoke"), {"evaluation.episodes_per_cell": 8})
+    runner = Runner(cfg, tmp_path / "run", seeds=(0, 1), workers=2, progress=True)
+    runner.run()
+    lines = runner.seed_lines
+    assert lines is not None and set(lines.received) == {0, 1}
+    n_stages = len([st for st in runner.stages() if st.seed == 0])
+    for seed in (0, 1):
+        # a start per stage, a row per pretraining iteration, the end
+        assert lines.received[seed] >= n_stages + 2, lines.received
+        last = lines.latest[seed]
+        assert last["done"] and last["env_steps"] > 0 and last["stages"] == n_stages and 0 <= last["success"] <= 1
+    err = capsys.readouterr().err
+    for seed in (0, 1):
+        assert f"seed {seed}: stage 1/{n_stages} pretrain, pretraining " in err
+        assert f"seed {seed}: stage {n_stages}/{n_stages} identify/new" in err
+    assert "train success" in err
+
+
+def test_seed_lines_are_silent_when_quiet():
+    import io
+
+    from bullet_transfer.run.progress import SeedLines
+
+    buf = io.StringIO()
+    lines = SeedLines([3, 5], enabled=False, file=buf)
+    lines.update({"seed": 3, "stage": "seed_3/pretrain", "index": 1, "stages": 4})
+    lines.update({"seed": 3, "env_steps": 768, "max_env_steps": 30000, "success": 0.25, "eval_min": None})
+    lines.update({"seed": 9, "stage": "x"})  # not one of the run's seeds: ignored
+    lines.close()
+    assert buf.getvalue() == "" and lines.received == {3: 2, 5: 0}
+    assert lines.line(3) == "seed 3: stage 1/4 pretrain, pretraining 768/30,000 env steps, train success 0.25"
+    assert lines.line(5) == "seed 5: waiting for a worker"

@@ -5,6 +5,7 @@ Column names are built here only; the report reads them back through the same fu
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,31 @@ def train_success_column(task_pos: int, hw_pos: int) -> str:
 def embedding_columns(kind: str, index: int, dim: int) -> tuple[str, str]:
     """(mean, std) columns of dimension ``dim`` of embedding id ``index``; kind: task | hw."""
     return f"{kind}{index}_mean{dim}", f"{kind}{index}_std{dim}"
+
+
+# TensorBoard namespaces of the columns (pipeline/tensorboard.py writes a row under these tags).
+TRAIN_COLUMNS = ("iteration", "wall_seconds", "sim_seconds", "update_seconds")
+_TRAIN_SUCCESS = re.compile(r"train_success_(t\d+_h\d+|mean)$")
+_EMBEDDING = re.compile(r"(task|hw)(\d+)_(mean|std)(\d+)$")
+
+
+def tensorboard_tag(column: str) -> str | None:
+    """The namespaced TensorBoard tag of a metrics.csv column: ``train/`` (counters, timing,
+    training success per cell), ``eval/`` (the stopping rule's columns), ``embedding/`` (every
+    embedding's mean and std per dimension), ``losses/`` (the update's statistics). None for
+    the env-step counter, which is every scalar's step."""
+    if column == ENV_STEPS:
+        return None
+    if column in TRAIN_COLUMNS:
+        return f"train/{column}"
+    if m := _TRAIN_SUCCESS.match(column):
+        return f"train/success_{m.group(1)}"
+    if column == "solved" or column.startswith("eval_"):
+        return f"eval/{column.removeprefix('eval_')}"
+    if m := _EMBEDDING.match(column):
+        kind, index, stat, dim = m.groups()
+        return f"embedding/{kind}{index}/{stat}{dim}"
+    return f"losses/{column}"
 
 
 def iteration_row(trainer: Any, ro: Any, stats: dict[str, Any], sim: float, update: float) -> dict[str, Any]:

@@ -62,6 +62,7 @@ class SeedFolder:
     CHECKPOINT = "checkpoint.pt"
     METRICS = "metrics.csv"
     ESTIMATOR = "estimator.pt"
+    TENSORBOARD = "tensorboard"
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -86,6 +87,12 @@ class SeedFolder:
     @property
     def metrics(self) -> Path:
         return self.path / self.METRICS
+
+    @property
+    def tensorboard(self) -> Path:
+        """TensorBoard event files of pretraining, only with ``--tensorboard`` (their names carry
+        a time and host, so they are not among :meth:`expected_files`)."""
+        return self.path / self.TENSORBOARD
 
     @property
     def estimator(self) -> Path:

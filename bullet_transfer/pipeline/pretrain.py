@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -12,9 +13,10 @@ from bullet_transfer.config import Config
 from bullet_transfer.core.io import OutputError, prepare_output_dir, read_csv, write_csv
 from bullet_transfer.core.seeds import seed_everything
 from bullet_transfer.learn.checkpoint import CheckpointError, load_payload, save_checkpoint
-from bullet_transfer.learn.ppo import Trainer, train
+from bullet_transfer.learn.ppo import Callback, Trainer, train
 from bullet_transfer.pipeline.layout import SeedFolder
 from bullet_transfer.pipeline.provenance import provenance
+from bullet_transfer.pipeline.tensorboard import TensorBoardWriter, require_tensorboard
 
 
 class _MetricsAndCheckpoint:
@@ -41,13 +43,18 @@ class _MetricsAndCheckpoint:
         return False
 
 
-def pretrain_run(cfg: Config, out: str | Path, seed: int, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+def pretrain_run(cfg: Config, out: str | Path, seed: int, resume: bool = False, progress: bool = True,
+                 tensorboard: bool = False, callbacks: Sequence[Callback] = ()) -> dict[str, Any]:
     """Pretrain until solved or out of budget; returns the last metrics row.
 
     With ``resume`` an existing checkpoint in ``out`` is continued (same config hash required)
     and metrics rows after its iteration are dropped, so a run killed at any point and resumed
-    ends with the metrics of an uninterrupted run.
+    ends with the metrics of an uninterrupted run. With ``tensorboard`` the rows also go to
+    TensorBoard event files in ``tensorboard/`` (pipeline/tensorboard.py). ``callbacks`` see
+    every row after it is written (e.g. a worker's progress line); they change no number.
     """
+    if tensorboard:
+        require_tensorboard()
     folder = SeedFolder(out)
     prepare_output_dir(folder.path)
     rng = seed_everything(seed, cfg.learner.torch_threads)
@@ -70,12 +77,18 @@ def pretrain_run(cfg: Config, out: str | Path, seed: int, resume: bool = False, 
     bar = tqdm(total=cfg.learner.max_env_steps, initial=trainer.env_steps, unit="step", unit_scale=True,
                disable=not progress, desc=f"pretrain {cfg.name} seed {seed}", dynamic_ncols=True)
     writer = _MetricsAndCheckpoint(folder, cfg, seed, rows, bar)
+    # TensorBoard first: a kill between the two leaves events past the checkpoint, which the
+    # resumed writer purges; never a checkpoint past the events.
+    board = TensorBoardWriter(folder.tensorboard, resumed_at=trainer.env_steps) if tensorboard else None
     try:
-        last = train(trainer, [writer]) if trainer.env_steps < cfg.learner.max_env_steps else rows[-1]
+        last = (train(trainer, [*([board] if board else []), writer, *callbacks])
+                if trainer.env_steps < cfg.learner.max_env_steps else rows[-1])
         writer.save(trainer, last, finished=True)
     finally:
         bar.close()
         trainer.close()
+        if board is not None:
+            board.close()
     return last
 
 

@@ -8,7 +8,7 @@ here in pipeline/, declare its files in layout.py, and append it below.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,12 +35,14 @@ class Stage:
         return all(p.exists() for p in self.outputs())
 
 
-def seed_stages(cfg: Config, run: RunFolder, seed: int, progress: bool) -> list[Stage]:
+def seed_stages(cfg: Config, run: RunFolder, seed: int, progress: bool, tensorboard: bool = False,
+                callbacks: Sequence[Any] = ()) -> list[Stage]:
     """pretrain -> [estimator] -> transfer (every new profile) -> evaluate -> identify (every new
-    profile), for one seed."""
+    profile), for one seed. ``tensorboard`` and ``callbacks`` go to pretraining (pipeline/pretrain.py)."""
     sd = run.seed(seed)
     out = [Stage(f"seed_{seed}/pretrain", lambda: [sd.checkpoint],
-                 lambda: pretrain_run(cfg, sd.path, seed, resume=True, progress=progress), seed=seed)]
+                 lambda: pretrain_run(cfg, sd.path, seed, resume=True, progress=progress,
+                                      tensorboard=tensorboard, callbacks=callbacks), seed=seed)]
     if cfg.identification.online:
         out.append(Stage(f"seed_{seed}/estimator", lambda: [sd.estimator], lambda: run_estimator(sd), seed=seed))
     out += [Stage(f"seed_{seed}/transfer/{h}", lambda h=h: [sd.transfer_result(h)],
@@ -52,9 +54,10 @@ def seed_stages(cfg: Config, run: RunFolder, seed: int, progress: bool) -> list[
 
 
 def run_stages(cfg: Config, run: RunFolder, seeds: tuple[int, ...], baselines: bool, transfer_map: bool,
-               progress: bool, report: Callable[[], Any]) -> list[Stage]:
+               progress: bool, report: Callable[[], Any], tensorboard: bool = False,
+               callbacks: Sequence[Any] = ()) -> list[Stage]:
     """Every stage of a run: each seed's chain, then the optional stages, then the report."""
-    out = [st for s in seeds for st in seed_stages(cfg, run, s, progress)]
+    out = [st for s in seeds for st in seed_stages(cfg, run, s, progress, tensorboard, callbacks)]
     if baselines:
         out.append(Stage("baselines", lambda: [run.baselines_summary],
                          lambda: run_baselines(cfg, run, seeds, progress=progress)))

@@ -30,9 +30,11 @@ from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.pipeline.lock import RunLock
 from bullet_transfer.pipeline.provenance import provenance
 from bullet_transfer.pipeline.stages import Stage, run_stages
+from bullet_transfer.pipeline.tensorboard import require_tensorboard
 from bullet_transfer.report.build import build_report
 from bullet_transfer.run.claim import claim_folder
-from bullet_transfer.run.workers import process_pool, worker_threads
+from bullet_transfer.run.progress import RowReporter, SeedLines, send
+from bullet_transfer.run.workers import SPAWN, process_pool, progress_queue, worker_threads
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -61,16 +63,22 @@ def parse_seeds(text: str) -> tuple[int, ...]:
 
 
 def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int,
-                     names: list[str]) -> list[tuple[str, float, str]]:
+                     names: list[str], tensorboard: bool = False) -> list[tuple[str, float, str]]:
     """Run the named stages of one seed (in order) in a worker process; returns
-    (stage name, seconds, finished at) for each. Top-level so that it pickles by name."""
-    runner = Runner(config_from_dict(config_dict, source), Path(run_dir), seeds=(seed,), progress=False)
+    (stage name, seconds, finished at) for each, and sends its progress to the pool's queue
+    (run/progress.py). Top-level so that it pickles by name."""
+    queue = progress_queue()
+    runner = Runner(config_from_dict(config_dict, source), Path(run_dir), seeds=(seed,), progress=False,
+                    tensorboard=tensorboard)
+    runner.pretrain_callbacks = (RowReporter(queue, seed),) if queue is not None else ()
+    todo = [stage for stage in runner.stages() if stage.name in names]
     done = []
-    for stage in runner.stages():
-        if stage.name in names:
-            t0 = time.perf_counter()
-            stage.action()
-            done.append((stage.name, round(time.perf_counter() - t0, 2), time.strftime("%Y-%m-%dT%H:%M:%S")))
+    for k, stage in enumerate(todo, 1):
+        send(queue, {"seed": seed, "stage": stage.name, "index": k, "stages": len(todo)})
+        t0 = time.perf_counter()
+        stage.action()
+        done.append((stage.name, round(time.perf_counter() - t0, 2), time.strftime("%Y-%m-%dT%H:%M:%S")))
+    send(queue, {"seed": seed, "done": True})
     return done
 
 
@@ -80,11 +88,16 @@ class Runner:
 
     def __init__(self, cfg: Config, run_dir: Path, seeds: Sequence[int] | None = None,
                  baselines: bool = False, transfer_map: bool = False, progress: bool = True,
-                 workers: int = 1):
+                 workers: int = 1, tensorboard: bool = False):
+        if tensorboard:
+            require_tensorboard()  # before the folder is claimed
         self.cfg, self.run_dir, self.folder = cfg, Path(run_dir), RunFolder(run_dir)
         self.seeds = tuple(seeds) if seeds else cfg.seeds
         self.baselines, self.transfer_map, self.progress = baselines, transfer_map, progress
         self.workers = max(1, int(workers))
+        self.tensorboard = tensorboard
+        self.pretrain_callbacks: tuple = ()  # a worker's progress reporter (see _run_seed_stages)
+        self.seed_lines: SeedLines | None = None  # the last parallel run's per-seed progress
         self.record: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ bookkeeping
@@ -108,7 +121,8 @@ class Runner:
     # ------------------------------------------------------------------ stages
     def stages(self) -> list[Stage]:
         return run_stages(self.cfg, self.folder, self.seeds, self.baselines, self.transfer_map, self.progress,
-                          report=lambda: build_report(self.run_dir))
+                          report=lambda: build_report(self.run_dir), tensorboard=self.tensorboard,
+                          callbacks=self.pretrain_callbacks)
 
     def _mark_done(self, name: str, seconds: float, finished_at: str) -> None:
         self.record["stages"].setdefault(name, {}).update(
@@ -116,8 +130,9 @@ class Runner:
         self._save_record()
 
     def _run_seeds_in_parallel(self, stages: list[Stage], bar: tqdm) -> None:
-        """Each seed's unfinished stages in a spawned worker, ``self.workers`` at a time. A
-        failing seed does not stop the others; its error is raised once they are done."""
+        """Each seed's unfinished stages in a spawned worker, ``self.workers`` at a time, with a
+        live line per seed (``self.seed_lines``). A failing seed does not stop the others; its
+        error is raised once they are done."""
         from concurrent.futures import FIRST_COMPLETED, wait
 
         todo: dict[int, list[str]] = {}
@@ -128,13 +143,15 @@ class Runner:
                 todo.setdefault(st.seed, []).append(st.name)
         threads = self.cfg.learner.torch_threads
         errors: list[tuple[int, BaseException]] = []
-        with worker_threads(threads), process_pool(min(self.workers, max(1, len(todo))), threads) as pool:
+        queue, self.seed_lines = SPAWN.Queue(), SeedLines(list(todo), enabled=self.progress)
+        with worker_threads(threads), process_pool(min(self.workers, max(1, len(todo))), threads, queue) as pool:
             futures = {pool.submit(_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir),
-                                   seed, names): seed for seed, names in todo.items()}
+                                   seed, names, self.tensorboard): seed for seed, names in todo.items()}
             bar.set_description(f"run [seeds {', '.join(map(str, todo))} on {self.workers} workers]")
             pending = set(futures)
             while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                self.seed_lines.drain(queue)
                 for fut in finished:
                     try:
                         for name, seconds, at in fut.result():
@@ -142,6 +159,8 @@ class Runner:
                             bar.update(1)
                     except Exception as exc:  # raised after the other seeds finish
                         errors.append((futures[fut], exc))
+        self.seed_lines.drain(queue)
+        self.seed_lines.close()
         for seed, exc in errors[1:]:
             print(f"seed {seed} failed too: {type(exc).__name__}: {exc}", file=sys.stderr)
         if errors:

@@ -13,6 +13,7 @@ import os
 import sys
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
+from typing import Any
 
 THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
@@ -40,10 +41,21 @@ def thread_env(threads: int) -> dict[str, str]:
     return {name: str(threads) for name in THREAD_ENV}
 
 
-def init_worker(threads: int) -> None:
-    """Set-up of every spawned worker (sweep and ``run``): thread limits, and on Linux die
-    with the parent. A worker that outlived a killed driver would keep writing its run folder
-    while a rerun works on it too."""
+# The parent's progress queue in a worker of a pool made with one (run/progress.py).
+_progress_queue: Any = None
+
+
+def progress_queue() -> Any:
+    """The queue this worker sends its progress to; None outside such a worker."""
+    return _progress_queue
+
+
+def init_worker(threads: int, progress: Any = None) -> None:
+    """Set-up of every spawned worker (sweep and ``run``): thread limits, the parent's
+    progress queue, and on Linux die with the parent. A worker that outlived a killed driver
+    would keep writing its run folder while a rerun works on it too."""
+    global _progress_queue
+    _progress_queue = progress
     os.environ.update(thread_env(threads))
     import torch
 
@@ -83,8 +95,9 @@ def worker_threads(threads: int) -> Iterator[None]:
         yield
 
 
-def process_pool(max_workers: int, threads: int) -> ProcessPoolExecutor:
+def process_pool(max_workers: int, threads: int, progress: Any = None) -> ProcessPoolExecutor:
     """A pool of up to ``max_workers`` spawned workers, each set up by :func:`init_worker`
-    for ``threads`` threads. Create and use it inside :func:`worker_threads`."""
+    for ``threads`` threads (and ``progress``, a ``SPAWN.Queue()``, as its
+    :func:`progress_queue`). Create and use it inside :func:`worker_threads`."""
     return ProcessPoolExecutor(max_workers=max_workers, mp_context=SPAWN,
-                               initializer=init_worker, initargs=(threads,))
+                               initializer=init_worker, initargs=(threads, progress))
