@@ -40,8 +40,8 @@ def test_provenance_says_plainly_when_there_is_no_checkout(tmp_path, monkeypatch
     monkeypatch.chdir(tmp_path)
     prov = P.provenance(load_config("smoke"), seed=0)
     assert prov["git_commit"] is None and prov["git_dirty"] is None
-    assert prov["git_note"] == "not run from a git checkout"
-    assert P.git_commit() == "not run from a git checkout"
+    assert prov["git_note"] == P.NO_CHECKOUT and "no git checkout" in prov["git_note"]
+    assert P.git_commit() == P.NO_CHECKOUT
     assert P.describe_git({"git_commit": "abc"}) == "abc" and P.describe_git(None) == "unknown"
 
 
@@ -129,3 +129,73 @@ def test_seed_lines_are_silent_when_quiet():
     assert buf.getvalue() == "" and lines.received == {3: 2, 5: 0}
     assert lines.line(3) == "seed 3: stage 1/4 pretrain, pretraining 768/30,000 env steps, train success 0.25"
     assert lines.line(5) == "seed 5: waiting for a worker"
+
+
+# --------------------------------------------------------------------------- report: several new profiles
+def _three_profile_config():
+    from bullet_transfer.config import config_from_dict
+
+    data = load_config("smoke").to_dict()
+    data["hardware"] = list(data["hardware"]) + [
+        {"name": n, "drive": "holonomic", "sensor": {"bias": list(b), "covariance": [[0.05, 0.0], [0.0, 0.05]]}}
+        for n, b in (("new_b", (0.3, 0.0)), ("new c&d", (0.9, 0.1)))]
+    data["transfer"]["also_hardware"] = ["new_b", "new c&d"]
+    data["evaluation"]["episodes_per_cell"] = 8
+    return config_from_dict(data, "smoke + two new profiles")
+
+
+@pytest.fixture(scope="module")
+def three_profile_run(tmp_path_factory):
+    from bullet_transfer.run.runner import Runner
+
+    cfg = _three_profile_config()
+    out = tmp_path_factory.mktemp("profiles") / "run"
+    Runner(cfg, out, seeds=(0,), progress=False).run()
+    return cfg, out
+
+
+def test_report_opens_with_the_profile_by_task_matrix(three_profile_run):
+    import json
+    import re
+
+    cfg, out = three_profile_run
+    page = (out / "index.html").read_text()
+    matrix = page[page.index('<section class="matrix"'):page.index("</section>", page.index('<section class="matrix"'))]
+    assert page.index('id="matrix"') < page.index('id="summary"')  # before the claims
+    rows = re.findall(r"<tr><th>(.*?)</th>(.*?)</tr>", matrix[matrix.index("<tbody>"):])
+    assert [r[0] for r in rows] == ["new", "new_b", "new c&amp;d"]
+    cells = json.loads((out / "summary.json").read_text())["cells"]
+    for (hw, tds), name in zip(rows, ("new", "new_b", "new c&d")):
+        tds = re.findall(r'<td class="([^"]*)">(.*?)</td>', tds)
+        assert len(tds) == 2  # tasks 0 and 1
+        for (cls, text), task in zip(tds, (0, 1)):
+            c = next(c for c in cells if c["stage"] == "transfer" and c["hardware"] == name and c["task_id"] == task)
+            assert text.startswith(f"{c['success']:.3f} [{c['low']:.3f}, {c['high']:.3f}]")
+            assert ("trained" in cls.split()) == (task == cfg.transfer.task) == ("&#9733;" in text)
+    assert "task 0: east (trained)" in matrix
+
+
+def test_fig5_is_drawn_for_every_new_profile(three_profile_run):
+    from urllib.parse import quote
+
+    from bullet_transfer.pipeline.layout import RunFolder
+    from bullet_transfer.report.figure_names import figure_captions
+
+    cfg, out = three_profile_run
+    captions = figure_captions(cfg)
+    fig5 = ["fig5_transfer_trajectories.png", "fig5_transfer_trajectories_new_b.png",
+            "fig5_transfer_trajectories_new c&d.png"]
+    assert [n for n in captions if n.startswith("fig5")] == fig5
+    assert "(new c&d)" in captions[fig5[2]] and "(new)" in captions[fig5[0]]
+    drawn = {p.name for p in (out / "figures").iterdir() if not p.name.startswith(".")}
+    not_run = {"baselines.png", "transfer_map.png", "transfer_map_paper.png", "transfer_map_finetune.png"}
+    assert {n for n in drawn if n.endswith(".png")} == {n for n in captions if n.endswith(".png")} - not_run
+    assert drawn <= set(captions)
+    expected = RunFolder(out).expected_files(seeds=(0,), new_hardware=cfg.new_hardware, identified=cfg.new_hardware,
+                                             figures=drawn, estimator=True)
+    assert {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()} == expected
+    page = (out / "index.html").read_text()
+    for name in fig5:
+        assert f'src="figures/{quote(name)}"' in page
+    # each profile's figure shows its own trajectories
+    assert len({(out / "figures" / n).read_bytes() for n in fig5}) == 3

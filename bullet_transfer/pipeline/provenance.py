@@ -29,7 +29,7 @@ def package_versions() -> dict[str, str]:
 # The installed package's folder: in an editable install (or a run from the source tree) a
 # git checkout; after a plain ``pip install .`` site-packages, which is none.
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
-NO_CHECKOUT = "not run from a git checkout"
+NO_CHECKOUT = "no git checkout (neither the working directory nor the package folder is in one)"
 
 
 def _git(folder: Path, *args: str) -> subprocess.CompletedProcess:

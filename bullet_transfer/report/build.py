@@ -3,7 +3,7 @@
 ``build_report(run_dir)`` writes::
 
     run_dir/index.html          summary of claims, figures, tables, config and provenance
-    run_dir/figures/*.png       one PNG per figure (see FIGURES)
+    run_dir/figures/*.png       one PNG per figure (see FIGURES; Fig. 5 once per new profile)
     run_dir/figures/.hashes.json  input hash per PNG; a PNG whose inputs are unchanged is not redrawn
     run_dir/summary.json, summary.csv  per-cell success with CIs (pretraining grid + every new profile);
                                 summary.json also claims, transfer, identification and ``links`` to the
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from urllib.parse import quote
 
 from bullet_transfer.core.io import atomic_write, write_json, write_text
 from bullet_transfer.pipeline.layout import RunFolder
@@ -28,7 +29,7 @@ from bullet_transfer.pipeline.provenance import git_commit, package_versions
 from bullet_transfer.report import figures as F
 from bullet_transfer.report.collect import ReportData, collect, read_json
 from bullet_transfer.report.html import render_page
-from bullet_transfer.report.specs import FIGURES, figure_specs, input_hash
+from bullet_transfer.report.specs import FIGURES, figure_captions, figure_specs, input_hash
 from bullet_transfer.report.summary import summary_rows, write_summary
 
 __all__ = ["build_report", "FIGURES", "collect", "render_figures"]
@@ -75,7 +76,9 @@ def build_report(run_dir: Path, reuse_figures_from: Sequence[Path] = ()) -> Path
     run = RunFolder(run_dir)
     data = collect(run.path)
     present, _ = render_figures(run.path, data, reuse_figures_from)
-    write_summary(run, data, summary_rows(data))
-    figures = [(f"{RunFolder.FIGURES}/{n}", FIGURES[n]) for n in FIGURES if n in present]
-    page = render_page(data, figures, {"packages": package_versions(), "git_commit": git_commit()})
+    rows = summary_rows(data)
+    write_summary(run, data, rows)
+    captions = figure_captions(data.cfg)  # FIGURES, with a Fig. 5 per new profile
+    figures = [(f"{RunFolder.FIGURES}/{quote(n)}", captions[n]) for n in captions if n in present]
+    page = render_page(data, figures, {"packages": package_versions(), "git_commit": git_commit()}, cells=rows)
     return write_text(run.index, page)

@@ -35,6 +35,7 @@ figure{margin:1em 0;padding:.5em;border:1px solid #ddd;border-radius:4px;display
 figure img{max-width:100%;height:auto;display:block}figcaption{color:#444;font-size:.9em;margin-top:.3em}
 pre{background:#f4f4f4;border:1px solid #ddd;padding:.6em;overflow:auto;max-height:30em;font-size:.85em}
 .notrun{color:#888;font-style:italic}
+.matrix td.trained{background:#eef3fb;font-weight:bold}.matrix td.below{color:#b22}
 """
 
 
@@ -91,6 +92,39 @@ def _summary_box(results: RunResults) -> str:
             f"values with 95% CI).</p>"
             + table(["result", "claim", "measured [95% CI]", "detail"], rows, raw_cols={0}, num_cols={2})
             + "</section>")
+
+
+def _profile_matrix(cells: Sequence[Any], target: Any, trained_task: int) -> str:
+    """Success of every new profile (rows) on every task (columns) with its 95% CI, from
+    summary.json's transfer cells; the trained task is marked, cells below the target are red."""
+    rows = [c for c in cells if c.stage == "transfer"]
+    if not rows:
+        return ""  # the transfer tables below say so
+    profiles = list(dict.fromkeys(c.hardware for c in rows))
+    tasks = list(dict.fromkeys((c.task_id, c.task) for c in rows))
+    by = {(c.hardware, c.task_id): c for c in rows}
+    head = "".join(f"<th>{esc(f'task {t}: {name}')}{' (trained)' if t == trained_task else ''}</th>"
+                   for t, name in tasks)
+    body = []
+    for hw in profiles:
+        tds = []
+        for t, _ in tasks:
+            c = by.get((hw, t))
+            if c is None:
+                tds.append('<td class="num">n/a</td>')
+                continue
+            below = target is not None and math.isfinite(float(c.success)) and float(c.success) < float(target)
+            cls = " ".join(["num", *(["trained"] if c.trained else []), *(["below"] if below else [])])
+            mark = " &#9733;" if c.trained else ""
+            tds.append(f'<td class="{cls}">{esc(_ci(c.success, c.low, c.high))}{mark}</td>')
+        body.append(f"<tr><th>{esc(hw)}</th>{''.join(tds)}</tr>")
+    n = max((c.n_seeds for c in rows), default=0)
+    return (f'<section class="matrix" id="matrix"><h2>Success per new profile and task</h2>'
+            f"<p>Rows: every new profile; columns: tasks. Success [95% CI] over {esc(n)} seed(s); "
+            f"&#9733; the task the profile was trained on (the others zero-shot); red: below the target "
+            f"{esc(_num(target, 'g'))}.</p>"
+            f"<table><thead><tr><th>new profile</th>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+            "</section>")
 
 
 def _success_tables(data: ReportData) -> str:
@@ -209,9 +243,12 @@ def _provenance(data: ReportData, report_provenance: dict) -> list[str]:
             f"<pre>{esc(json.dumps(cfg.to_dict(), indent=2, sort_keys=False, default=list))}</pre>"]
 
 
-def render_page(data: ReportData, figures: list[tuple[str, str]], report_provenance: dict) -> str:
+def render_page(data: ReportData, figures: list[tuple[str, str]], report_provenance: dict,
+                cells: Sequence[Any] = ()) -> str:
     """The whole page. ``figures``: (src relative to the page, caption) in page order;
-    ``report_provenance``: ``git_commit`` and ``packages`` of the process building the report."""
+    ``report_provenance``: ``git_commit`` and ``packages`` of the process building the report;
+    ``cells``: summary.json's rows (report/summary.py ``SummaryRow``), whose transfer cells
+    open the page as a profile x task matrix."""
     cfg = data.cfg
     title = f"bullet-transfer report: {cfg.name}"
     parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
@@ -220,6 +257,7 @@ def render_page(data: ReportData, figures: list[tuple[str, str]], report_provena
              f"<h1>{esc(title)}</h1>",
              f'<p class="sub">config hash {esc(cfg.hash())} &middot; seeds {esc(", ".join(map(str, data.seeds)))}'
              f" &middot; new hardware {esc(data.transfer_hw)} trained on task {esc(cfg.transfer.task)}</p>",
+             _profile_matrix(cells, data.results.target, cfg.transfer.task),
              _summary_box(data.results), "<h2>Figures</h2>", *_figures(figures),
              "<h2>Tables</h2>", _success_tables(data), _transfer_tables(data), _identification_table(data),
              "<h3>Baselines</h3>", _baselines_table(data.baselines, data.task_labels),

@@ -22,27 +22,9 @@ from bullet_transfer.learn.metrics import train_success_column
 from bullet_transfer.pipeline.layout import PRETRAIN_PREFIX, cells_key, transfer_prefix
 from bullet_transfer.report import figures as F
 from bullet_transfer.report.collect import ReportData
+from bullet_transfer.report.figure_names import FIGURES, PER_PROFILE, figure_captions, per_profile_name
 
-__all__ = ["FIGURES", "FigureSpec", "figure_specs", "input_hash"]
-
-# Figure file names and captions, in page order (a file is only written when its inputs exist).
-FIGURES = {
-    "fig2_pretrain_trajectories.png": "Fig. 2: trajectories after pretraining, every task x sensor cell (first seed)",
-    "fig3_task_embedding.png": "Fig. 3: task embedding space (first seed; means with +-1 std ellipses)",
-    "fig4_sensor_embedding.png": "Fig. 4: sensor (hardware) embedding space (first seed)",
-    "fig5_transfer_trajectories.png": "Fig. 5: trajectories under the new sensor for all tasks "
-                                      "(trained task highlighted; first seed)",
-    "fig6_sensor_embedding_transfer.png": "Fig. 6: sensor embedding space with the new profile's z_e (first seed)",
-    "learning_curves.png": "Pretraining learning curves: train success per cell vs env steps (band: min-max over seeds)",
-    "success_pretrain.png": "Pretraining success per cell with 95% CI (all seeds)",
-    "success_transfer.png": "Success under the new hardware, per task, with 95% CI (all seeds)",
-    "baselines.png": "Baselines: success per task with 95% CI",
-    "transfer_map.png": "Transfer over a grid of sensor biases (the config's transfer.adapter)",
-    "transfer_map_paper.png": "The same map with the paper's transfer (p_rho alone), side by side",
-    "transfer_map_finetune.png": "The same map with the fine-tune-everything baseline (every network trained)",
-    "identification.png": "Identifying each new robot without gradient training: success on every task vs env steps "
-                          "on it (q pooling, CEM, online; the p_rho transfer for reference; band: min-max over seeds)",
-}
+__all__ = ["FIGURES", "PER_PROFILE", "FigureSpec", "figure_captions", "figure_specs", "input_hash"]
 
 # metrics.csv columns written outside learn/metrics.py's column helpers (the row counter and
 # the evaluation screen of learn/stopping.py), with the label of their curve.
@@ -372,6 +354,9 @@ def figure_specs(data: ReportData) -> dict[str, FigureSpec]:
         "fig4_sensor_embedding.png": _embedding(hw.mean, hw.std, data.hardware, "sensor embedding z_e"),
         "fig5_transfer_trajectories.png": _trajectories(data, transfer_prefix(data.transfer_hw),
                                                         highlight=(cfg.transfer.task,)),
+        **{per_profile_name("fig5_transfer_trajectories.png", h): _trajectories(data, transfer_prefix(h),
+                                                                               highlight=(cfg.transfer.task,))
+           for h in cfg.transfer.also_hardware},
         "fig6_sensor_embedding_transfer.png": _sensor_embedding_transfer(data),
         "learning_curves.png": _learning_curves(data),
         **_success_heatmaps(data),
