@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import reprlib
+import types
 import typing
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from .body import resolve_bodies
 from .schema import MAX_SEED, Config
 
 
@@ -89,6 +91,11 @@ def _check_range(src: str, key: str, value: float, meta: dict[str, Any]) -> None
 def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any:
     """Convert plain YAML data into ``tp``, checking types and per-field constraints."""
     origin = typing.get_origin(tp)
+    if origin in (types.UnionType, typing.Union) and type(None) in typing.get_args(tp):  # X | None
+        if value is None:
+            return None
+        (inner,) = (a for a in typing.get_args(tp) if a is not type(None))
+        return _build(inner, value, src, key, meta)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             _fail(src, key, f"expected a mapping, got {type(value).__name__}")
@@ -142,8 +149,9 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
     if tp is str:
         if not isinstance(value, str) or not value.strip():
             _fail(src, key, f"expected a non-empty string, got {_show(value)}")
-        if len(value) > MAX_NAME_LENGTH:
-            _fail(src, key, f"{_show(value)} is {len(value)} characters long; at most {MAX_NAME_LENGTH} allowed")
+        limit = meta.get("max_length", MAX_NAME_LENGTH)  # a path (body.urdf) may be longer than a name
+        if len(value) > limit:
+            _fail(src, key, f"{_show(value)} is {len(value)} characters long; at most {limit} allowed")
         if not value.isprintable():  # control characters would reach folder names and terminals
             _fail(src, key, f"{_show(value)} contains a control or non-printable character")
         _check_range(src, key, value, meta)
@@ -231,7 +239,7 @@ def config_from_dict(data: Any, source: str = "<memory>") -> Config:
     cfg = _build(Config, data, source, "", {})
     cfg = dataclasses.replace(cfg, source=source)
     _check_semantics(cfg)
-    return cfg
+    return dataclasses.replace(cfg, hardware=resolve_bodies(source, cfg.hardware, _fail))  # URDFs: config/body.py
 
 
 def resolve_config_path(name_or_path: str | Path) -> Path:

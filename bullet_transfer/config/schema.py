@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from .body import BodyConfig
 from .identification import EstimatorConfig, IdentificationConfig, _rng
 
 DRIVES = ("holonomic", "differential")
@@ -90,11 +91,13 @@ class HardwareProfile:
     name: str
     """Unique name; also a folder name (transfer/<name>/)."""
     drive: str = field(default="holonomic", metadata={"choices": DRIVES})
-    """Body and drive: holonomic base or differential-drive robot."""
+    """Drive kind: holonomic base or differential-drive robot (its body: ``body``)."""
     sensor: SensorConfig = SensorConfig()
     """Sensor model."""
     actuator: ActuatorConfig = ActuatorConfig()
     """Actuator model."""
+    body: BodyConfig | None = None
+    """The robot's URDF body (config/body.py); null: the drive's shipped body."""
 
 
 @dataclass(frozen=True)
@@ -340,6 +343,9 @@ class Config:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d.pop("source")
+        for hw in d["hardware"]:  # the shipped body is left out: the hash of such a config is unchanged
+            if hw.get("body") is None:
+                hw.pop("body", None)
         return d
 
     def hash(self) -> str:

@@ -1,8 +1,9 @@
 """N navigation episodes stepped together in PyBullet: the env the learner trains on.
 
 Each slot is one robot with a fixed hardware profile (drive type, sensor, actuator) and a task
-chosen at every reset. Robots of one drive type share :class:`BatchedWorld` clients of at most
-``physics.bodies_per_client`` bodies (more bodies per client is not always faster).
+chosen at every reset. Robots of one body (drive type and URDF, ``hardware[i].body``) share
+:class:`BatchedWorld` clients of at most ``physics.bodies_per_client`` bodies (more bodies per
+client is not always faster).
 
 Observation of a slot (float32, one layout for both drive types)::
 
@@ -21,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from bullet_transfer.config import Config, HardwareProfile, TaskConfig
+from bullet_transfer.config import Config, HardwareProfile, TaskConfig, sim_body
 from bullet_transfer.envs.sensors import SensorArray
 from bullet_transfer.sim.world import BatchedWorld
 
@@ -59,16 +60,17 @@ class NavBatch:
         self.sensors = SensorArray(self.profiles)
         self._set_actuators()
 
-        # Group slots into worlds: one drive type per client, bounded size per client.
+        # Group slots into worlds: one body per client, bounded size per client.
         phys = cfg.physics
         self.worlds: list[tuple[BatchedWorld, np.ndarray]] = []
-        for drive in ("holonomic", "differential"):
-            slots = np.array([i for i, p in enumerate(self.profiles) if p.drive == drive], dtype=np.int64)
-            substeps = phys.substeps(drive)
+        for drive, body in _bodies(self.profiles):
+            slots = np.array([i for i, p in enumerate(self.profiles) if (p.drive, p.body) == (drive, body)],
+                             dtype=np.int64)
             for start in range(0, len(slots), phys.bodies_per_client):
                 chunk = slots[start:start + phys.bodies_per_client]
                 world = BatchedWorld(drive, len(chunk), timestep=phys.timestep(drive),
-                                     substeps=phys.substeps(drive), solver_iterations=phys.solver_iterations)
+                                     substeps=phys.substeps(drive), solver_iterations=phys.solver_iterations,
+                                     body=sim_body(drive, body))
                 self.worlds.append((world, chunk))
 
         self._world_parts = [(world, _as_slice(chunk)) for world, chunk in self.worlds]
@@ -94,10 +96,13 @@ class NavBatch:
         self.command_scale = np.column_stack([self.speed, np.where(self.holonomic, self.speed, self.turn)])
 
     def set_profile(self, slot: int, profile: HardwareProfile) -> None:
-        """Swap the hardware of one slot (same drive type: the body stays loaded)."""
+        """Swap the hardware of one slot (same drive type and body: the body stays loaded)."""
         if profile.drive != self.profiles[slot].drive:
             raise ValueError(f"slot {slot} holds a {self.profiles[slot].drive} robot; "
                              f"profile {profile.name!r} is {profile.drive}")
+        if profile.body != self.profiles[slot].body:
+            raise ValueError(f"slot {slot} holds the body of profile {self.profiles[slot].name!r}; "
+                             f"profile {profile.name!r} has another body")
         self.profiles[slot] = profile
         self.sensors.set_profile(slot, profile)
         self._set_actuators()
@@ -209,6 +214,13 @@ class NavBatch:
             self.close()
         except Exception:
             pass
+
+
+def _bodies(profiles: Sequence[HardwareProfile]) -> list[tuple[str, Any]]:
+    """The distinct (drive, body) pairs of ``profiles``: holonomic ones first, each drive's
+    in the order they first appear (None, the drive's shipped body, like any other)."""
+    pairs = list(dict.fromkeys((p.drive, p.body) for p in profiles))
+    return sorted(pairs, key=lambda pair: pair[0] != "holonomic")
 
 
 def _frame(reading: np.ndarray) -> np.ndarray:

@@ -40,10 +40,10 @@ class BatchPool:
 
     def __init__(self, cfg: Config):
         self.cfg = cfg
-        self._batches: dict[tuple[str, int], NavBatch] = {}
+        self._batches: dict[tuple, NavBatch] = {}
 
     def get(self, profile: HardwareProfile, n: int) -> NavBatch:
-        key = (profile.drive, n)
+        key = (profile.drive, profile.body, n)  # one loaded body per drive type and URDF
         if key not in self._batches:
             self._batches[key] = NavBatch(self.cfg, [profile] * n)
         batch = self._batches[key]

@@ -1,7 +1,8 @@
 """PyBullet robot wrappers: a planar holonomic base and a differential-drive robot.
 
-Both classes take a ``pybullet_utils.bullet_client.BulletClient``. Joints are looked
-up by name. The hot-path methods (:meth:`command`, :meth:`pose`) make at most one or
+One class per drive kind; each loads the URDF of a :class:`~.bodies.Body` (the shipped
+bodies by default, :data:`~.bodies.DEFAULT_BODIES`) into a
+``pybullet_utils.bullet_client.BulletClient``. Joints are looked up by name. The hot-path methods (:meth:`command`, :meth:`pose`) make at most one or
 two PyBullet calls each; the bound client functions are cached once at construction
 (``BulletClient.__getattr__`` builds a new ``functools.partial`` on every attribute
 access, which is measurable in a tight loop).
@@ -15,7 +16,9 @@ from typing import Dict, Tuple
 
 import pybullet
 
-__all__ = ["urdf_path", "joint_name_map", "HolonomicRobot", "DifferentialRobot"]
+from .bodies import DEFAULT_BODIES, Body, find_urdf
+
+__all__ = ["urdf_path", "body_urdf", "joint_name_map", "HolonomicRobot", "DifferentialRobot"]
 
 
 def urdf_path(name: str) -> str:
@@ -36,6 +39,22 @@ def urdf_path(name: str) -> str:
     if not p.is_file():
         raise FileNotFoundError(f"URDF {name!r} not found (looked in bullet_transfer.urdf and {p.parent})")
     return str(p)
+
+
+def body_urdf(body: Body) -> str:
+    """The absolute path of ``body``'s URDF (FileNotFoundError when it is nowhere)."""
+    path = find_urdf(body.urdf)
+    if path is None:
+        raise FileNotFoundError(f"URDF {body.urdf!r} not found (an absolute path, a shipped URDF or a "
+                                f"file of pybullet_data)")
+    return str(path)
+
+
+def _lookup(joints: Dict[str, int], names, urdf: str) -> list:
+    missing = [n for n in names if n not in joints]
+    if missing:
+        raise RuntimeError(f"{Path(urdf).name} lacks joints {missing}")
+    return [joints[n] for n in names]
 
 
 def joint_name_map(client, body: int) -> Dict[str, int]:
@@ -69,21 +88,20 @@ class HolonomicRobot:
     """
 
     drive = "holonomic"
-    JOINT_NAMES = ("x_joint", "y_joint", "yaw_joint")
 
-    def __init__(self, client, base_xy: Tuple[float, float] = (0.0, 0.0)):
+    def __init__(self, client, base_xy: Tuple[float, float] = (0.0, 0.0), body: Body | None = None):
         self.client = client
+        self.spec = body = body or DEFAULT_BODIES["holonomic"]
         self.base_xy = (float(base_xy[0]), float(base_xy[1]))
+        path = body_urdf(body)
         self.body = client.loadURDF(
-            urdf_path("holonomic.urdf"),
-            basePosition=[self.base_xy[0], self.base_xy[1], 0.0],
+            path,
+            basePosition=[self.base_xy[0], self.base_xy[1], body.start_height or 0.0],
             useFixedBase=True,
+            **({} if body.scale == 1.0 else {"globalScaling": body.scale}),
         )
         self.joints = joint_name_map(client, self.body)
-        missing = [n for n in self.JOINT_NAMES if n not in self.joints]
-        if missing:
-            raise RuntimeError(f"holonomic.urdf lacks joints {missing}")
-        self.x_joint, self.y_joint, self.yaw_joint = (self.joints[n] for n in self.JOINT_NAMES)
+        self.x_joint, self.y_joint, self.yaw_joint = _lookup(self.joints, body.planar_joints, path)
         self._idx = [self.x_joint, self.y_joint, self.yaw_joint]
         self.max_force = [client.getJointInfo(self.body, j)[10] for j in self._idx]
         self.motor_joints, self.motor_forces = self._idx, self.max_force  # what command() drives
@@ -124,57 +142,39 @@ class HolonomicRobot:
 
 
 class DifferentialRobot:
-    """Differential drive: two velocity-controlled wheels and a low-friction sphere caster.
+    """Differential drive: velocity-controlled wheels on each side (one each for the shipped
+    robot, which rests on a low-friction sphere caster; two each for a skid-steer body).
 
     ``command(v, omega)`` takes the robot-frame forward speed (m/s) and yaw rate (rad/s).
-    ``wheel_radius`` and ``track_width`` are read from the loaded body.
+    ``wheel_radius`` and ``track_width`` come from the body description, or are read from the
+    loaded body where it leaves them out.
     """
 
     drive = "differential"
-    JOINT_NAMES = ("left_wheel_joint", "right_wheel_joint", "caster_joint")
 
-    WHEEL_FRICTION = 1.0
-    # Caster: a fixed sphere with a small sliding friction standing in for a swivel caster's
-    # rolling resistance (0.01-0.05 typical). Fully frictionless (0.0) lets the iterative
-    # solver leak the chassis' pitch load into the wheel motors: measured creep of 1.8 cm and
-    # 0.05 rad over 10 s at a zero command; >= 0.02 removes it completely.
-    CASTER_FRICTION = 0.03
-
-    def __init__(self, client):
+    def __init__(self, client, body: Body | None = None):
         self.client = client
+        self.spec = body = body or DEFAULT_BODIES["differential"]
+        path = body_urdf(body)
         self.body = client.loadURDF(
-            urdf_path("differential.urdf"),
+            path,
             basePosition=[0.0, 0.0, 0.2],
             flags=pybullet.URDF_USE_IMPLICIT_CYLINDER,
+            **({} if body.scale == 1.0 else {"globalScaling": body.scale}),
         )
         self.joints = joint_name_map(client, self.body)
-        missing = [n for n in self.JOINT_NAMES if n not in self.joints]
-        if missing:
-            raise RuntimeError(f"differential.urdf lacks joints {missing}")
-        self.left_joint = self.joints["left_wheel_joint"]
-        self.right_joint = self.joints["right_wheel_joint"]
-        self.caster_link = self.joints["caster_joint"]
-        self._wheels = [self.left_joint, self.right_joint]
+        left = _lookup(self.joints, body.left_wheels, path)
+        right = _lookup(self.joints, body.right_wheels, path)
+        self.caster_links = _lookup(self.joints, body.casters, path)
+        self.left_joint, self.right_joint = left[0], right[0]
+        self.caster_link = self.caster_links[0] if self.caster_links else None
+        self._wheels = left + right
+        self.sides = (len(left), len(right))  # wheel joints per side: motor_joints = left + right
         self.motor_joints = self._wheels
-
-        # --- geometry read from the body -------------------------------------------------
-        shape = client.getCollisionShapeData(self.body, self.left_joint)
-        if not shape or shape[0][2] != pybullet.GEOM_CYLINDER:
-            raise RuntimeError("left wheel must have a single cylinder collision shape")
-        self.wheel_radius = float(shape[0][3][1])  # cylinder dims: (length, radius, 0)
-        self.wheel_width = float(shape[0][3][0])
-        left_info = client.getJointInfo(self.body, self.left_joint)
-        right_info = client.getJointInfo(self.body, self.right_joint)
-        self.track_width = float(abs(left_info[14][1] - right_info[14][1]))  # parentFramePos y
-        # PyBullet's base position is that of the base *inertial* frame (COM); pose() and
-        # reset() convert to/from the chassis link frame (origin = axle midpoint).
-        self._com_offset = tuple(float(v) for v in client.getDynamicsInfo(self.body, -1)[3])
-        # chassis link origin height at rest: wheel axle at r above ground
-        # (parentFramePos is expressed relative to the parent's inertial frame)
-        axle_z = left_info[14][2] + self._com_offset[2]
-        self.rest_height = self.wheel_radius - axle_z
-        self.max_torque = [float(left_info[10]), float(right_info[10])]
-        self.max_wheel_speed = float(min(left_info[11], right_info[11]))
+        self._measure(body, left, right)
+        self.max_torque = ([float(body.wheel_torque)] * len(self._wheels) if body.wheel_torque is not None
+                           else [float(client.getJointInfo(self.body, w)[10]) for w in self._wheels])
+        self.max_wheel_speed = float(min(client.getJointInfo(self.body, w)[11] for w in self._wheels))
         self.motor_forces = self.max_torque
 
         # --- dynamics ------------------------------------------------------------------
@@ -182,12 +182,13 @@ class DifferentialRobot:
         _disable_default_motors(client, self.body, self._wheels)
         for w in self._wheels:
             client.changeDynamics(
-                self.body, w, lateralFriction=self.WHEEL_FRICTION, rollingFriction=0.0, spinningFriction=0.0
+                self.body, w, lateralFriction=body.wheel_friction, rollingFriction=0.0, spinningFriction=0.0
             )
-        client.changeDynamics(
-            self.body, self.caster_link, lateralFriction=self.CASTER_FRICTION, rollingFriction=0.0,
-            spinningFriction=0.0,
-        )
+        for link in self.caster_links:
+            client.changeDynamics(
+                self.body, link, lateralFriction=body.caster_friction, rollingFriction=0.0,
+                spinningFriction=0.0,
+            )
         client.changeDynamics(self.body, -1, activationState=pybullet.ACTIVATION_STATE_DISABLE_SLEEPING)
 
         self._half_track = 0.5 * self.track_width
@@ -196,6 +197,43 @@ class DifferentialRobot:
         self._get_base = client.getBasePositionAndOrientation
         self._vel_mode = pybullet.VELOCITY_CONTROL
         self.reset(0.0, 0.0, 0.0)
+
+    def _measure(self, body: Body, left, right) -> None:
+        """Wheel radius, track, the base COM offset and the rest height (given or measured)."""
+        client = self.client
+        if body.wheel_radius is not None:
+            self.wheel_radius = float(body.wheel_radius)
+        else:
+            shape = client.getCollisionShapeData(self.body, left[0])
+            if not shape or shape[0][2] not in (pybullet.GEOM_CYLINDER, pybullet.GEOM_SPHERE):
+                raise RuntimeError("left wheel must have a single cylinder or sphere collision shape "
+                                   "(or give the body's wheel_radius)")
+            # cylinder dims: (length, radius, 0); sphere: (radius, ...)
+            self.wheel_radius = float(shape[0][3][1] if shape[0][2] == pybullet.GEOM_CYLINDER else shape[0][3][0])
+        info = {w: client.getJointInfo(self.body, w) for w in left + right}
+        if body.track is not None:
+            self.track_width = float(body.track)
+        else:  # parentFramePos y; the mean of each side (a skid-steer body has several)
+            mean_y = [sum(info[w][14][1] for w in side) / len(side) for side in (left, right)]
+            self.track_width = float(abs(mean_y[0] - mean_y[1]))
+        # PyBullet's base position is that of the base *inertial* frame (COM); pose() and
+        # reset() convert to/from the root link frame (the shipped robot's: the axle midpoint).
+        self._com_offset = tuple(float(v) for v in client.getDynamicsInfo(self.body, -1)[3])
+        if body.start_height is not None:
+            self.rest_height = float(body.start_height)
+        else:  # root link origin height at rest: the lowest wheel axle at r above ground
+            self.rest_height = max(self.wheel_radius - self._axle_z(w, info[w]) for w in left + right)
+
+    def _axle_z(self, joint: int, info) -> float:
+        """Height of a wheel's axle above the root link frame (the body at its load pose)."""
+        if info[16] == -1:  # on the root: parentFramePos is relative to the root's inertial frame
+            return info[14][2] + self._com_offset[2]
+        pos, q = self._get_base_pose()
+        link_z = self.client.getLinkState(self.body, joint, computeForwardKinematics=1)[4][2]
+        return link_z - self._link_frame(pos, q)[2]
+
+    def _get_base_pose(self):
+        return self.client.getBasePositionAndOrientation(self.body)
 
     def wheel_speeds(self, v: float, omega: float) -> Tuple[float, float]:
         """(left, right) wheel angular velocities in rad/s for a (v, omega) command.
@@ -226,7 +264,7 @@ class DifferentialRobot:
             self.body,
             self._wheels,
             self._vel_mode,
-            targetVelocities=[(v - d) * inv_r, (v + d) * inv_r],
+            targetVelocities=[(v - d) * inv_r] * self.sides[0] + [(v + d) * inv_r] * self.sides[1],
             forces=self.max_torque,
         )
 

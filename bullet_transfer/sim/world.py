@@ -1,4 +1,4 @@
-"""BatchedWorld: one PyBullet DIRECT client holding N robots of one drive type.
+"""BatchedWorld: one PyBullet DIRECT client holding N robots of one body (one drive type).
 
 Every robot lives in its own (identical) world frame: all start around the origin and
 robot-robot collisions are off, so they never interact. Differential robots collide
@@ -10,10 +10,11 @@ from __future__ import annotations
 import numpy as np
 import pybullet
 
+from .bodies import DEFAULT_BODIES, Body
 from .client import direct_client
 from .robots import DifferentialRobot, HolonomicRobot
 
-__all__ = ["BatchedWorld", "GROUND_FRICTION", "ROBOT_CLASSES"]
+__all__ = ["BatchedWorld", "ROBOT_CLASSES"]
 
 # Timestep and substeps come from the config (PhysicsConfig: control_dt and substeps per
 # drive; control_dt = timestep * substeps = 0.1 s for both, so 5 m/s max speed -> 0.5 m per
@@ -30,9 +31,10 @@ __all__ = ["BatchedWorld", "GROUND_FRICTION", "ROBOT_CLASSES"]
 #   and 0.1x1 lets the chassis tip (0.65 rad). 0.05x2 passes every motion and stability test in
 #   tests/test_sim.py, and the learner needs consistent, stable dynamics more than reference
 #   accuracy, so the 2x speed wins.
-GROUND_FRICTION = 1.0
+# Friction coefficients (ground, wheels, casters) are fields of the body (sim/bodies.py).
 
 ROBOT_CLASSES = {"holonomic": HolonomicRobot, "differential": DifferentialRobot}
+"""The robot class of each drive kind; the body (URDF, joints, friction) is a :class:`Body`."""
 
 # collision groups: ground in group 1, robots in group 2; robots' mask = ground only,
 # so robot-robot pairs are filtered out in the broadphase.
@@ -41,7 +43,7 @@ _ROBOT_GROUP = 2
 
 
 class BatchedWorld:
-    """N robots of one drive type in one PyBullet DIRECT client.
+    """N robots of one body in one PyBullet DIRECT client.
 
     Args:
         drive: "holonomic" or "differential".
@@ -49,11 +51,17 @@ class BatchedWorld:
         timestep: physics timestep in seconds.
         substeps: stepSimulation calls per control step.
         solver_iterations: constraint-solver iterations.
+        body: the robots' body (of this drive); None: the drive's shipped body (DEFAULT_BODIES).
     """
 
-    def __init__(self, drive: str, n: int, *, timestep: float, substeps: int, solver_iterations: int):
+    def __init__(self, drive: str, n: int, *, timestep: float, substeps: int, solver_iterations: int,
+                 body: Body | None = None):
         if drive not in ROBOT_CLASSES:
             raise ValueError(f"unknown drive {drive!r}; expected one of {sorted(ROBOT_CLASSES)}")
+        body = body or DEFAULT_BODIES[drive]
+        if body.drive != drive:
+            raise ValueError(f"body {body.urdf!r} is {body.drive}, not {drive}")
+        self.body = body
         if int(n) < 1:
             raise ValueError("n must be >= 1")
         self.drive = drive
@@ -77,11 +85,12 @@ class BatchedWorld:
 
         plane_shape = c.createCollisionShape(pybullet.GEOM_PLANE)
         self.ground = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=plane_shape)
-        c.changeDynamics(self.ground, -1, lateralFriction=GROUND_FRICTION, rollingFriction=0.0, spinningFriction=0.0)
+        c.changeDynamics(self.ground, -1, lateralFriction=body.ground_friction, rollingFriction=0.0,
+                         spinningFriction=0.0)
         c.setCollisionFilterGroupMask(self.ground, -1, _GROUND_GROUP, _ROBOT_GROUP)
 
         cls = ROBOT_CLASSES[drive]
-        self.robots = [cls(c) for _ in range(self.n)]
+        self.robots = [cls(c, body=body) for _ in range(self.n)]
         if drive == "differential":
             for r in self.robots:
                 for link in range(-1, c.getNumJoints(r.body)):
@@ -135,7 +144,9 @@ class BatchedWorld:
         if self.drive == "holonomic":  # (vx, vy), yaw held at zero velocity
             targets = np.column_stack([cmd, np.zeros(self.n)]).tolist()
         else:  # (v, omega) -> wheel speeds; every robot of a world has the same geometry
-            targets = np.column_stack(self.robots[0].wheel_speeds(cmd[:, 0], cmd[:, 1])).tolist()
+            r0 = self.robots[0]
+            left, right = r0.wheel_speeds(cmd[:, 0], cmd[:, 1])
+            targets = np.column_stack([left] * r0.sides[0] + [right] * r0.sides[1]).tolist()
         set_motors, mode, cid = pybullet.setJointMotorControlArray, pybullet.VELOCITY_CONTROL, self._cid
         for (body, joints, forces), tv in zip(self._motor_calls, targets):
             set_motors(body, joints, mode, targetVelocities=tv, forces=forces, physicsClientId=cid)
