@@ -18,6 +18,7 @@ from gymnasium.vector.utils import batch_space
 
 from bullet_transfer.config import Config, load_config
 from bullet_transfer.envs.nav_batch import POSITION_LIMIT, NavBatch, observation_size
+from bullet_transfer.sim.render import GOAL_RGBA, ROBOT_RGBA, TopDownScene, tint, view_of
 
 
 def _spaces(cfg: Config) -> tuple[gym.spaces.Box, gym.spaces.Box]:
@@ -78,17 +79,27 @@ class NavEnv(gym.Env):
 
     ``config``: a Config, a path, or the name of a shipped config ("paper", "smoke", "mixed").
     ``task``: task index; ``hardware``: profile name or index. ``reset(options={"task": i})``
-    switches the task for the next episode.
+    switches the task for the next episode. ``render_mode="rgb_array"``: :meth:`render` returns a
+    top-down (RENDER_SIZE, RENDER_SIZE, 3) uint8 frame (PyBullet's TinyRenderer) of a fixed view
+    over the start and every task's goal, the current goal marked; nothing else changes.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    RENDER_SIZE = 256
 
-    def __init__(self, config: Config | str = "paper", task: int = 0, hardware: str | int = 0):
+    def __init__(self, config: Config | str = "paper", task: int = 0, hardware: str | int = 0,
+                 render_mode: str | None = None):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
         self.cfg = _as_config(config)
+        # one frame per control step
+        self.metadata = {**NavEnv.metadata, "render_fps": 1.0 / self.cfg.physics.control_dt}
         self.task = _index(task, "task", len(self.cfg.tasks))
         self.profile = self.cfg.profile(_hardware_index(self.cfg, hardware))
         self.observation_space, self.action_space = _spaces(self.cfg)
         self._batch = NavBatch(self.cfg, [self.profile])
+        self._scene: TopDownScene | None = None  # made on the first render()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if options and "task" in options:  # checked before the reset changes anything
@@ -105,6 +116,21 @@ class NavEnv(gym.Env):
         obs, reward, truncated, info = self._batch.step(_action(action))
         single = {k: v[0] for k, v in info.items()}
         return obs[0], float(reward[0]), False, bool(truncated[0]), single
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; make the env with render_mode='rgb_array'")
+            return None
+        world = self._batch.worlds[0][0]
+        if self._scene is None:
+            center, extent = view_of([(0.0, 0.0), *(t.goal for t in self.cfg.tasks)],
+                                     margin=max(t.success_radius for t in self.cfg.tasks) + 0.5)
+            self._scene = TopDownScene(world.client, center, extent, self.RENDER_SIZE, self.RENDER_SIZE)
+            for robot in world.robots:
+                tint(world.client, robot.body, ROBOT_RGBA)
+        task = self.cfg.tasks[self.task]
+        self._scene.set_goals([(task.goal, task.success_radius, GOAL_RGBA)])
+        return self._scene.frame()
 
     def close(self) -> None:
         self._batch.close()
