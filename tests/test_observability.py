@@ -129,6 +129,13 @@ def test_seed_lines_are_silent_when_quiet():
     assert buf.getvalue() == "" and lines.received == {3: 2, 5: 0}
     assert lines.line(3) == "seed 3: stage 1/4 pretrain, pretraining 768/30,000 env steps, train success 0.25"
     assert lines.line(5) == "seed 5: waiting for a worker"
+    lines.update({"seed": 3, "env_steps": 1536, "max_env_steps": 30000, "success": 0.5, "eval_min": 0.75})
+    lines.update({"seed": 3, "env_steps": 2304, "max_env_steps": 30000, "success": 0.625})
+    lines.update({"seed": 3, "stage": "seed_3/transfer/new", "index": 2, "stages": 4})
+    assert lines.line(3) == ("seed 3: stage 2/4 transfer/new, pretrained in 2,304 env steps, train success 0.62, "
+                             "worst eval cell 0.75")
+    lines.update({"seed": 3, "done": True})
+    assert lines.line(3).startswith("seed 3: done, pretrained in 2,304 env steps")
 
 
 # --------------------------------------------------------------------------- report: several new profiles

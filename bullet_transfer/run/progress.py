@@ -2,7 +2,7 @@
 
 A worker process (run/runner.py ``_run_seed_stages``) puts small dicts on the queue the pool
 gave it (run/workers.py): ``{"seed", "stage", "index", "stages"}`` when a stage starts,
-``{"seed", "env_steps", "max_env_steps", "success", "eval_min"}`` after each pretraining
+``{"seed", "env_steps", "max_env_steps", "success"[, "eval_min"]}`` after each pretraining
 iteration (:class:`RowReporter`, a pretraining callback) and ``{"seed", "done": True}`` at the
 end. The parent drains the queue while it waits for the seeds and draws one tqdm line per seed
 (:class:`SeedLines`, below the run's own bar); with the progress bars off nothing is drawn,
@@ -26,9 +26,11 @@ class RowReporter:
         self.queue, self.seed = queue, seed
 
     def __call__(self, row: dict[str, Any], trainer: Any) -> bool:
-        send(self.queue, {"seed": self.seed, "env_steps": int(row[ENV_STEPS]),
-                          "max_env_steps": int(trainer.cfg.learner.max_env_steps),
-                          "success": row.get(TRAIN_SUCCESS_MEAN), "eval_min": row.get(EVAL_SUCCESS_MIN)})
+        message = {"seed": self.seed, "env_steps": int(row[ENV_STEPS]),
+                   "max_env_steps": int(trainer.cfg.learner.max_env_steps), "success": row.get(TRAIN_SUCCESS_MEAN)}
+        if row.get(EVAL_SUCCESS_MIN) is not None:  # the last evaluation stays on the line until the next
+            message["eval_min"] = row[EVAL_SUCCESS_MIN]
+        send(self.queue, message)
         return False
 
 
@@ -78,14 +80,16 @@ class SeedLines:
 
     def line(self, seed: int) -> str:
         m = self.latest[seed]
-        if m.get("done"):
-            return f"seed {seed}: done"
-        if "stage" not in m:
+        if "stage" not in m and not m.get("done"):
             return f"seed {seed}: waiting for a worker"
-        stage = str(m["stage"]).split("/", 1)[-1]
-        parts = [f"seed {seed}: stage {m.get('index', '?')}/{m.get('stages', '?')} {stage}"]
-        if "env_steps" in m:
+        stage = "done" if m.get("done") else str(m["stage"]).split("/", 1)[-1]
+        parts = [f"seed {seed}: done" if m.get("done") else
+                 f"seed {seed}: stage {m.get('index', '?')}/{m.get('stages', '?')} {stage}"]
+        if "env_steps" in m and stage == "pretrain":
             parts.append(f"pretraining {m['env_steps']:,}/{m.get('max_env_steps', 0):,} env steps")
+        elif "env_steps" in m:
+            parts.append(f"pretrained in {m['env_steps']:,} env steps")
+        if "env_steps" in m:
             if m.get("success") is not None:
                 parts.append(f"train success {float(m['success']):.2f}")
             if m.get("eval_min") is not None:
