@@ -80,6 +80,39 @@ def test_pretrain_tensorboard_event_files_hold_every_metrics_column(tmp_path):
     assert "embedding/task0/mean0" in tags and "losses/policy_loss" in tags
 
 
+def test_resumed_pretraining_purges_events_past_the_checkpoint(tmp_path, monkeypatch):
+    """Killed after TensorBoard wrote iteration 3 but before its checkpoint: the resumed run
+    writes 3 and 4 again, and TensorBoard reads each step once, as the uninterrupted run's."""
+    pytest.importorskip("tensorboard")
+    import csv
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from bullet_transfer.config import with_overrides
+    from bullet_transfer.pipeline import pretrain as PT
+
+    cfg = with_overrides(load_config("smoke"), {"learner.max_env_steps": 3000})
+    original = PT._MetricsAndCheckpoint.__call__
+
+    def killed_at_3(self, row, trainer):
+        if trainer.iteration == 3:
+            raise KeyboardInterrupt
+        return original(self, row, trainer)
+
+    monkeypatch.setattr(PT._MetricsAndCheckpoint, "__call__", killed_at_3)
+    with pytest.raises(KeyboardInterrupt):
+        PT.pretrain_run(cfg, tmp_path, 0, progress=False, tensorboard=True)
+    monkeypatch.setattr(PT._MetricsAndCheckpoint, "__call__", original)
+    PT.pretrain_run(cfg, tmp_path, 0, resume=True, progress=False, tensorboard=True)
+    rows = list(csv.DictReader(open(tmp_path / "metrics.csv", newline="")))
+    acc = EventAccumulator(str(tmp_path / "tensorboard"))
+    acc.Reload()
+    assert len(list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))) == 2
+    events = acc.Scalars("train/success_mean")
+    assert [e.step for e in events] == [int(r["env_steps"]) for r in rows] and len(rows) == 4
+    assert [e.value for e in events] == pytest.approx([float(r["train_success_mean"]) for r in rows])
+
+
 def test_tensorboard_asked_for_but_missing_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
     from bullet_transfer.cli import main
     from bullet_transfer.pipeline import tensorboard
