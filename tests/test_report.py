@@ -257,3 +257,14 @@ def test_summary_has_every_new_profile_equal_to_its_claims(tmp_path):
     for r in summary["cells"]:
         if r["stage"] == "transfer" and not r["trained"]:
             assert claims[f"task {r['task_id']} solved zero-shot under {r['hardware']}"] == r["success"]
+    # Every new profile's transfer section, its cost and nearest pretrained profile per row.
+    assert set(summary["transfer_profiles"]) == {"new", "new_b", "new_c"}
+    for r in summary["cells"]:
+        if r["stage"] == "transfer":
+            sec = summary["transfer_profiles"][r["hardware"]]
+            assert r["transfer_env_steps"] == sec["env_steps"][0] > 0
+            assert r["nearest_pretrained"] == sec["nearest"][0]
+        else:
+            assert r["transfer_env_steps"] is None and r["nearest_pretrained"] is None
+    from bullet_transfer.report.schema import validate_summary
+    validate_summary(summary)

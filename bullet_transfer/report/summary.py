@@ -41,12 +41,19 @@ class SummaryRow:
     trained: bool                           # the cell was trained on (transfer: the trained task only)
     n_seeds: int
     episodes_per_seed: int | None           # None: the first seed has no such cells
+    transfer_env_steps: float | None = None  # transfer rows: env steps on the new robot, mean over seeds
+    nearest_pretrained: str | None = None   # transfer rows: the pretrained profile nearest in z_e (most seeds)
 
 
 def _episodes_per_seed(data: ReportData, prefix: str) -> int | None:
     key = cells_key(prefix, "success")
     cells = data.first_seed_cells
     return int(cells[key].shape[-1]) if key in cells else None
+
+
+def primary_and_extra(res) -> list:
+    """Every transferred profile's section: the transfer target first, then also_hardware."""
+    return ([res.transfer] if res.transfer is not None else []) + list(res.transfer_extra)
 
 
 def summary_rows(data: ReportData) -> list[SummaryRow]:
@@ -57,12 +64,14 @@ def summary_rows(data: ReportData) -> list[SummaryRow]:
                        low=pre.low[i][j], high=pre.high[i][j], trained=True, n_seeds=n_seeds,
                        episodes_per_seed=pre_episodes)
             for j, h in enumerate(data.hardware) for i, t in enumerate(data.tasks)]
-    primary = [data.results.transfer] if data.results.transfer is not None else []
-    for tr in primary + list(data.results.transfer_extra):  # every new profile, not just the first
+    for tr in primary_and_extra(data.results):  # every new profile, not just the first
         episodes = _episodes_per_seed(data, transfer_prefix(tr.hardware))
+        steps = sum(tr.env_steps) / len(tr.env_steps) if tr.env_steps else None
+        nearest = max(sorted(set(tr.nearest)), key=tr.nearest.count) if tr.nearest else None
         rows += [SummaryRow(stage="transfer", hardware=tr.hardware, task_id=t, task=data.cfg.tasks[t].name,
                             success=tr.success.rate[i][0], low=tr.success.low[i][0], high=tr.success.high[i][0],
-                            trained=t == tr.trained_task, n_seeds=n_seeds, episodes_per_seed=episodes)
+                            trained=t == tr.trained_task, n_seeds=n_seeds, episodes_per_seed=episodes,
+                            transfer_env_steps=steps, nearest_pretrained=nearest)
                  for i, t in enumerate(data.tasks)]
     return rows
 
@@ -106,6 +115,7 @@ def summary_document(data: ReportData, rows: list[SummaryRow]) -> dict[str, Any]
             "config": data.cfg.name, "config_hash": data.cfg.hash(), "seeds": res.seeds, "target": res.target,
             "claims": [dataclasses.asdict(c) for c in res.claims], "cells": [dataclasses.asdict(r) for r in rows],
             "transfer": res.transfer.to_dict() if res.transfer is not None else {},
+            "transfer_profiles": {tr.hardware: tr.to_dict() for tr in primary_and_extra(res)},
             **({"identification": identification_section(res.identification)} if res.identification else {}),
             **({"links": links} if links else {})}
 
