@@ -141,7 +141,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     with _locked(run_dir, "evaluate"):
         for sd in seed_folders(run_dir):
             run_evaluation(sd, episodes=args.episodes)
-        print(format_summary(aggregate_run(run_dir)))
+        print(format_summary(aggregate_run(run_dir, episodes=args.episodes)))
     return 0
 
 

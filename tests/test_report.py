@@ -44,7 +44,8 @@ def run_dir(tmp_path_factory) -> Path:
     (root / "transfer_map").mkdir()
     (root / "transfer_map" / "summary.json").write_text(json.dumps(
         {"xs": [0.0, 0.5], "ys": [0.0], "success": [[1.0, 0.5]]}))
-    (root / "run.json").write_text(json.dumps({"stages": {"pretrain": {"seconds": 12.5}, EVIL: {"seconds": 1.0}}}))
+    (root / "run.json").write_text(json.dumps({"config_hash": cfg.hash(),  # validated on read (pipeline/validate.py)
+                                               "stages": {"pretrain": {"seconds": 12.5}, EVIL: {"seconds": 1.0}}}))
     build_report(root)
     return root
 

@@ -10,7 +10,6 @@ against the config's success target. The result is a typed
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from bullet_transfer.config import Config
 from bullet_transfer.core import seeds as seed_streams
 from bullet_transfer.pipeline.artifacts import load_seed, seed_folders
 from bullet_transfer.pipeline.layout import PRETRAIN_PREFIX, SeedFolder, cells_key, transfer_prefix
+from bullet_transfer.pipeline.validate import Expect, read_cells, read_transfer_result
 
 # The measures the claims rest on are importable from here too (tests, benchmarks/pretrain.py).
 __all__ = ["aggregate_run", "drive_cluster_margin", "drive_linear_gap", "expected_nearest", "format_summary",
@@ -61,7 +61,7 @@ def _pretrain_section(cfg: Config, cells: Sequence, rng: np.random.Generator) ->
                            aggregate=ScoreAggregate(**scores))
 
 
-def _transfer_section(cfg: Config, hw: str, cells: Sequence, seed_dirs: Sequence[SeedFolder],
+def _transfer_section(cfg: Config, hw: str, cells: Sequence, seed_dirs: Sequence[SeedFolder], seeds: Sequence[int],
                       rng: np.random.Generator) -> TransferSection | None:
     """Success per task under a transferred profile, with CIs; None where a seed lacks it."""
     ev = cfg.evaluation
@@ -70,7 +70,7 @@ def _transfer_section(cfg: Config, hw: str, cells: Sequence, seed_dirs: Sequence
         return None
     success = np.stack([c[key] for c in cells])                                      # (S, T, 1, n)
     dist = np.stack([c[cells_key(transfer_prefix(hw), "distance")] for c in cells])
-    results = [json.loads(sd.transfer_result(hw).read_text()) for sd in seed_dirs]
+    results = [read_transfer_result(sd, hw, Expect(cfg, s)) for sd, s in zip(seed_dirs, seeds)]
     return TransferSection(hardware=hw, trained_task=cfg.transfer.task,
                            success=_cell_matrix(success, ev.bootstrap_reps, ev.confidence, rng),
                            per_seed=success.mean(-1)[..., 0].tolist(),
@@ -80,14 +80,16 @@ def _transfer_section(cfg: Config, hw: str, cells: Sequence, seed_dirs: Sequence
                            nearest=[r["nearest_pretrained"] for r in results])
 
 
-def aggregate_run(run_dir: Path) -> RunResults:
-    """Every seed of ``run_dir`` aggregated, and the claims checked on the result."""
+def aggregate_run(run_dir: Path, episodes: int | None = None) -> RunResults:
+    """Every seed of ``run_dir`` aggregated, and the claims checked on the result. ``episodes``:
+    that of an evaluation other than the run's own (``evaluate --episodes``)."""
     seed_dirs = seed_folders(run_dir)
     loaded = [load_seed(sd) for sd in seed_dirs]  # each checkpoint read once
     models, cfg, seeds = [m for m, _, _ in loaded], loaded[0][1], [s for _, _, s in loaded]
     rng = np.random.default_rng(seed_streams.BOOTSTRAP_SEED)
     target = cfg.learner.success_target
-    cells = [np.load(sd.cells) for sd in seed_dirs]
+    cells = [read_cells(sd.evaluation_for(episodes, cfg.evaluation.episodes_per_cell)[0], Expect(cfg, s), episodes)
+             for sd, s in zip(seed_dirs, seeds)]
     tasks = [cfg.tasks[t].name for t in cfg.pretrain.tasks]
     hardware = list(cfg.pretrain.hardware)
 
@@ -96,7 +98,7 @@ def aggregate_run(run_dir: Path) -> RunResults:
     claims = [pretrain_claim(pretrain.success, tasks, hardware, target), *separation_claims(margins)]
     sections = []
     for hw in cfg.new_hardware:
-        section = _transfer_section(cfg, hw, cells, seed_dirs, rng)
+        section = _transfer_section(cfg, hw, cells, seed_dirs, seeds, rng)
         if section is not None:
             claims += transfer_claims(cfg, section)
         sections.append(section)
@@ -107,8 +109,8 @@ def aggregate_run(run_dir: Path) -> RunResults:
         cluster = [drive_cluster_margin(m, cfg) for m in models]
         gaps = [drive_linear_gap(m, cfg) for m in models]
         claims += drive_claims(cluster, gaps)
-    identification = identification_results(cfg, seed_dirs)
-    claims += identification_claims(cfg, identification, shortcut_r2(seed_dirs))
+    identification = identification_results(cfg, seed_dirs, seeds)
+    claims += identification_claims(cfg, identification, shortcut_r2(cfg, seed_dirs, seeds))
     return RunResults(config=cfg.name, config_hash=cfg.hash(), seeds=seeds, target=target, tasks=tasks,
                       pretrain_hardware=hardware, pretrain=pretrain, embedding_separation=margins,
                       transfer=primary, transfer_extra=extra, drive_cluster_margin=cluster,

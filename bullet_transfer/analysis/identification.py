@@ -8,15 +8,14 @@ is Wilson's on the episodes pooled over seeds (each episode is a fresh robot).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 from bullet_transfer.analysis.results import Claim
 from bullet_transfer.config import Config
 from bullet_transfer.core.stats import wilson_interval
-from bullet_transfer.learn.checkpoint import load_estimator
 from bullet_transfer.pipeline.layout import SeedFolder
+from bullet_transfer.pipeline.validate import Expect, load_checked_estimator, read_identification
 
 
 @dataclass(frozen=True)
@@ -40,14 +39,15 @@ def _pooled(hw: str, method: str, tasks: list[int], counts: Sequence[Sequence[in
                                 n, env_steps)
 
 
-def identification_results(cfg: Config, seed_dirs: Sequence[SeedFolder]) -> list[IdentificationResult]:
+def identification_results(cfg: Config, seed_dirs: Sequence[SeedFolder],
+                           seeds: Sequence[int]) -> list[IdentificationResult]:
     """Every (new profile, method) whose identification file exists for every seed."""
     out = []
     for hw in cfg.new_hardware:
         paths = [sd.identification(hw) for sd in seed_dirs]
         if not all(p.is_file() for p in paths):
             continue
-        docs = [json.loads(p.read_text(encoding="utf-8")) for p in paths]
+        docs = [read_identification(sd, hw, Expect(cfg, s)) for sd, s in zip(seed_dirs, seeds)]
         tasks = list(cfg.pretrain.tasks)
         for method in ("inference", "cem"):
             last = [d["curves"][method][-1] for d in docs if d["curves"].get(method)]
@@ -63,11 +63,12 @@ def identification_results(cfg: Config, seed_dirs: Sequence[SeedFolder]) -> list
     return out
 
 
-def shortcut_r2(seed_dirs: Sequence[SeedFolder]) -> list[list[float]] | None:
+def shortcut_r2(cfg: Config, seed_dirs: Sequence[SeedFolder], seeds: Sequence[int]) -> list[list[float]] | None:
     """Per seed, the no-shortcut test's R^2 after each step (None: no estimator was trained)."""
     if not all(sd.estimator.is_file() for sd in seed_dirs):
         return None
-    return [load_estimator(sd.estimator)[1]["shortcut_r2_per_step"] for sd in seed_dirs]
+    return [load_checked_estimator(sd.estimator, Expect(cfg, s))[1]["shortcut_r2_per_step"]
+            for sd, s in zip(seed_dirs, seeds)]
 
 
 def identification_claims(cfg: Config, results: Sequence[IdentificationResult],

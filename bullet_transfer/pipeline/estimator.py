@@ -26,5 +26,5 @@ def run_estimator(folder: SeedFolder | str | Path) -> dict[str, Any]:
     info = {"env_steps": history[-1]["env_steps"], "seconds": round(time.perf_counter() - t0, 2),
             "history": history,
             "shortcut_r2_per_step": shortcut_r2(model, cfg, est, cfg.identification.shortcut_episodes, seed)}
-    save_estimator(folder.estimator, est, {**info, "provenance": provenance(cfg, seed)})
+    save_estimator(folder.estimator, est, {**info, "provenance": provenance(cfg, seed, stage="estimator")})
     return info

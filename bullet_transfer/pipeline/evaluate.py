@@ -3,6 +3,7 @@ transferred profile (mean latents, deterministic actions)."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -11,13 +12,14 @@ import torch
 
 from bullet_transfer.core import seeds
 from bullet_transfer.core.io import atomic_write, write_json
-from bullet_transfer.learn.checkpoint import load_embedding
 from bullet_transfer.learn.evaluate import BatchPool, CellResults, evaluate_cells
 from bullet_transfer.learn.latents import cell_latents
 from bullet_transfer.learn.reading import ReadingCorrection
 from bullet_transfer.pipeline.artifacts import load_seed
-from bullet_transfer.pipeline.layout import PRETRAIN_PREFIX, SeedFolder, cells_key, success_key, transfer_prefix
+from bullet_transfer.pipeline.layout import (CELLS_PROVENANCE, PRETRAIN_PREFIX, PROVENANCE_KEY, SeedFolder, cells_key,
+                                             success_key, transfer_prefix)
 from bullet_transfer.pipeline.provenance import provenance
+from bullet_transfer.pipeline.validate import Expect, load_checked_embedding
 
 
 def cells_arrays(prefix: str, res: CellResults, keep: int) -> dict[str, np.ndarray]:
@@ -38,7 +40,8 @@ def cells_arrays(prefix: str, res: CellResults, keep: int) -> dict[str, np.ndarr
 
 
 def run_evaluation(folder: SeedFolder | str | Path, episodes: int | None = None) -> dict[str, Any]:
-    """Writes evaluation/cells.npz and evaluation/summary.json; returns the summary."""
+    """Writes evaluation/cells.npz and evaluation/summary.json (with ``episodes`` other than the
+    config's: evaluation/episodes_<n>/, beside the run's own); returns the summary."""
     folder = SeedFolder.of(folder)
     model, cfg, seed = load_seed(folder)
     ev = cfg.evaluation
@@ -46,7 +49,8 @@ def run_evaluation(folder: SeedFolder | str | Path, episodes: int | None = None)
     tasks, n_tasks = list(cfg.pretrain.tasks), len(cfg.pretrain.tasks)
     pool = BatchPool(cfg)
     arrays: dict[str, np.ndarray] = {}
-    summary: dict[str, Any] = {"episodes_per_cell": episodes, "provenance": provenance(cfg, seed)}
+    prov = provenance(cfg, seed, stage="evaluate")
+    summary: dict[str, Any] = {"episodes_per_cell": episodes, "provenance": prov}
     try:
         pre = evaluate_cells(model, cfg, tasks, list(cfg.pretrain_profiles), cell_latents(model, n_tasks),
                              episodes, seed=seeds.pretrain_cells_eval(seed), keep_paths=ev.saved_trajectories,
@@ -54,7 +58,7 @@ def run_evaluation(folder: SeedFolder | str | Path, episodes: int | None = None)
         arrays.update(cells_arrays(PRETRAIN_PREFIX, pre, ev.saved_trajectories))
         summary[success_key(PRETRAIN_PREFIX)] = pre.success_rate.tolist()
         for hw in sorted(folder.transferred(cfg.new_hardware)):  # name order, as recorded runs did
-            emb, payload = load_embedding(folder.transfer_embedding(hw))
+            emb, payload = load_checked_embedding(folder.transfer_embedding(hw), hw, Expect(cfg, seed))
             offset = payload.get("reading_offset")  # transfer.adapter: calibration
             res = evaluate_cells(model, cfg, tasks, [cfg.profile(hw)], cell_latents(model, n_tasks, emb.mean.detach()),
                                  episodes, seed=seeds.new_hardware_eval(seed), keep_paths=ev.saved_trajectories,
@@ -64,6 +68,10 @@ def run_evaluation(folder: SeedFolder | str | Path, episodes: int | None = None)
             summary[success_key(transfer_prefix(hw))] = res.success_rate[:, 0].tolist()
     finally:
         pool.close()
-    atomic_write(folder.cells, lambda fh: np.savez_compressed(fh, **arrays))
-    write_json(folder.evaluation_summary, summary)
+    # Only what identifies the file (not package versions or the git commit, which are in
+    # summary.json beside it): cells.npz stays a function of the config and the seed.
+    arrays[PROVENANCE_KEY] = np.array(json.dumps({k: prov[k] for k in CELLS_PROVENANCE}, sort_keys=True))
+    cells, summary_file = folder.evaluation_for(episodes, ev.episodes_per_cell)
+    atomic_write(cells, lambda fh: np.savez_compressed(fh, **arrays))
+    write_json(summary_file, summary)
     return summary

@@ -7,7 +7,6 @@ the no-shortcut test."""
 from __future__ import annotations
 
 from pathlib import Path
-import json
 from typing import Any
 
 import torch
@@ -15,19 +14,20 @@ import torch
 from bullet_transfer.core import seeds
 from bullet_transfer.core.io import write_json
 from bullet_transfer.learn.evaluate import BatchPool, evaluate_cells
-from bullet_transfer.learn.checkpoint import load_estimator
 from bullet_transfer.learn.identify import identify_by_cem, identify_by_inference
 from bullet_transfer.learn.online import evaluate_online
 from bullet_transfer.learn.latents import cell_latents
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder, success_key, transfer_prefix
 from bullet_transfer.pipeline.provenance import provenance
+from bullet_transfer.pipeline.validate import (Expect, load_checked_estimator, read_evaluation_summary,
+                                               read_transfer_result)
 
 METHODS = ("inference", "cem")
 
 
 def _online_section(model, cfg, folder: SeedFolder, profile, seed: int) -> dict[str, Any]:
-    est, _ = load_estimator(folder.estimator)
+    est, _ = load_checked_estimator(folder.estimator, Expect(cfg, seed))
     res = evaluate_online(model, cfg, est, profile, cfg.identification.online_episodes, seed)
     per_task = {"tasks": res.tasks, "episodes": int(res.first.shape[1]),
                 "first_successes": res.first.sum(1).tolist(), "carried_successes": res.carried.sum(1).tolist(),
@@ -62,14 +62,16 @@ def run_identification(folder: SeedFolder | str | Path, hardware: str | None = N
                               for k, (steps, z) in enumerate(search(model, cfg, profile, task, seed))]
     finally:
         pool.close()
-    result = {"hardware": hardware, "task": task, "curves": curves, "provenance": provenance(cfg, seed)}
+    result = {"hardware": hardware, "task": task, "curves": curves,
+              "provenance": provenance(cfg, seed, stage="identify")}
     if cfg.identification.online:
         result["online"] = _online_section(model, cfg, folder, profile, seed)
         curves["online"] = result["online"]["curve"]
     if folder.transfer_result(hardware).is_file() and folder.evaluation_summary.is_file():
         # p_rho transfer on the same axes: its env steps, and its success over every task
-        steps = json.loads(folder.transfer_result(hardware).read_text())["env_steps"]
-        rates = json.loads(folder.evaluation_summary.read_text()).get(success_key(transfer_prefix(hardware)))
+        steps = read_transfer_result(folder, hardware, Expect(cfg, seed))["env_steps"]
+        rates = read_evaluation_summary(folder.evaluation_summary, Expect(cfg, seed)).get(
+            success_key(transfer_prefix(hardware)))
         if rates is not None:
             curves["transfer"] = [{"env_steps": steps, "success": float(sum(rates) / len(rates))}]
     write_json(folder.identification(hardware), result)

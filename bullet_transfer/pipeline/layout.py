@@ -20,18 +20,39 @@ A sweep folder holds ``sweep.json``, ``config.yaml``, ``runs/seed_<s>/`` (a run 
 and ``seed_<s>`` links to ``runs/seed_<s>/seed_<s>``, so it reads as a run folder too.
 
 Adding an artifact: declare it here (and in :meth:`RunFolder.expected_files`), write it in its
-stage. ``tests/test_layout.py`` checks a finished run folder against this module.
+stage, give it a schema in ``pipeline/validate.py`` and read it only through that.
+``tests/test_pipeline.py`` checks a finished run folder against this module.
+
+What produced an artifact is recorded in the artifact itself, as its ``provenance`` (config
+name and hash, seed, ``stage``, ``layout_version`` = LAYOUT_VERSION, package versions, git
+commit, CPU): a key of the payload in checkpoint.pt, estimator.pt and embedding.pt, a key of the
+object in result.json, evaluation/summary.json and identification/<hw>.json, and in cells.npz
+the 0-d string array PROVENANCE_KEY holding its CELLS_PROVENANCE keys as JSON. The two csv files cannot hold it
+without breaking csv readers; they belong to their stage's record: metrics.csv to checkpoint.pt
+(its row count and last env steps must match the finished checkpoint's iteration and env
+steps), history.csv to result.json (one row per transfer iteration). run.json holds the config
+hash every artifact of a run folder must carry; config.yaml repeats it in its first line.
+Every reader checks all of this in ``pipeline/validate.py``; a damaged or foreign artifact is
+an ``ArtifactError`` naming the file (exit 2), and ``run`` moves it aside
+(``<name>.corrupt-<time>``) and rebuilds its stage and the stages after it. NaN or inf weights
+in a torch file stay exit 3 in every command, ``run`` included (a diverged training is not
+rebuilt).
 """
 
 from __future__ import annotations
 
 import re
+import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 # Version of this layout and of the artifacts in it, recorded in run.json. A folder written
 # by another version is refused with a message naming both (see pipeline/artifacts.py).
 LAYOUT_VERSION = 2
+# The cells.npz key of its provenance (a 0-d unicode array: JSON of these provenance keys only,
+# so that the file is a function of config and seed; the rest is in evaluation/summary.json).
+PROVENANCE_KEY = "provenance"
+CELLS_PROVENANCE = ("config_name", "config_hash", "seed", "stage", "layout_version")
 
 # ----------------------------------------------------------------------------- cells.npz keys
 PRETRAIN_PREFIX = "pretrain"
@@ -53,6 +74,19 @@ def cells_key(prefix: str, what: str) -> str:
 def success_key(prefix: str) -> str:
     """evaluation/summary.json key of the success matrix of ``prefix``."""
     return f"{prefix}_success"
+
+
+def move_aside(path: Path, tag: str = "corrupt") -> Path | None:
+    """Rename ``path`` to ``<name>.<tag>-<time>`` beside it (never over another file); None when
+    there is nothing to move."""
+    if not path.exists() and not path.is_symlink():
+        return None
+    stamp = time.strftime("%Y%m%dT%H%M%S")
+    target, k = path.with_name(f"{path.name}.{tag}-{stamp}"), 1
+    while target.exists():
+        target, k = path.with_name(f"{path.name}.{tag}-{stamp}.{k}"), k + 1
+    path.rename(target)
+    return target
 
 
 # ----------------------------------------------------------------------------- seed folder
@@ -129,6 +163,15 @@ class SeedFolder:
     @property
     def evaluation_summary(self) -> Path:
         return self.evaluation_dir / "summary.json"
+
+    def evaluation_for(self, episodes: int | None, run_episodes: int) -> tuple[Path, Path]:
+        """(cells.npz, summary.json) of an evaluation with ``episodes`` per cell: the run's own
+        when that is the run's number (``run_episodes``) or None, else beside it in
+        ``evaluation/episodes_<n>/`` (``evaluate --episodes N`` never writes over the run's)."""
+        if episodes is None or episodes == run_episodes:
+            return self.cells, self.evaluation_summary
+        other = self.evaluation_dir / f"episodes_{episodes}"
+        return other / "cells.npz", other / "summary.json"
 
     # identification/
     def identification(self, hardware: str) -> Path:
@@ -213,6 +256,19 @@ class RunFolder:
     @property
     def summary_csv(self) -> Path:
         return self.path / self.SUMMARY_CSV
+
+    def stale_temporaries(self) -> list[Path]:
+        """``.*.tmp`` files under the folder (core.io.atomic_write's, left by a kill mid-write);
+        sweep links are not followed."""
+        out, todo = [], [self.path]
+        while todo:
+            d = todo.pop()
+            for p in d.iterdir() if d.is_dir() else ():
+                if p.is_dir() and not p.is_symlink():
+                    todo.append(p)
+                elif p.name.startswith(".") and p.name.endswith(".tmp") and p.is_file() and not p.is_symlink():
+                    out.append(p)
+        return sorted(out)
 
     # seeds
     def seed(self, seed: int) -> SeedFolder:

@@ -25,7 +25,7 @@ class _MetricsAndCheckpoint:
 
     def __init__(self, folder: SeedFolder, cfg: Config, seed: int, rows: list[dict[str, Any]], bar: tqdm):
         self.folder, self.cfg, self.seed, self.rows, self.bar = folder, cfg, seed, rows, bar
-        self.meta = provenance(cfg, seed)
+        self.meta = provenance(cfg, seed, stage="pretrain")
 
     def save(self, trainer: Trainer, row: dict[str, Any], finished: bool) -> None:
         save_checkpoint(self.folder.checkpoint, trainer.model,

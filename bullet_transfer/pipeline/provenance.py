@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from bullet_transfer.config import Config
+from bullet_transfer.pipeline.layout import LAYOUT_VERSION
 
 PACKAGES = ("bullet-transfer", "pybullet", "torch", "gymnasium", "numpy", "matplotlib")
 
@@ -90,7 +91,10 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine() or "unknown"
 
 
-def provenance(cfg: Config, seed: int | None = None) -> dict[str, Any]:
-    return {"config_name": cfg.name, "config_hash": cfg.hash(), "seed": seed,
+def provenance(cfg: Config, seed: int | None = None, stage: str | None = None) -> dict[str, Any]:
+    """What produced an artifact (``stage`` and the layout version only for a stage's artifacts;
+    checked on read by pipeline/validate.py)."""
+    where = {} if stage is None else {"stage": stage, "layout_version": LAYOUT_VERSION}
+    return {"config_name": cfg.name, "config_hash": cfg.hash(), "seed": seed, **where,
             "packages": package_versions(), **git_state(), "platform": platform.platform(),
             "cpu": cpu_model()}

@@ -1,7 +1,9 @@
 """The stages of a run, in order, with the files that show each one done.
 
-``bullet-transfer run`` (run/runner.py) executes this list; a stage whose outputs exist and
-whose record carries the config hash is skipped. Per-seed stages depend only on the config
+``bullet-transfer run`` (run/runner.py) executes this list; a stage whose outputs exist, pass
+its ``check`` (pipeline/validate.py) and whose record carries the config hash is skipped. A
+stage whose check fails is rebuilt, and so is every stage after it (of its seed; and the stages
+after the seeds). Per-seed stages depend only on the config
 and their seed, so they can run in parallel across seeds. To add a stage: write its module
 here in pipeline/, declare its files in layout.py, and append it below.
 """
@@ -14,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from bullet_transfer.config import Config
+from bullet_transfer.pipeline.artifacts import check_pretrain, check_transfer
 from bullet_transfer.pipeline.baselines.variants import run_baselines
 from bullet_transfer.pipeline.estimator import run_estimator
 from bullet_transfer.pipeline.evaluate import run_evaluation
@@ -22,6 +25,8 @@ from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.pipeline.pretrain import pretrain_run
 from bullet_transfer.pipeline.transfer import run_transfer
 from bullet_transfer.pipeline.transfer_map import run_transfer_map
+from bullet_transfer.pipeline.validate import (Expect, load_checked_estimator, read_cells, read_evaluation_summary,
+                                               read_identification)
 
 
 @dataclass(frozen=True)
@@ -30,26 +35,42 @@ class Stage:
     outputs: Callable[[], list[Path]]   # files that must exist for the stage to count as done
     action: Callable[[], Any]
     seed: int | None = None             # the seed a per-seed stage belongs to
+    check: Callable[[], Any] | None = None  # validates the outputs: ArtifactError / Incomplete
 
     def outputs_exist(self) -> bool:
         return all(p.exists() for p in self.outputs())
+
+    def validate(self) -> None:
+        """Raise ArtifactError (damaged or foreign output) or Incomplete (to be resumed)."""
+        if self.check is not None:
+            self.check()
 
 
 def seed_stages(cfg: Config, run: RunFolder, seed: int, progress: bool, tensorboard: bool = False,
                 callbacks: Sequence[Any] = ()) -> list[Stage]:
     """pretrain -> [estimator] -> transfer (every new profile) -> evaluate -> identify (every new
     profile), for one seed. ``tensorboard`` and ``callbacks`` go to pretraining (pipeline/pretrain.py)."""
-    sd = run.seed(seed)
+    sd, ex = run.seed(seed), Expect(cfg, seed)
+
+    def evaluated() -> None:
+        read_cells(sd.cells, ex, require=cfg.new_hardware)
+        read_evaluation_summary(sd.evaluation_summary, ex)
+
     out = [Stage(f"seed_{seed}/pretrain", lambda: [sd.checkpoint],
                  lambda: pretrain_run(cfg, sd.path, seed, resume=True, progress=progress,
-                                      tensorboard=tensorboard, callbacks=callbacks), seed=seed)]
+                                      tensorboard=tensorboard, callbacks=callbacks), seed=seed,
+                 check=lambda: check_pretrain(sd, cfg, seed))]
     if cfg.identification.online:
-        out.append(Stage(f"seed_{seed}/estimator", lambda: [sd.estimator], lambda: run_estimator(sd), seed=seed))
+        out.append(Stage(f"seed_{seed}/estimator", lambda: [sd.estimator], lambda: run_estimator(sd), seed=seed,
+                         check=lambda: load_checked_estimator(sd.estimator, ex)))
     out += [Stage(f"seed_{seed}/transfer/{h}", lambda h=h: [sd.transfer_result(h)],
-                  lambda h=h: run_transfer(sd, h), seed=seed) for h in cfg.new_hardware]
-    out.append(Stage(f"seed_{seed}/evaluate", lambda: [sd.cells], lambda: run_evaluation(sd), seed=seed))
+                  lambda h=h: run_transfer(sd, h), seed=seed, check=lambda h=h: check_transfer(sd, h, ex))
+            for h in cfg.new_hardware]
+    out.append(Stage(f"seed_{seed}/evaluate", lambda: [sd.cells], lambda: run_evaluation(sd), seed=seed,
+                     check=evaluated))
     out += [Stage(f"seed_{seed}/identify/{h}", lambda h=h: [sd.identification(h)],
-                  lambda h=h: run_identification(sd, h), seed=seed) for h in cfg.new_hardware]
+                  lambda h=h: run_identification(sd, h), seed=seed, check=lambda h=h: read_identification(sd, h, ex))
+            for h in cfg.new_hardware]
     return out
 
 

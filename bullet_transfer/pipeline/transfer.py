@@ -12,11 +12,12 @@ import torch
 from bullet_transfer.core.io import write_csv, write_json
 from bullet_transfer.core.seeds import seed_everything
 from bullet_transfer.learn.calibration import transfer_calibrated
-from bullet_transfer.learn.checkpoint import load_estimator, save_embedding
+from bullet_transfer.learn.checkpoint import save_embedding
 from bullet_transfer.learn.transfer import transfer
 from bullet_transfer.pipeline.artifacts import distances_to_pretrained, load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
 from bullet_transfer.pipeline.provenance import provenance
+from bullet_transfer.pipeline.validate import Expect, load_checked_estimator
 
 
 def run_transfer(folder: SeedFolder | str | Path, hardware: str | None = None, task: int | None = None,
@@ -31,7 +32,7 @@ def run_transfer(folder: SeedFolder | str | Path, hardware: str | None = None, t
     before = {k: v.clone() for k, v in model.state_dict().items()}
     calibration: dict[str, Any] = {}
     if cfg.transfer.adapter == "calibration":
-        estimator, _ = load_estimator(folder.estimator)
+        estimator, _ = load_checked_estimator(folder.estimator, Expect(cfg, seed))
         res = transfer_calibrated(model, cfg, profile, task, seed, estimator, progress=progress)
         calibration = {"reading_offset": res.reading_offset.tolist(), "bias_estimate": res.bias_estimate,
                        "noise_covariance_estimate": res.noise_covariance,
@@ -48,7 +49,7 @@ def run_transfer(folder: SeedFolder | str | Path, hardware: str | None = None, t
                "z_e_std": res.embedding.log_std.detach()[0].exp().tolist(),
                "distance_to_pretrained": dist, "nearest_pretrained": min(dist, key=dist.get),
                "pretrained_frozen": frozen, "adapter": cfg.transfer.adapter, **calibration,
-               "provenance": provenance(cfg, seed)}
+               "provenance": provenance(cfg, seed, stage="transfer")}
     write_csv(folder.transfer_history(hardware), res.history)
     save_embedding(folder.transfer_embedding(hardware), res.embedding,
                    {"hardware": hardware, "task": task, **calibration, "provenance": summary["provenance"]})

@@ -4,7 +4,8 @@
 
     run_dir/index.html          summary of claims, figures, tables, config and provenance
     run_dir/figures/*.png       one PNG per figure (see FIGURES; Fig. 5 once per new profile)
-    run_dir/figures/.hashes.json  input hash per PNG; a PNG whose inputs are unchanged is not redrawn
+    run_dir/figures/.hashes.json  input hash per PNG; a PNG whose inputs are unchanged and that
+                                  decodes completely is not redrawn
     run_dir/summary.json, summary.csv  per-cell success with CIs (pretraining grid + every new profile);
                                 summary.json also claims, transfer, identification and ``links`` to the
                                 optional artifacts (layout: report/summary.schema.json, ``schema_version``)
@@ -26,6 +27,7 @@ from urllib.parse import quote
 from bullet_transfer.core.io import atomic_write, write_json, write_text
 from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.pipeline.provenance import git_commit, package_versions
+from bullet_transfer.pipeline.validate import image_decodes
 from bullet_transfer.report import figures as F
 from bullet_transfer.report.collect import ReportData, collect, read_json
 from bullet_transfer.report.html import render_page
@@ -51,7 +53,7 @@ def render_figures(run_dir: Path, data: ReportData, reuse_from: Sequence[Path] =
     for name, spec in figure_specs(data).items():
         h = input_hash(spec.inputs)
         target = run.figures_dir / name
-        if old.get(name) != h or not target.is_file():
+        if old.get(name) != h or not target.is_file() or not image_decodes(target):
             if others is None:
                 others = [(other, _figure_hashes(other)) for other in map(RunFolder, reuse_from)]
             src = next((o.figures_dir / name for o, hashes in others

@@ -3,7 +3,9 @@
 Every path comes from :mod:`bullet_transfer.pipeline.layout` (RunFolder / SeedFolder), every
 cells.npz key from ``cells_key``/``transfer_prefix``, every metrics.csv column from
 :mod:`bullet_transfer.learn.metrics`. Optional artifacts (baselines, transfer map, run record,
-identification curves) are None where missing or unreadable: their section then says "not run".
+identification curves) are None where missing: their section then says "not run". Every
+artifact of every seed folder, and run.json, is checked first (pipeline/validate.py): a damaged
+or foreign one is an ArtifactError naming the file, never a section quietly left out.
 """
 
 from __future__ import annotations
@@ -19,9 +21,10 @@ import numpy as np
 from bullet_transfer.analysis.aggregate import aggregate_run
 from bullet_transfer.analysis.results import RunResults
 from bullet_transfer.config import Config
-from bullet_transfer.core.io import read_csv
-from bullet_transfer.pipeline.artifacts import load_seed, seed_folders
+from bullet_transfer.pipeline.artifacts import check_seed_outputs, load_seed_payload, seed_folders
 from bullet_transfer.pipeline.layout import RunFolder, SeedFolder
+from bullet_transfer.pipeline.validate import (Expect, read_cells, read_identification, read_metrics, read_run_record,
+                                               read_transfer_result)
 
 __all__ = ["BaselineRow", "Embedding", "ReportData", "baseline_rows", "collect", "read_json"]
 
@@ -134,22 +137,32 @@ def collect(run_dir: Path) -> ReportData:
     run_dir = Path(run_dir)
     run = RunFolder(run_dir)
     seed_dirs = seed_folders(run_dir)
-    model, cfg, _ = load_seed(seed_dirs[0])
+    run_record = read_run_record(run.record) if run.record.exists() else None
+    loaded = [load_seed_payload(sd) for sd in seed_dirs]
+    model, cfg = loaded[0][0], loaded[0][2]
+    expect = [Expect(c, s) for _, _, c, s in loaded]
+    for sd, ex, (_, payload, _, _) in zip(seed_dirs, expect, loaded):
+        check_seed_outputs(sd, ex, payload)
     tasks = list(cfg.pretrain.tasks)
     transfer_hw = cfg.transfer.hardware
-    with np.load(seed_dirs[0].cells) as npz:
-        first_seed_cells = {k: npz[k] for k in npz.files}
+    first_seed_cells = read_cells(seed_dirs[0].cells, expect[0])
+
+    def optional(path, read):  # read(sd, ex) where path(sd) exists, else None
+        return [read(sd, ex) if path(sd).exists() else None for sd, ex in zip(seed_dirs, expect)]
     return ReportData(
         run_dir=run_dir, cfg=cfg, results=aggregate_run(run_dir), seed_dirs=seed_dirs, tasks=tasks,
         hardware=list(cfg.pretrain.hardware), transfer_hw=transfer_hw,
         task_names={t: cfg.tasks[t].name for t in tasks},
         task_embedding=_embedding(model.task_embedding), hw_embedding=_embedding(model.hw_embedding),
         first_seed_cells=first_seed_cells,
-        transfer_results=[read_json(sd.transfer_result(transfer_hw)) for sd in seed_dirs],
-        metrics=[read_csv(sd.metrics) if sd.metrics.exists() else [] for sd in seed_dirs],
-        identification={hw: [read_json(sd.identification(hw)) for sd in seed_dirs] for hw in cfg.new_hardware},
+        transfer_results=optional(lambda sd: sd.transfer_result(transfer_hw),
+                                  lambda sd, ex: read_transfer_result(sd, transfer_hw, ex)),
+        metrics=[read_metrics(sd.metrics, payload) for sd, (_, payload, _, _) in zip(seed_dirs, loaded)],
+        identification={hw: optional(lambda sd, hw=hw: sd.identification(hw),
+                                     lambda sd, ex, hw=hw: read_identification(sd, hw, ex))
+                        for hw in cfg.new_hardware},
         baselines=baseline_rows(read_json(run.baselines_summary)),
         transfer_map=read_json(run.transfer_map_summary), transfer_map_paper=read_json(run.transfer_map_paper),
         transfer_map_finetune=read_json(run.transfer_map_finetune),
-        run_record=read_json(run.record),
+        run_record=run_record,
         run_provenance=_run_provenance(seed_dirs[0], transfer_hw))

@@ -6,6 +6,12 @@ so an interrupted run continues where it stopped (pretraining itself resumes fro
 checkpoint). A run folder belongs to one config: pointing another config at it is refused,
 and a lock keeps two processes from using one folder at once.
 
+Every existing output is validated first (pipeline/validate.py): a damaged or foreign one
+(another config's, another seed's, truncated, wrong keys or shapes, not finite) is moved aside
+as ``<name>.corrupt-<time>`` and its stage rebuilt, with every later stage of its seed and the
+stages after the seeds. A damaged run.json is moved aside too when config.yaml shows that this
+config wrote the folder. Leftover ``.*.tmp`` files (a kill mid-write) are removed at the start.
+
 With several seeds and ``workers`` > 1 the per-seed stage chains (pretrain -> transfer ->
 evaluate -> identify) run in parallel, one spawned process per seed at a time; each chain is
 a function of the config and its seed only, so the numbers do not depend on the number of
@@ -31,6 +37,8 @@ from bullet_transfer.pipeline.lock import RunLock
 from bullet_transfer.pipeline.provenance import provenance
 from bullet_transfer.pipeline.stages import Stage, run_stages
 from bullet_transfer.pipeline.tensorboard import require_tensorboard
+from bullet_transfer.pipeline.layout import move_aside
+from bullet_transfer.pipeline.validate import ArtifactError, Incomplete, config_file_hash, read_run_record
 from bullet_transfer.report.build import build_report
 from bullet_transfer.run.claim import claim_folder
 from bullet_transfer.run.progress import RowReporter, SeedLines, send
@@ -99,11 +107,20 @@ class Runner:
         self.pretrain_callbacks: tuple = ()  # a worker's progress reporter (see _run_seed_stages)
         self.seed_lines: SeedLines | None = None  # the last parallel run's per-seed progress
         self.record: dict[str, Any] = {}
+        self.set_aside: list[str] = []   # artifacts moved aside by this run (damaged or foreign)
 
     # ------------------------------------------------------------------ bookkeeping
     def _claim(self) -> None:
         """Take the folder for this config (refused if its run.json is of another), and
-        continue its record."""
+        continue its record (a damaged one is moved aside when config.yaml is of this config)."""
+        if self.folder.record.exists():
+            try:
+                read_run_record(self.folder.record)
+            except ArtifactError as exc:
+                if config_file_hash(self.folder.config_file) != self.cfg.hash():
+                    raise ArtifactError(exc.path, f"{exc.what}; config.yaml does not show that this config "
+                                                  f"({self.cfg.hash()}) wrote the folder: move it aside") from None
+                self._set_aside(exc, "run record")
         found = claim_folder(self.folder, self.cfg, self.folder.record)
         self.record = found if found is not None else {
             "config_hash": self.cfg.hash(), "config_name": self.cfg.name, "stages": {}}
@@ -113,10 +130,34 @@ class Runner:
         self.record["seeds"] = sorted(set(self.record.get("seeds", [])) | set(self.seeds))
         write_json(self.folder.record, self.record)
 
+    def _set_aside(self, exc: ArtifactError, stage: str) -> None:
+        """Move a damaged or foreign artifact (and the files its rebuild replaces) aside."""
+        moved = move_aside(exc.path)
+        for other in exc.also:
+            move_aside(other, "superseded")
+        self.set_aside.append(str(exc.path))
+        print(f"bullet-transfer: rebuilding {stage}: {exc} (moved aside to {moved.name if moved else '-'})",
+              file=sys.stderr)
+
     def _done(self, stage: Stage) -> bool:
+        """Recorded for this config, outputs there and valid; damaged or foreign ones are moved aside."""
+        if not stage.outputs_exist():
+            return False
+        try:
+            stage.validate()
+        except Incomplete:
+            return False
+        except ArtifactError as exc:
+            self._set_aside(exc, stage.name)
+            return False
         rec = self.record["stages"].get(stage.name)
-        return bool(rec and rec.get("config_hash") == self.cfg.hash()
-                    and stage.outputs_exist())
+        return bool(rec and rec.get("config_hash") == self.cfg.hash())
+
+    def _must_run(self, stage: Stage, ran: set) -> bool:
+        """Not done, or after a stage of its seed that ran (a stage after the seeds: after one
+        that was set aside), or the report (always rebuilt)."""
+        upstream = stage.seed in ran if stage.seed is not None else bool(self.set_aside)
+        return stage.name == "report" or upstream or not self._done(stage)
 
     # ------------------------------------------------------------------ stages
     def stages(self) -> list[Stage]:
@@ -137,10 +178,10 @@ class Runner:
 
         todo: dict[int, list[str]] = {}
         for st in stages:
-            if self._done(st):
-                bar.update(1)
-            else:
+            if self._must_run(st, set(todo)):
                 todo.setdefault(st.seed, []).append(st.name)
+            else:
+                bar.update(1)
         threads = self.cfg.learner.torch_threads
         errors: list[tuple[int, BaseException]] = []
         queue, self.seed_lines = SPAWN.Queue(), SeedLines(list(todo), enabled=self.progress)
@@ -170,7 +211,10 @@ class Runner:
         """Every stage not done yet; with ``pretrain_only`` just the pretrainings (a sweep
         schedules them apart from the short stages that follow; the report is not built)."""
         with RunLock(self.run_dir):
+            self.set_aside = []
             self._claim()
+            for tmp in self.folder.stale_temporaries():
+                tmp.unlink(missing_ok=True)
             self._save_record()
             stages = [st for st in self.stages() if not pretrain_only or st.name.endswith("/pretrain")]
             start = time.perf_counter()
@@ -178,9 +222,11 @@ class Runner:
             if self.workers > 1 and len(self.seeds) > 1:
                 self._run_seeds_in_parallel([st for st in stages if st.seed is not None], bar)
                 stages = [st for st in stages if st.seed is None]
+            ran: set = set()
             for stage in stages:
                 bar.set_description(f"run [{stage.name}]")
-                if stage.name == "report" or not self._done(stage):
+                if self._must_run(stage, ran):
+                    ran.add(stage.seed)
                     t0 = time.perf_counter()
                     stage.action()
                     # The report is rebuilt every time (cheap; unchanged figures are not
