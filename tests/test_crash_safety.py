@@ -87,6 +87,13 @@ def _check_complete(path: Path) -> None:
     elif suffix == ".png":
         data = path.read_bytes()
         assert data.startswith(b"\x89PNG\r\n\x1a\n") and data.endswith(b"IEND\xaeB`\x82")
+    elif suffix == ".gif":  # the rollout animation: header, trailer, and every frame decodes
+        from PIL import Image, ImageSequence
+
+        data = path.read_bytes()
+        assert data.startswith(b"GIF89a") and data.endswith(b";")
+        with Image.open(path) as im:
+            assert all(frame.load() is not None for frame in ImageSequence.Iterator(im))
     elif suffix == ".html":
         assert path.read_text().rstrip().endswith("</html>")
     else:

@@ -116,3 +116,20 @@ def test_goal_marker_is_visual_only_and_frames_are_cheap():
     finally:
         world.close()
 
+
+def test_gif_holds_every_frame(tmp_path):
+    from PIL import Image, ImageSequence
+
+    from bullet_transfer.report.animation import GAP, compose, save_gif
+
+    panels = [[Image.new("RGB", (30, 20), (40 * i, 200 - 30 * i, k * 120)) for i in range(n)]
+              for k, n in enumerate((5, 3))]
+    path = save_gif(compose(panels), tmp_path / "a.gif", frame_ms=100)
+    with Image.open(path) as im:
+        frames = [f.convert("RGB") for f in ImageSequence.Iterator(im)]
+        assert im.info["loop"] == 0
+    assert len(frames) == 5 and frames[0].size == (60 + GAP, 20)
+    for i, f in enumerate(frames):
+        px = np.asarray(f)
+        assert tuple(px[0, 0]) == (40 * i, 200 - 30 * i, 0)
+        assert tuple(px[0, 30 + GAP]) == (40 * min(i, 2), 200 - 30 * min(i, 2), 120)  # the shorter panel holds its last frame

@@ -10,6 +10,7 @@ import shutil
 from html.parser import HTMLParser
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bullet_transfer.config import load_config, with_overrides
@@ -75,9 +76,10 @@ def test_report_builds_and_references_existing_pngs(run_dir):
     refs = _refs(index)
     assert refs.imgs, "no figures on the page"
     for src in refs.imgs:
-        assert src.startswith("figures/") and src.endswith(".png") and "://" not in src
+        assert src.startswith("figures/") and src.endswith((".png", ".gif")) and "://" not in src
         assert (run_dir / src).is_file(), src
-        assert (run_dir / src).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        magic = b"GIF89a" if src.endswith(".gif") else b"\x89PNG\r\n\x1a\n"
+        assert (run_dir / src).read_bytes()[:len(magic)] == magic
     for href in refs.links:
         assert (run_dir / href).is_file(), href
     # Everything whose inputs exist in this run is drawn, optional sections included.
@@ -92,6 +94,24 @@ def test_report_builds_and_references_existing_pngs(run_dir):
     assert "PASS" in text or "FAIL" in text
     assert "not run" not in text  # every optional artifact is present in this run
     assert "http://" not in text and "https://" not in text and "<script" not in text.lower()
+
+
+def test_rollout_animation_has_a_frame_per_step_of_each_new_profile(run_dir):
+    """The report's GIF: rendered by PyBullet from the transferred embedding, one panel per new
+    profile, one frame per control step (start included), the robots moving."""
+    from PIL import Image, ImageSequence
+
+    from bullet_transfer.report.animation import GAP, PANEL
+
+    gif = run_dir / "figures" / "rollouts_new_hardware.gif"
+    smoke = load_config("smoke")
+    with Image.open(gif) as im:
+        assert im.info["loop"] == 0 and im.info["duration"] == 100  # control_dt 0.1 s per frame
+        frames = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(im)]  # every frame decodes
+    assert len(frames) == smoke.tasks[0].episode_length + 1 == 13
+    n = len(smoke.new_hardware)  # panels side by side, GAP pixels apart
+    assert frames[0].shape[1] == PANEL * n + GAP * (n - 1) and frames[0].shape[0] > PANEL
+    assert not np.array_equal(frames[0], frames[-1]) and not np.array_equal(frames[5], frames[6])
 
 
 def test_summary_links_the_optional_artifacts_and_fits_its_schema(run_dir):
@@ -218,6 +238,7 @@ def test_page_renders_in_headless_chromium(run_dir, tmp_path):
         for img in imgs:
             ok = driver.execute_script("return arguments[0].complete && arguments[0].naturalWidth > 0;", img)
             assert ok, img.get_attribute("src")
+        assert any(img.get_attribute("src").endswith("/rollouts_new_hardware.gif") for img in imgs)  # it loaded
         # An injected <script> would have run; nothing may have created an alert.
         assert driver.execute_script("return document.getElementsByTagName('script').length;") == 0
         severe = [e for e in driver.get_log("browser") if e.get("level") == "SEVERE"]

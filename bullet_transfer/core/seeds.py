@@ -124,3 +124,9 @@ def online_rollouts(seed: int) -> list[int]:
 def shortcut_rollouts(seed: int) -> list[int]:
     """Tasks and sensor noise of the no-shortcut test (acting with another profile's z_e)."""
     return [seed, 19]
+
+
+# ----------------------------------------------------------------------------- report
+def rollout_animation(seed: int) -> list[int]:
+    """Sensor noise of the episodes the report's rollout animation shows."""
+    return [seed, 20]

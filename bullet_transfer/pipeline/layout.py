@@ -6,7 +6,7 @@ A run folder (``bullet-transfer run --out DIR``)::
     DIR/seed_<s>/                          one SeedFolder per seed (below)
     DIR/baselines/summary.json             --baselines; variants pretrain under baselines/<variant>/seed_<s>/
     DIR/transfer_map/summary.json          --transfer-map (paper.json: the paper mode's, beside an adapter's)
-    DIR/index.html, summary.json, summary.csv, figures/*.png, figures/.hashes.json   the report
+    DIR/index.html, summary.json, summary.csv, figures/*.png, *.gif, figures/.hashes.json   the report
 
 A seed folder (also what ``bullet-transfer pretrain --out`` makes)::
 

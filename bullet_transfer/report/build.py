@@ -1,9 +1,11 @@
-"""Build the HTML report of a run folder from its artifacts (no training, no simulation).
+"""Build the HTML report of a run folder from its artifacts (no training; one short simulation).
 
 ``build_report(run_dir)`` writes::
 
     run_dir/index.html          summary of claims, figures, tables, config and provenance
     run_dir/figures/*.png       one PNG per figure (see FIGURES; Fig. 5 once per new profile)
+    run_dir/figures/rollouts_new_hardware.gif  a few rollouts per new profile, simulated and rendered
+                                by PyBullet (report/animation.py: the report's one simulation)
     run_dir/figures/.hashes.json  input hash per PNG; a PNG whose inputs are unchanged and that
                                   decodes completely is not redrawn
     run_dir/summary.json, summary.csv  per-cell success with CIs (pretraining grid + every new profile);
@@ -62,7 +64,10 @@ def render_figures(run_dir: Path, data: ReportData, reuse_from: Sequence[Path] =
                 png = src.read_bytes()
                 atomic_write(target, lambda fh: fh.write(png))
             else:
-                F.save(spec.draw(), target)
+                if spec.write is not None:
+                    spec.write(target)
+                else:
+                    F.save(spec.draw(), target)
                 drawn.append(name)
         new[name] = h
         present.append(name)

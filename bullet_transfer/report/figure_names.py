@@ -19,6 +19,8 @@ FIGURES = {
     "fig4_sensor_embedding.png": "Fig. 4: sensor (hardware) embedding space (first seed)",
     "fig5_transfer_trajectories.png": "Fig. 5: trajectories under the new sensor for all tasks "
                                       "(trained task highlighted; first seed)",
+    "rollouts_new_hardware.gif": "Rollouts under every new profile, rendered by PyBullet: a few episodes each "
+                                 "(trained task first; goals in the robots' colours; first seed)",
     "fig6_sensor_embedding_transfer.png": "Fig. 6: sensor embedding space with the new profile's z_e (first seed)",
     "learning_curves.png": "Pretraining learning curves: train success per cell vs env steps (band: min-max over seeds)",
     "success_pretrain.png": "Pretraining success per cell with 95% CI (all seeds)",

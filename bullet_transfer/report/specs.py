@@ -1,4 +1,5 @@
-"""The report's figures as specs: for each PNG, the inputs it is drawn from and a draw closure.
+"""The report's figures as specs: for each PNG, the inputs it is drawn from and a draw closure
+(the rollout animation, a GIF rendered by PyBullet, writes its own file: report/animation.py).
 
 :func:`figure_specs` gives ``file name -> FigureSpec`` for the figures whose inputs exist in
 the run; :func:`input_hash` fingerprints a spec's inputs together with the drawing code, so
@@ -20,6 +21,7 @@ from matplotlib.figure import Figure
 from bullet_transfer.learn import metrics
 from bullet_transfer.learn.metrics import train_success_column
 from bullet_transfer.pipeline.layout import PRETRAIN_PREFIX, cells_key, transfer_prefix
+from bullet_transfer.report import animation
 from bullet_transfer.report import figures as F
 from bullet_transfer.report.collect import ReportData
 from bullet_transfer.report.figure_names import FIGURES, PER_PROFILE, figure_captions, per_profile_name
@@ -35,10 +37,12 @@ SUMMARY_CURVES = ((metrics.TRAIN_SUCCESS_MEAN, "train mean"), (metrics.EVAL_SUCC
 
 @dataclass(frozen=True)
 class FigureSpec:
-    """``inputs``: everything the figure shows (hashed); ``draw``: makes the figure from them."""
+    """``inputs``: everything the figure shows (hashed); ``draw``: makes the figure from them;
+    ``write``: writes the file itself instead (a figure that is not a matplotlib PNG)."""
 
     inputs: Any
-    draw: Callable[[], Figure]
+    draw: Callable[[], Figure] | None
+    write: Callable[[Path], Any] | None = None
 
 
 # ----------------------------------------------------------------------------- input hash
@@ -343,6 +347,15 @@ def _sensor_embedding_transfer(data: ReportData) -> FigureSpec | None:
                       extra=[(first["z_e"], std, f"{data.transfer_hw} (new)")])
 
 
+def _rollout_animation(data: ReportData) -> FigureSpec | None:
+    """The GIF of a few rollouts per new profile (simulated and rendered only when redrawn)."""
+    first = data.seed_dirs[0]
+    inputs = animation.animation_inputs(first, data.cfg)
+    if inputs is None:
+        return None
+    return FigureSpec(inputs, None, write=lambda path: animation.write_animation(first, path))
+
+
 def figure_specs(data: ReportData) -> dict[str, FigureSpec]:
     """file name -> spec, only for the figures whose inputs exist."""
     cfg = data.cfg
@@ -357,6 +370,7 @@ def figure_specs(data: ReportData) -> dict[str, FigureSpec]:
         **{per_profile_name("fig5_transfer_trajectories.png", h): _trajectories(data, transfer_prefix(h),
                                                                                highlight=(cfg.transfer.task,))
            for h in cfg.transfer.also_hardware},
+        "rollouts_new_hardware.gif": _rollout_animation(data),
         "fig6_sensor_embedding_transfer.png": _sensor_embedding_transfer(data),
         "learning_curves.png": _learning_curves(data),
         **_success_heatmaps(data),
