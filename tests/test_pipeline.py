@@ -353,3 +353,10 @@ def test_calibration_adapter_trains_only_per_hardware_parameters(finished_run):
     assert not any(p.requires_grad for p in model.parameters())
     assert res.env_steps >= cfg.transfer.identify_episodes * cfg.episode_length
     assert res.reading_offset.shape == (2,) and res.embedding.mean.shape == (1, cfg.learner.z_hw_dim)
+    # transfer.min_iterations: at least that many probes, a policy-gradient step between two,
+    # even when the first probe already passes (the mixed grids set 3).
+    three = with_overrides(cfg, {"transfer.min_iterations": 3, "transfer.max_env_steps": 10**6})
+    res3 = transfer_calibrated(model, three, far, cfg.transfer.task, seed=1, estimator=est)
+    probes = [h for h in res3.history if h["stage"] == "probe"]
+    assert len(probes) >= 3 and res3.env_steps > res.env_steps
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())

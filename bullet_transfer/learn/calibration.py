@@ -130,7 +130,8 @@ def _transfer_calibrated(model, cfg, profile, task, seed, estimator, progress) -
             history.append(row)
             if progress is not None:
                 progress(row)
-            if row["probe_success"] >= L.success_target:
+            probes = sum(h["stage"] == "probe" for h in history)
+            if row["probe_success"] >= L.success_target and probes >= tc.min_iterations:
                 solved = True
                 break
             if steps + n * T > tc.max_env_steps:
