@@ -146,3 +146,35 @@ def test_pretrained_range_is_the_convex_hull():
     np.testing.assert_allclose(nearest_in_hull(np.array([1.0, 0.0]), seg), [0.5, 0.5])
     assert _fills_box(_t.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]))
     assert not _fills_box(_t.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]))
+
+
+def test_a_calibration_run_goes_through_to_the_report(tmp_path):
+    """transfer.adapter: calibration end to end on the smoke config: every artifact it writes
+    (history.csv included) passes the checks on read, and the report is built; the noise-matched
+    new robot's correction is stored and re-read by the evaluation."""
+    import csv
+    import json
+
+    from bullet_transfer.config import with_overrides
+    from bullet_transfer.run.runner import Runner
+    base = load_config("smoke")
+    data = base.to_dict()
+    new = next(h for h in data["hardware"] if h["name"] == base.transfer.hardware)
+    noisy = {**new, "name": "noisy", "sensor": {**new["sensor"], "covariance": [[0.2, 0.0], [0.0, 0.2]]}}
+    data["hardware"] = list(data["hardware"]) + [noisy]
+    data["transfer"]["also_hardware"] = ["noisy"]
+    from bullet_transfer.config import config_from_dict
+    cfg = with_overrides(config_from_dict(data, "smoke + calibration"),
+                         {"transfer.adapter": "calibration", "evaluation.episodes_per_cell": 8})
+    Runner(cfg, tmp_path, seeds=(0,), progress=False).run()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert {r["hardware"] for r in summary["cells"] if r["stage"] == "transfer"} == {base.transfer.hardware, "noisy"}
+    with open(tmp_path / "seed_0" / "transfer" / "noisy" / "history.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["iteration"] for r in rows] == [str(i) for i in range(1, len(rows) + 1)] and len(rows) >= 2
+    result = json.loads((tmp_path / "seed_0" / "transfer" / "noisy" / "result.json").read_text())
+    est = np.asarray(result["noise_covariance_estimate"])  # 4x the pretrained sensors' 0.05 I
+    assert np.all(np.linalg.eigvalsh(est) > 0.12) and result["reading_correction"] is not None
+    gain = np.asarray(result["reading_correction"]["gain"])
+    np.testing.assert_allclose(gain @ est @ gain.T, np.diag([0.05, 0.05]), atol=1e-6)
+    assert (tmp_path / "index.html").is_file()

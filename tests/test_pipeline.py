@@ -357,6 +357,6 @@ def test_calibration_adapter_trains_only_per_hardware_parameters(finished_run):
     # even when the first probe already passes (the mixed grids set 3).
     three = with_overrides(cfg, {"transfer.min_iterations": 3, "transfer.max_env_steps": 10**6})
     res3 = transfer_calibrated(model, three, far, cfg.transfer.task, seed=1, estimator=est)
-    probes = [h for h in res3.history if h["stage"] == "probe"]
+    probes = [h for h in res3.history if "probe_success" in h]
     assert len(probes) >= 3 and res3.env_steps > res.env_steps
     assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())

@@ -114,8 +114,9 @@ def _transfer_calibrated(model, cfg, profile, task, seed, estimator, progress) -
             emb.mean.copy_(to_latent(bias[None], profile.drive))
             emb.log_std.fill_(math.log(tc.calibration_init_std))
             offset.mean.copy_((bias - to_latent.clip(bias, profile.drive))[None])
-        history.append({"stage": "identify", "env_steps": steps, "bias_estimate": bias.tolist(),
-                        "noise_gain": None if gain is None else gain.tolist(), "heading_bias": heading})
+        # history.csv: numbers only, one row per iteration; the first is the identification.
+        history.append({"iteration": 1, "env_steps": steps, **_numbered("bias_estimate", bias.tolist()),
+                        "heading_bias": heading, **_numbered("noise_gain", [] if gain is None else gain.ravel())})
         opt = torch.optim.Adam([*emb.parameters(), *offset.parameters()], lr=tc.embedding_lr)
         T, n = cfg.episode_length, tc.episodes_per_iter
         while steps + tc.probe_episodes * T <= tc.max_env_steps:
@@ -125,12 +126,13 @@ def _transfer_calibrated(model, cfg, profile, task, seed, estimator, progress) -
                               deterministic=True, reading_offset=offset.mean.detach().expand(k, -1),
                               reading_correction=reading_correction)
             steps += ro.env_steps
-            row = {"stage": "probe", "env_steps": steps, "probe_success": float(ro.success.mean()),
-                   "z_e": emb.mean.detach()[0].tolist(), "offset": offset.mean.detach()[0].tolist()}
+            row = {"iteration": len(history) + 1, "env_steps": steps, "probe_success": float(ro.success.mean()),
+                   **_numbered("z_e", emb.mean.detach()[0].tolist()),
+                   **_numbered("offset", offset.mean.detach()[0].tolist())}
             history.append(row)
             if progress is not None:
                 progress(row)
-            probes = sum(h["stage"] == "probe" for h in history)
+            probes = len(history) - 1  # rows after the identification's
             if row["probe_success"] >= L.success_target and probes >= tc.min_iterations:
                 solved = True
                 break
@@ -143,6 +145,11 @@ def _transfer_calibrated(model, cfg, profile, task, seed, estimator, progress) -
         if batch is not None:
             batch.close()
     return CalibratedTransferResult(emb, offset, bias.tolist(), steps, solved, noise_cov.tolist(), reading_correction, history)
+
+
+def _numbered(name: str, values) -> dict[str, float]:
+    """A vector as numbered columns: name0, name1, ..."""
+    return {f"{name}{i}": float(v) for i, v in enumerate(values)}
 
 
 def _policy_gradient_step(model, cfg, task, emb, offset, opt, batch, reading_correction) -> int:
