@@ -45,6 +45,16 @@ def test_transfer_map_covers_the_grid(tmp_path):
     assert s.shape == (3, 3) and np.all((0 <= s) & (s <= 1))
     assert np.all(np.array(tm["transfer_env_steps"]) > 0)
     assert (tmp_path / "figures" / "transfer_map.png").exists()
+    # Damaged: `report` refuses it in one line (exit 2), `run` moves it aside and rebuilds it.
+    from bullet_transfer.cli import main
+    path = tmp_path / "transfer_map" / "summary.json"
+    for damage in ('{"xs": [0.0, 0.3, 0.6]', json.dumps({**tm, "success": [[2.0]]}),
+                   json.dumps({k: v for k, v in tm.items() if k != "provenance"})):
+        path.write_text(damage)
+        assert main(["report", str(tmp_path)]) == 2
+    Runner(cfg, tmp_path, seeds=(0,), transfer_map=True, progress=False).run()
+    assert json.loads(path.read_text())["success"] == tm["success"]
+    assert list((tmp_path / "transfer_map").glob("summary.json.corrupt-*"))
 
 
 def test_finetune_map_trains_every_network_at_each_point(tmp_path):

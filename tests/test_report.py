@@ -19,10 +19,18 @@ from bullet_transfer.pipeline.evaluate import run_evaluation
 from bullet_transfer.pipeline.identify import run_identification
 from bullet_transfer.pipeline.transfer import run_transfer
 from bullet_transfer.pipeline.pretrain import pretrain_run
+from bullet_transfer.pipeline.artifacts import load_seed
+from bullet_transfer.pipeline.provenance import provenance
 from bullet_transfer.report.build import FIGURES, build_report
 
 EVIL = "<script>alert(1)</script>"
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
+
+
+def transfer_map_doc(cfg, success) -> str:
+    """A transfer map file as the stage writes it (checked on read: pipeline/validate_run.py)."""
+    return json.dumps({"xs": [0.0, 0.5], "ys": [0.0], "success": success, "trained_task_success": success,
+                       "transfer_env_steps": [[5120, 5120]], "provenance": provenance(cfg, 0)})
 
 
 @pytest.fixture(scope="module")
@@ -39,12 +47,11 @@ def run_dir(tmp_path_factory) -> Path:
     run_identification(sd)
     # Optional run-level artifacts, with hostile strings in their names too.
     (root / "baselines").mkdir()
-    (root / "baselines" / "summary.json").write_text(json.dumps([
+    (root / "baselines" / "summary.json").write_text(json.dumps({"baselines": [
         {"name": f"scratch {EVIL}", "success": [0.5, 0.25], "low": [0.4, 0.1], "high": [0.6, 0.4],
-         "env_steps": 1000, "note": "a & b"}]))
+         "env_steps": 1000, "note": "a & b"}], "provenance": provenance(cfg, 0)}))
     (root / "transfer_map").mkdir()
-    (root / "transfer_map" / "summary.json").write_text(json.dumps(
-        {"xs": [0.0, 0.5], "ys": [0.0], "success": [[1.0, 0.5]]}))
+    (root / "transfer_map" / "summary.json").write_text(transfer_map_doc(cfg, [[1.0, 0.5]]))
     (root / "run.json").write_text(json.dumps({"config_hash": cfg.hash(),  # validated on read (pipeline/validate.py)
                                                "stages": {"pretrain": {"seconds": 12.5}, EVIL: {"seconds": 1.0}}}))
     build_report(root)
@@ -175,8 +182,8 @@ def test_changed_input_rerenders_only_that_figure(run_dir, tmp_path):
     copy = tmp_path / "copy"
     shutil.copytree(run_dir, copy)
     before = {p.name: p.stat().st_mtime_ns for p in (copy / "figures").glob("*.png")}
-    (copy / "transfer_map" / "summary.json").write_text(json.dumps(
-        {"xs": [0.0, 0.5], "ys": [0.0], "success": [[0.25, 0.75]]}))
+    (copy / "transfer_map" / "summary.json").write_text(transfer_map_doc(load_seed(copy / "seed_0")[1],
+                                                                            [[0.25, 0.75]]))
     build_report(copy)
     after = {p.name: p.stat().st_mtime_ns for p in (copy / "figures").glob("*.png")}
     changed = {n for n in after if after[n] != before.get(n)}
@@ -189,8 +196,8 @@ def test_figures_reused_from_another_report_only_when_inputs_match(run_dir, tmp_
     copy = tmp_path / "copy"
     shutil.copytree(run_dir, copy)
     shutil.rmtree(copy / "figures")
-    (copy / "transfer_map" / "summary.json").write_text(json.dumps(
-        {"xs": [0.0, 0.5], "ys": [0.0], "success": [[0.25, 0.75]]}))
+    (copy / "transfer_map" / "summary.json").write_text(transfer_map_doc(load_seed(copy / "seed_0")[1],
+                                                                            [[0.25, 0.75]]))
     d = B.collect(copy)
     present, drawn = B.render_figures(copy, d, reuse_from=[run_dir])
     assert drawn == ["transfer_map.png"]  # its input differs from run_dir's; every other one is copied

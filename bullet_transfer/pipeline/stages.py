@@ -27,6 +27,7 @@ from bullet_transfer.pipeline.transfer import run_transfer
 from bullet_transfer.pipeline.transfer_map import run_transfer_map
 from bullet_transfer.pipeline.validate import (Expect, load_checked_estimator, read_cells, read_evaluation_summary,
                                                read_identification)
+from bullet_transfer.pipeline.validate_run import read_baselines_summary, read_transfer_map
 
 
 @dataclass(frozen=True)
@@ -80,10 +81,17 @@ def run_stages(cfg: Config, run: RunFolder, seeds: tuple[int, ...], baselines: b
     """Every stage of a run: each seed's chain, then the optional stages, then the report."""
     out = [st for s in seeds for st in seed_stages(cfg, run, s, progress, tensorboard, callbacks)]
     if baselines:
+        first = Expect(cfg, seeds[0])
         out.append(Stage("baselines", lambda: [run.baselines_summary],
-                         lambda: run_baselines(cfg, run, seeds, progress=progress)))
+                         lambda: run_baselines(cfg, run, seeds, progress=progress),
+                         check=lambda: read_baselines_summary(run.baselines_summary, first)))
     if transfer_map:
-        out.append(Stage("transfer_map", lambda: [run.transfer_map_summary],
-                         lambda: run_transfer_map(run.seed(seeds[0]), run, progress=progress)))
+        maps = [run.transfer_map_summary,
+                *([run.transfer_map_paper] if cfg.transfer.adapter != "none" and cfg.transfer_map.compare_paper_mode
+                  else []),
+                *([run.transfer_map_finetune] if cfg.transfer_map.compare_finetune else [])]
+        out.append(Stage("transfer_map", lambda: maps,
+                         lambda: run_transfer_map(run.seed(seeds[0]), run, progress=progress),
+                         check=lambda: [read_transfer_map(m, Expect(cfg, seeds[0])) for m in maps]))
     out.append(Stage("report", lambda: [run.index], report))
     return out

@@ -25,6 +25,7 @@ from bullet_transfer.pipeline.artifacts import check_seed_outputs, load_seed_pay
 from bullet_transfer.pipeline.layout import RunFolder, SeedFolder
 from bullet_transfer.pipeline.validate import (Expect, read_cells, read_identification, read_metrics, read_run_record,
                                                read_transfer_result)
+from bullet_transfer.pipeline.validate_run import read_baselines_summary, read_optional, read_transfer_map
 
 __all__ = ["BaselineRow", "Embedding", "ReportData", "baseline_rows", "collect", "read_json"]
 
@@ -161,8 +162,9 @@ def collect(run_dir: Path) -> ReportData:
         identification={hw: optional(lambda sd, hw=hw: sd.identification(hw),
                                      lambda sd, ex, hw=hw: read_identification(sd, hw, ex))
                         for hw in cfg.new_hardware},
-        baselines=baseline_rows(read_json(run.baselines_summary)),
-        transfer_map=read_json(run.transfer_map_summary), transfer_map_paper=read_json(run.transfer_map_paper),
-        transfer_map_finetune=read_json(run.transfer_map_finetune),
+        baselines=baseline_rows(read_optional(run.baselines_summary, read_baselines_summary, expect[0])),
+        transfer_map=read_optional(run.transfer_map_summary, read_transfer_map, expect[0]),
+        transfer_map_paper=read_optional(run.transfer_map_paper, read_transfer_map, expect[0]),
+        transfer_map_finetune=read_optional(run.transfer_map_finetune, read_transfer_map, expect[0]),
         run_record=run_record,
         run_provenance=_run_provenance(seed_dirs[0], transfer_hw))
