@@ -56,7 +56,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     posterior = prior.clone()
     obs_np = batch.reset(task_ids, seed=seed)
     heading_bias = np.zeros(B) if heading_bias is None else np.asarray(heading_bias, dtype=float)
-    rotate = bool(np.any(heading_bias))
+    rotate = torch.from_numpy(heading_bias) if np.any(heading_bias) else None
     odometry.start(batch.reading[:, 2] - heading_bias)
     features = torch.empty(T + 1, B, 4)
     estimate = torch.empty(T + 1, B, model.spec.z_hw_dim)
@@ -79,8 +79,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
             shift_positions(obs, reading_offset, batch.window)
         if calibrate:
             shift_positions(obs, outside, batch.window)
-        if rotate:
-            rotate_headings(obs, torch.from_numpy(heading_bias), batch.window)
+        if rotate is not None:
+            rotate_headings(obs, rotate, batch.window)
         z_e = estimate[t] if acting_z_e is None else acting_z_e
         dist = model.action_dist(obs, torch.cat([z_task, z_e], -1))
         action = (dist.mean if deterministic else dist.sample()).numpy()

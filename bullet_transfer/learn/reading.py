@@ -57,6 +57,14 @@ class ReadingCorrection:
                    float(payload["diff_accel_limit"]), float(payload.get("heading_bias", 0.0)))
 
 
+def stored_calibration(payload: dict) -> tuple[torch.Tensor | None, "ReadingCorrection | None"]:
+    """The reading offset (2,) and correction a calibrated transfer stored beside its embedding
+    (pipeline/transfer.py), or None for each when the transfer was the paper's."""
+    offset = payload.get("reading_offset")
+    return (None if offset is None else torch.tensor(offset),
+            ReadingCorrection.from_payload(payload.get("reading_correction")))
+
+
 def heading_bias_estimate(first_headings: np.ndarray, z: float = 4.0) -> float:
     """The heading bias from the first readings of episodes that all start at heading 0 (their
     circular mean), or 0.0 when it is within ``z`` standard errors of 0."""
