@@ -50,7 +50,7 @@ def finetune_trainer(cfg: Config, seed: int, rng: np.random.Generator, pretraine
     return Trainer(cfg, seed, rng, model=model, grid=grid)
 
 
-def finetune(tuner: Trainer, cfg: Config, progress=None) -> SkillModel:
+def tune_until_solved(tuner: Trainer, cfg: Config, progress=None) -> SkillModel:
     """Iterate until the training success reaches the target or the transfer budget
     (``transfer.max_env_steps``) would be exceeded; returns the tuned model."""
     batch = tuner.grid.batch

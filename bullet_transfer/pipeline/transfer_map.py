@@ -28,7 +28,7 @@ from bullet_transfer.learn.checkpoint import load_estimator
 from bullet_transfer.learn.evaluate import BatchPool, evaluate_cells
 from bullet_transfer.learn.latents import cell_latents, grid_task_index
 from bullet_transfer.learn.networks import SkillModel
-from bullet_transfer.learn.finetune import finetune, finetune_trainer, new_row_latents
+from bullet_transfer.learn.finetune import finetune_trainer, new_row_latents, tune_until_solved
 from bullet_transfer.learn.transfer import transfer
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import RunFolder, SeedFolder
@@ -44,7 +44,7 @@ def _transfer_point(model: SkillModel, cfg: Config, adapter: str, prof, point_se
             torch.manual_seed(point_seed)
             tuner = finetune_trainer(cfg, point_seed, np.random.default_rng(point_seed), model, prof)
             try:
-                tuned = finetune(tuner, cfg)
+                tuned = tune_until_solved(tuner, cfg)
             finally:
                 tuner.close()
         return tuned, new_row_latents(tuned, n_tasks), None, None, tuner.env_steps

@@ -25,8 +25,7 @@ from bullet_transfer.config import Config, with_overrides
 from bullet_transfer.core import seeds
 from bullet_transfer.core.io import write_json
 from bullet_transfer.learn.evaluate import BatchPool, evaluate_cells
-from bullet_transfer.learn.finetune import finetune as run_finetune
-from bullet_transfer.learn.finetune import finetune_trainer, new_row_latents
+from bullet_transfer.learn.finetune import finetune_trainer, new_row_latents, tune_until_solved
 from bullet_transfer.learn.latents import cell_latents, grid_task_index
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.evaluate import run_evaluation
@@ -61,7 +60,7 @@ def finetune(folder: SeedFolder | str | Path, progress=None) -> dict[str, Any]:
     episodes = cfg.evaluation.episodes_per_cell
     pool = BatchPool(cfg)
     try:
-        m = run_finetune(tuner, cfg, progress)
+        m = tune_until_solved(tuner, cfg, progress)
         E = m.spec.num_hardware - 1
         new_z = new_row_latents(m, len(tasks))
         after_new = evaluate_cells(m, cfg, tasks, [new], new_z, episodes, seeds.new_hardware_eval(seed), pool=pool)
