@@ -8,6 +8,7 @@ profiles each end in one clear line and exit status 2 through the CLI.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import subprocess
 import sys
@@ -29,8 +30,9 @@ HUSKY = {"urdf": "husky/husky.urdf", "casters": [],
          "left_wheels": ["front_left_wheel", "rear_left_wheel"],
          "right_wheels": ["front_right_wheel", "rear_right_wheel"],
          # the URDF's wheel joints have no effort limit; a skid steer turns as if its track
-         # were wider than the geometric 0.571 m (its wheels scrub sideways)
-         "wheel_torque": 40.0, "track": 1.4}
+         # were wider than the geometric 0.571 m (its wheels scrub sideways): 1.75 m measured
+         # (at 0.571 it turns 0.1-0.45 of the commanded angle, at 1.4 0.7-0.85; README)
+         "wheel_torque": 40.0, "track": 1.75}
 BODIES = {
     "holonomic": ("holonomic", {"urdf": "holonomic.urdf"}),
     "differential": ("differential", {"urdf": "differential.urdf"}),
@@ -115,12 +117,16 @@ def test_body_drives_forward_and_turns_as_commanded(name):
         along, across = info["true_position"][:, 0], info["true_position"][:, 1]
         np.testing.assert_allclose(along, 20 * dt, rtol=0.10)  # friction-limited start-up
         assert np.all(np.abs(across) < 0.05) and np.all(np.abs(info["true_heading"]) < 0.05)
-        # 1 rad/s in place: the shipped robot ~0.45 rad after 0.5 s; the skid steer spins up slowly
-        steps, lo, hi = (5, 0.3, 0.6) if name == "differential" else (20, 1.0, 2.6)
+        # 1 rad/s in place: the shipped robot ~0.45 rad after 0.5 s; the skid steer 2 rad in 2 s
+        # within 15% (spin-up included)
+        steps, lo, hi = (5, 0.3, 0.6) if name == "differential" else (20, 0.85 * 2.0, 1.15 * 2.0)
         for sign in (1.0, -1.0):
             info = _drive(batch, (0.0, sign / turn), steps)
             yaw = sign * info["true_heading"]
             assert np.all((lo < yaw) & (yaw < hi)), (name, sign, info["true_heading"])
+            for robot in world.robots:  # it stays level
+                _, (roll, pitch, _) = robot.base_state()
+                assert abs(roll) < 0.05 and abs(pitch) < 0.05, (name, roll, pitch)
     finally:
         batch.close()
 
@@ -131,7 +137,7 @@ def test_skid_steer_drives_every_wheel_of_a_side_alike():
     try:
         r = w.robots[0]
         assert r.sides == (2, 2) and r.wheel_radius == pytest.approx(0.17775)
-        assert r.track_width == pytest.approx(1.4) and r.max_torque == [40.0] * 4
+        assert r.track_width == pytest.approx(1.75) and r.max_torque == [40.0] * 4
         names = HUSKY["left_wheels"] + HUSKY["right_wheels"]
         for cmd in ((1.0, 0.0), (0.0, 1.0)):  # straight: every wheel at v / r; turning: left back, right on
             for _ in range(10):
@@ -147,6 +153,58 @@ def test_skid_steer_drives_every_wheel_of_a_side_alike():
                 assert all(speeds[n] > 0 for n in HUSKY["right_wheels"]) and right > 0, speeds
         # measured: its rest height puts the wheels on the ground (the root link is base_footprint)
         assert r.rest_height == pytest.approx(0.0, abs=1e-4)
+    finally:
+        w.close()
+
+
+def _husky_world(track: float | None = None) -> BatchedWorld:
+    body = sim_body("differential", _config("differential", HUSKY).profile("new").body)
+    if track is not None:
+        body = dataclasses.replace(body, track=track)
+    phys = config_from_dict(copy.deepcopy(SMOKE)).physics
+    return BatchedWorld("differential", 1, timestep=phys.timestep("differential"),
+                        substeps=phys.substeps("differential"), solver_iterations=phys.solver_iterations, body=body)
+
+
+def _husky_run(world: BatchedWorld, v: float, omega: float, steps: int = 20):
+    """Drive from rest at the origin, heading 0: (distance, unwrapped yaw, max |roll|, |pitch|)."""
+    world.reset([0], np.zeros((1, 3)))
+    yaw, prev, tilt = 0.0, 0.0, 0.0
+    for _ in range(steps):
+        world.apply_commands(np.array([[v, omega]]))
+        world.step()
+        x, y, h = world.poses()[0]
+        yaw += (h - prev + math.pi) % (2 * math.pi) - math.pi
+        prev = h
+        _, (roll, pitch, _) = world.robots[0].base_state()
+        tilt = max(tilt, abs(roll), abs(pitch))
+    return math.hypot(x, y), yaw, tilt
+
+
+def test_husky_drives_and_turns_as_commanded_over_its_range():
+    """2 s from rest: straight at v within 10% of v t; in place at omega (wheel speeds from
+    the body's track) within 15% of omega t, over the rates a policy commands (max_turn_rate 4)."""
+    w = _husky_world()
+    try:
+        t = 20 * w.control_dt
+        for v in (1.0, 2.5, -1.0):
+            dist, yaw, tilt = _husky_run(w, v, 0.0)
+            assert dist == pytest.approx(abs(v) * t, rel=0.10) and abs(yaw) < 0.05, (v, dist, yaw)
+            assert tilt < (0.05 if abs(v) <= 1.0 else 0.12), (v, tilt)  # a 0-to-2.5 m/s step pitches it
+        for omega in (1.0, -1.0, 2.0, -4.0, 4.0):
+            dist, yaw, tilt = _husky_run(w, 0.0, omega)
+            assert yaw == pytest.approx(omega * t, rel=0.15), (omega, yaw)
+            assert dist < 0.5 and tilt < 0.05, (omega, dist, tilt)  # turns about a point near its middle
+    finally:
+        w.close()
+
+
+def test_husky_at_the_old_effective_track_turns_too_little():
+    """The kinematic check can fail: at the old effective track (1.4 m) the turn falls short."""
+    w = _husky_world(track=1.4)
+    try:
+        _, yaw, _ = _husky_run(w, 0.0, 1.0)
+        assert yaw < 0.85 * 2.0, yaw
     finally:
         w.close()
 
@@ -231,3 +289,17 @@ def test_holonomic_joint_types_are_checked():
     with pytest.raises(ConfigError, match=r"planar_joints\[0\].*'yaw_joint'.*is continuous; this role needs prismatic"):
         _config("holonomic", {"urdf": "holonomic.urdf", "planar_joints": ["yaw_joint", "y_joint", "x_joint"]})
     assert math.isclose(_config("holonomic", {"urdf": "holonomic.urdf", "scale": 2.0}).profile("new").body.scale, 2.0)
+
+
+def test_the_husky_config_holds_the_mixed_grid_and_three_new_robots():
+    cfg, grid = load_config(ROOT / "configs" / "husky.yaml"), load_config(ROOT / "configs" / "mixed_extended.yaml")
+    assert (cfg.tasks, cfg.pretrain, cfg.learner, cfg.physics) == (grid.tasks, grid.pretrain, grid.learner, grid.physics)
+    assert [cfg.profile(n) for n in cfg.pretrain.hardware] == [grid.profile(n) for n in grid.pretrain.hardware]
+    new = [cfg.transfer.hardware, *cfg.transfer.also_hardware]
+    assert new == ["husky", "diff_weak", "diff_slow"] and not set(new) & set(cfg.pretrain.hardware)
+    husky, weak, slow = (cfg.profile(n) for n in new)
+    assert husky.drive == "differential"
+    assert husky.body == BodyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in HUSKY.items()})
+    assert husky.sensor == cfg.profile("diff0").sensor  # only the hardware is new
+    assert (weak.body, weak.actuator.gain, weak.actuator.max_speed) == (None, 0.7, 2.5)
+    assert (slow.body, slow.actuator.gain, slow.actuator.max_speed) == (None, 1.0, 1.8)

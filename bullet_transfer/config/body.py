@@ -42,8 +42,10 @@ class BodyConfig:
     wheel_radius: float | None = field(default=None, metadata=_rng(1e-3, 10.0))
     """differential: wheel radius; null: the first left wheel's collision cylinder or sphere."""
     track: float | None = field(default=None, metadata=_rng(1e-3, 100.0))
-    """differential: left-right wheel distance in the kinematics (a skid steer's effective track
-    is wider than its geometric one); null: from the wheel joints' origins."""
+    """differential: left-right wheel distance in the kinematics; null: from the wheel joints'
+    origins. A skid steer's wheels scrub sideways as it turns, so its effective track is wider
+    than its geometric one: measure it (command a yaw rate, compare the turn). pybullet_data's
+    Husky turns as commanded with 1.75 (geometric 0.571; README "Your own robot")."""
     wheel_torque: float | None = field(default=None, metadata=_rng(1e-3, 1e5))
     """differential: N m per wheel motor; null: each wheel joint's effort limit in the URDF."""
     start_height: float | None = field(default=None, metadata=_rng(-10.0, 10.0))
