@@ -190,6 +190,7 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0 if res.ok else 1
 
 
+PHYSICS_WORKERS_ENV = "BULLET_TRANSFER_PHYSICS_WORKERS"
 TENSORBOARD_HELP = ("also write pretraining's metrics as TensorBoard event files to seed_<s>/tensorboard/ "
                     "(pip install 'bullet-transfer[tensorboard]'; view: tensorboard --logdir OUT)")
 
@@ -246,15 +247,40 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     sw.set_defaults(func=_sweep)
 
+    for command in (pt, tr, ev, rn, sw):
+        command.add_argument("--physics-workers", type=int, default=None, metavar="N",
+                             help="processes that step some of each batch's PyBullet clients, so one run "
+                                  "uses several cores (same numbers for any N; default: CPU count - 1, "
+                                  f"or ${PHYSICS_WORKERS_ENV}; 0: all physics in this process)")
+
     rp = sub.add_parser("report", help="rebuild the report of a run folder from its artifacts")
     rp.add_argument("run_dir")
     rp.set_defaults(func=_report)
     return p
 
 
+def _use_physics_workers(args: argparse.Namespace) -> None:
+    """Physics workers for this command's batches (sim/parallel.py): ``--physics-workers``, else
+    $BULLET_TRANSFER_PHYSICS_WORKERS, else the cores beyond this process's own. Seeds or sweep
+    runs in parallel processes start with none, so they never oversubscribe the machine."""
+    from bullet_transfer.run.workers import physics_workers_for
+    from bullet_transfer.sim.parallel import set_physics_workers
+
+    n = getattr(args, "physics_workers", None)
+    if n is None:
+        env = os.environ.get(PHYSICS_WORKERS_ENV, "").strip()
+        if env and not env.isdigit():
+            raise ConfigError(f"${PHYSICS_WORKERS_ENV}={env!r}: must be a whole number >= 0")
+        n = int(env) if env else physics_workers_for(1)
+    if n < 0:
+        raise ConfigError(f"--physics-workers {n}: must be at least 0")
+    set_physics_workers(n)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        _use_physics_workers(args)
         return args.func(args)
     except USER_ERRORS as exc:
         print(f"bullet-transfer: error: {exc}", file=sys.stderr)

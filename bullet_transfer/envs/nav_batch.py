@@ -24,6 +24,7 @@ import numpy as np
 
 from bullet_transfer.config import Config, HardwareProfile, TaskConfig, sim_body
 from bullet_transfer.envs.sensors import SensorArray
+from bullet_transfer.sim.parallel import RemoteClient, RemoteGroup, place_worlds
 from bullet_transfer.sim.world import BatchedWorld
 
 FRAME = 4  # x, y, cos h, sin h
@@ -61,19 +62,37 @@ class NavBatch:
         self._set_actuators()
 
         # Group slots into worlds: one body per client, bounded size per client.
+        # Some clients may run in physics workers (sim/parallel.py; same numbers either way).
         phys = cfg.physics
-        self.worlds: list[tuple[BatchedWorld, np.ndarray]] = []
+        chunks = []
         for drive, body in _bodies(self.profiles):
             slots = np.array([i for i, p in enumerate(self.profiles) if (p.drive, p.body) == (drive, body)],
                              dtype=np.int64)
-            for start in range(0, len(slots), phys.bodies_per_client):
-                chunk = slots[start:start + phys.bodies_per_client]
-                world = BatchedWorld(drive, len(chunk), timestep=phys.timestep(drive),
-                                     substeps=phys.substeps(drive), solver_iterations=phys.solver_iterations,
-                                     body=sim_body(drive, body))
+            chunks += [(drive, body, slots[start:start + phys.bodies_per_client])
+                       for start in range(0, len(slots), phys.bodies_per_client)]
+        self.worlds: list[tuple[BatchedWorld | RemoteClient, np.ndarray]] = []
+        self._local_parts: list[tuple[BatchedWorld, slice | np.ndarray]] = []
+        self._remote_parts: list[tuple[RemoteGroup, slice | np.ndarray]] = []
+        self._closed = False
+        places = place_worlds(len(chunks))
+        specs = [dict(drive=drive, n=len(chunk), timestep=phys.timestep(drive), substeps=phys.substeps(drive),
+                      solver_iterations=phys.solver_iterations, body=sim_body(drive, body))
+                 for drive, body, chunk in chunks]
+        try:
+            for k in sorted({p for p in places if p is not None}):
+                mine = [i for i, p in enumerate(places) if p == k]
+                group = RemoteGroup(k, [specs[i] for i in mine])
+                self._remote_parts.append((group, _as_slice(np.concatenate([chunks[i][2] for i in mine]))))
+                for j, i in enumerate(mine):
+                    places[i] = group.client(j)
+            for where, spec, (_, _, chunk) in zip(places, specs, chunks):
+                world = BatchedWorld(**spec) if where is None else where
                 self.worlds.append((world, chunk))
-
-        self._world_parts = [(world, _as_slice(chunk)) for world, chunk in self.worlds]
+                if where is None:
+                    self._local_parts.append((world, _as_slice(chunk)))
+        except BaseException:
+            self.close()
+            raise
         self.goal = np.zeros((self.n, 2))
         self.radius = np.zeros(self.n)
         self.task_ids = np.zeros(self.n, dtype=np.int64)
@@ -97,14 +116,21 @@ class NavBatch:
 
     def set_profile(self, slot: int, profile: HardwareProfile) -> None:
         """Swap the hardware of one slot (same drive type and body: the body stays loaded)."""
-        if profile.drive != self.profiles[slot].drive:
-            raise ValueError(f"slot {slot} holds a {self.profiles[slot].drive} robot; "
-                             f"profile {profile.name!r} is {profile.drive}")
-        if profile.body != self.profiles[slot].body:
-            raise ValueError(f"slot {slot} holds the body of profile {self.profiles[slot].name!r}; "
-                             f"profile {profile.name!r} has another body")
-        self.profiles[slot] = profile
-        self.sensors.set_profile(slot, profile)
+        self.set_profiles([slot], [profile])
+
+    def set_profiles(self, slots: Sequence[int], profiles: Sequence[HardwareProfile]) -> None:
+        """Swap the hardware of several slots at once (checked first; nothing changes on error)."""
+        slots = [int(s) for s in slots]
+        for slot, profile in zip(slots, profiles, strict=True):
+            if profile.drive != self.profiles[slot].drive:
+                raise ValueError(f"slot {slot} holds a {self.profiles[slot].drive} robot; "
+                                 f"profile {profile.name!r} is {profile.drive}")
+            if profile.body != self.profiles[slot].body:
+                raise ValueError(f"slot {slot} holds the body of profile {self.profiles[slot].name!r}; "
+                                 f"profile {profile.name!r} has another body")
+        for slot, profile in zip(slots, profiles):
+            self.profiles[slot] = profile
+        self.sensors.set_profiles(slots, profiles)
         self._set_actuators()
 
     # ------------------------------------------------------------------ episode control
@@ -174,10 +200,14 @@ class NavBatch:
         and success (true distance below the radius), one entry per slot."""
         a = self._check_actions(actions)
         cmd = np.minimum(np.maximum(a, -1.0), 1.0) * self.command_scale
-        for world, part in self._world_parts:
+        for world, part in self._remote_parts:  # they step while this process steps its own
+            world.submit(cmd[part])
+        for world, part in self._local_parts:
             world.apply_commands(cmd[part])
             world.step()
             self.true_pose[part] = world.poses()
+        for world, part in self._remote_parts:
+            self.true_pose[part] = world.collect()
         self.reading = self.sensors.read(self.true_pose, self.np_random)
         self.t += 1
         last = FRAME * (self.window - 1)
@@ -206,8 +236,10 @@ class NavBatch:
         if self._closed:
             return
         self._closed = True
-        for world, _ in self.worlds:
+        for world, _ in self._local_parts:
             world.close()
+        for group, _ in self._remote_parts:
+            group.close()
 
     def __del__(self) -> None:  # pragma: no cover - best effort at interpreter exit
         try:

@@ -42,8 +42,7 @@ class SensorArray:
         self.dropout = np.zeros(self.n)
         self.latency = np.zeros(self.n, dtype=np.int64)
         self.constant_heading = np.zeros(self.n, dtype=bool)
-        for i, p in enumerate(profiles):
-            self.set_profile(i, p)
+        self.set_profiles(range(self.n), profiles)
         # State, sized for the largest latency any slot may get (grown on demand).
         self._alloc(int(self.latency.max()))
 
@@ -60,18 +59,30 @@ class SensorArray:
         self._any_latency = bool(np.any(self.latency))
 
     def set_profile(self, slot: int, p: HardwareProfile) -> None:
-        s = p.sensor
-        self.bias[slot] = s.bias
-        self.factor[slot] = covariance_factor(np.asarray(s.covariance, dtype=float))
-        self.scale[slot] = 1.0 + s.scale_error
-        self.heading_bias[slot] = s.heading_bias
-        self.heading_std[slot] = s.heading_std
-        self.drift_std[slot] = s.drift_std
-        self.dropout[slot] = s.dropout
-        self.latency[slot] = s.latency
-        self.constant_heading[slot] = p.drive == "holonomic"
-        if hasattr(self, "history") and s.latency >= self.history.shape[1]:
-            self._alloc(s.latency)
+        self.set_profiles([slot], [p])
+
+    def set_profiles(self, slots: Sequence[int], profiles: Sequence[HardwareProfile]) -> None:
+        """Give each slot its profile's sensor. One covariance factor per distinct covariance:
+        an evaluation swaps hundreds of slots to one profile."""
+        factors: dict[bytes, np.ndarray] = {}
+        for slot, p in zip(slots, profiles):
+            s = p.sensor
+            cov = np.asarray(s.covariance, dtype=float)
+            factor = factors.get(cov.tobytes())
+            if factor is None:
+                factor = factors[cov.tobytes()] = covariance_factor(cov)
+            self.bias[slot] = s.bias
+            self.factor[slot] = factor
+            self.scale[slot] = 1.0 + s.scale_error
+            self.heading_bias[slot] = s.heading_bias
+            self.heading_std[slot] = s.heading_std
+            self.drift_std[slot] = s.drift_std
+            self.dropout[slot] = s.dropout
+            self.latency[slot] = s.latency
+            self.constant_heading[slot] = p.drive == "holonomic"
+        longest = int(max((p.sensor.latency for p in profiles), default=0))
+        if hasattr(self, "history") and longest >= self.history.shape[1]:
+            self._alloc(longest)
         self._update_flags()
 
     def _fresh(self, slots: np.ndarray | slice, true_pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:

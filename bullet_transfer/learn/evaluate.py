@@ -47,8 +47,7 @@ class BatchPool:
         if key not in self._batches:
             self._batches[key] = NavBatch(self.cfg, [profile] * n)
         batch = self._batches[key]
-        for slot in range(n):
-            batch.set_profile(slot, profile)
+        batch.set_profiles(range(n), [profile] * n)
         return batch
 
     def close(self) -> None:

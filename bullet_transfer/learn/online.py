@@ -109,8 +109,7 @@ def train_estimator(model: SkillModel, cfg: Config, seed: int) -> tuple[Hardware
     try:
         for rnd in range(ec.rounds):
             robots = [jittered(p, rng, ec.bias_jitter) for p in base]
-            for i, p in enumerate(robots):
-                batch.set_profile(i, p)
+            batch.set_profiles(range(len(robots)), robots)
             grid_task = rng.integers(0, len(tasks), n)
             same = [[j for j, q in enumerate(profiles) if q.drive == p.drive] for p in robots]
             acting = hw_means[[int(rng.choice(s)) for s in same]] + ec.act_noise * torch.randn(n, hw_means.shape[1])

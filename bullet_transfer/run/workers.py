@@ -36,6 +36,13 @@ def threads_per_worker(workers: int, cpus: int | None = None, wanted: int = 1) -
     return min(64, wanted, max(1, (cpus or available_cpus()) // max(1, workers)))
 
 
+def physics_workers_for(jobs: int, cpus: int | None = None) -> int:
+    """Physics worker processes (sim/parallel.py) each of ``jobs`` concurrent jobs may use:
+    the cores left over per job, minus the job's own (0 when the jobs fill the machine, as
+    seeds in parallel on 2 cores do). They change no number, only the wall time."""
+    return max(0, (cpus or available_cpus()) // max(1, jobs) - 1)
+
+
 def thread_env(threads: int) -> dict[str, str]:
     """The thread-pool variables of a worker that may use ``threads`` threads."""
     return {name: str(threads) for name in THREAD_ENV}

@@ -1,0 +1,129 @@
+"""Physics workers (sim/parallel.py): the same numbers with or without them, clear errors."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from bullet_transfer.cli import main
+from bullet_transfer.config import load_config
+from bullet_transfer.core.seeds import seed_everything
+from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.learn.ppo import Trainer
+from bullet_transfer.sim import parallel
+
+
+@pytest.fixture
+def workers():
+    """Physics workers on for one test; stopped afterwards."""
+    def use(n: int) -> None:
+        parallel.set_physics_workers(n)
+    yield use
+    parallel.set_physics_workers(0)
+
+
+def _episodes(cfg, profiles, n_steps=45, seed=3) -> str:
+    """A digest of every obs, reward and info of ``n_steps`` random steps with resets."""
+    batch = NavBatch(cfg, profiles, rng=np.random.default_rng(seed))
+    h = hashlib.sha256()
+    try:
+        actions = np.random.default_rng(seed + 1).uniform(-1.2, 1.2, (n_steps, len(profiles), 2))
+        h.update(batch.reset(np.arange(len(profiles)) % len(cfg.tasks)).tobytes())
+        for t in range(n_steps):
+            if t == 20:  # a partial reset: only some clients' robots restart
+                h.update(batch.reset(np.zeros(10, dtype=np.int64), slots=np.arange(0, 200, 20)).tobytes())
+            obs, reward, _, info = batch.step(actions[t])
+            h.update(obs.tobytes() + reward.tobytes())
+            for key in sorted(info):
+                h.update(np.asarray(info[key]).tobytes())
+    finally:
+        batch.close()
+    return h.hexdigest()
+
+
+def test_mixed_drive_batch_is_bit_identical_with_workers(workers):
+    cfg = load_config("mixed")
+    profiles = [cfg.pretrain_profiles[i % len(cfg.pretrain_profiles)] for i in range(200)]
+    here = _episodes(cfg, profiles)
+    for n in (1, 2):
+        workers(n)
+        batch = NavBatch(cfg, profiles)
+        assert batch._remote_parts, "expected some clients in workers"
+        batch.close()
+        assert _episodes(cfg, profiles) == here, f"{n} physics workers changed the rollout"
+
+
+def test_training_and_evaluation_are_bit_identical_with_workers(workers):
+    cfg = load_config("paper")
+
+    def digest() -> str:
+        trainer = Trainer(cfg, 0, seed_everything(0, 1))
+        try:
+            rows = [trainer.iterate() for _ in range(2)]
+            rates = trainer.evaluate(20, seed=5)
+            params = b"".join(p.detach().numpy().tobytes() for p in trainer.model.parameters())
+            return hashlib.sha256(params + rates.tobytes() + repr([r["train_success_mean"] for r in rows]).encode()
+                                  ).hexdigest()
+        finally:
+            trainer.close()
+
+    here = digest()
+    workers(1)
+    assert digest() == here
+
+
+def test_placement_keeps_clients_here_without_workers_and_shares_them_with():
+    assert parallel.place_worlds(4) == [None] * 4  # the default: no workers
+    try:
+        parallel.set_physics_workers(1)
+        assert parallel.place_worlds(1) == [None]       # one client: nothing to share
+        assert parallel.place_worlds(4) == [None, None, 0, 0]
+        assert parallel.place_worlds(7).count(None) == 4
+        parallel.set_physics_workers(3)
+        assert parallel.place_worlds(2) == [None, 0]    # never more workers than clients - 1
+    finally:
+        parallel.set_physics_workers(0)
+    with pytest.raises(ValueError, match="physics workers must be >= 0"):
+        parallel.set_physics_workers(-1)
+
+
+def test_a_worker_error_is_raised_here_with_its_message(workers):
+    workers(1)
+    with pytest.raises(parallel.PhysicsWorkerError, match="unknown drive 'hovercraft'"):
+        parallel.RemoteGroup(0, [dict(drive="hovercraft", n=2, timestep=0.1, substeps=1, solver_iterations=10)])
+    # the worker survives a failed request and serves the next one
+    group = parallel.RemoteGroup(0, [dict(drive="holonomic", n=2, timestep=0.1, substeps=1, solver_iterations=10)])
+    group.submit(np.ones((2, 2)))
+    assert group.collect().shape == (2, 3)
+    group.close()
+    group.close()  # idempotent
+
+
+def test_a_killed_worker_is_an_error_not_a_hang(workers):
+    cfg = load_config("paper")
+    workers(1)
+    batch = NavBatch(cfg, [cfg.pretrain_profiles[0]] * 256, rng=np.random.default_rng(0))
+    batch.reset(np.zeros(256, dtype=np.int64))
+    batch.step(np.zeros((256, 2)))
+    group, _ = batch._remote_parts[0]
+    os.kill(group._worker.process.pid, signal.SIGKILL)
+    group._worker.process.join(timeout=10)
+    with pytest.raises(parallel.PhysicsWorkerError, match="physics worker physics-0 (died|is gone)"):
+        batch.step(np.zeros((256, 2)))
+    batch.close()
+    parallel.shutdown()  # the dead worker is replaced on next use
+    workers(1)
+    assert _episodes(cfg, [cfg.pretrain_profiles[0]] * 200, n_steps=3)
+
+
+def test_cli_refuses_a_negative_worker_count(capsys, monkeypatch, tmp_path):
+    assert main(["pretrain", "smoke", "--out", str(tmp_path / "r"), "--physics-workers", "-1"]) == 2
+    assert "--physics-workers -1: must be at least 0" in capsys.readouterr().err
+    monkeypatch.setenv("BULLET_TRANSFER_PHYSICS_WORKERS", "two")
+    assert main(["pretrain", "smoke", "--out", str(tmp_path / "r")]) == 2
+    assert "BULLET_TRANSFER_PHYSICS_WORKERS='two'" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
