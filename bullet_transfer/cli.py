@@ -148,7 +148,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from bullet_transfer.pipeline.layout import RunFolder
     from bullet_transfer.run.runner import Runner, parse_seeds
-    from bullet_transfer.run.workers import available_cpus
+    from bullet_transfer.core.processes import available_cpus
 
     out = _out(args.out)
     cfg = _load(args)
@@ -190,7 +190,7 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0 if res.ok else 1
 
 
-PHYSICS_WORKERS_ENV = "BULLET_TRANSFER_PHYSICS_WORKERS"
+SIM_WORKERS_ENV = "BULLET_TRANSFER_SIM_WORKERS"
 TENSORBOARD_HELP = ("also write pretraining's metrics as TensorBoard event files to seed_<s>/tensorboard/ "
                     "(pip install 'bullet-transfer[tensorboard]'; view: tensorboard --logdir OUT)")
 
@@ -248,10 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.set_defaults(func=_sweep)
 
     for command in (pt, tr, ev, rn, sw):
-        command.add_argument("--physics-workers", type=int, default=None, metavar="N",
-                             help="processes that step some of each batch's PyBullet clients, so one run "
-                                  "uses several cores (same numbers for any N; default: CPU count - 1, "
-                                  f"or ${PHYSICS_WORKERS_ENV}; 0: all physics in this process)")
+        command.add_argument("--sim-workers", type=int, default=None, metavar="N",
+                             help="processes that step part of each batch's PyBullet clients and run whole "
+                                  "profiles of evaluations, so one run uses several cores (same numbers for "
+                                  f"any N; default: CPU count - 1, or ${SIM_WORKERS_ENV}; 0: all here)")
 
     rp = sub.add_parser("report", help="rebuild the report of a run folder from its artifacts")
     rp.add_argument("run_dir")
@@ -259,28 +259,32 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _use_physics_workers(args: argparse.Namespace) -> None:
-    """Physics workers for this command's batches (sim/parallel.py): ``--physics-workers``, else
-    $BULLET_TRANSFER_PHYSICS_WORKERS, else the cores beyond this process's own. Seeds or sweep
-    runs in parallel processes start with none, so they never oversubscribe the machine."""
-    from bullet_transfer.run.workers import physics_workers_for
+def _use_sim_workers(args: argparse.Namespace) -> None:
+    """Simulation workers for this command: ``--sim-workers``, else $BULLET_TRANSFER_SIM_WORKERS,
+    else the cores beyond this process's own. Each is a physics worker (sim/parallel.py: part of
+    every batch's PyBullet clients) and an evaluation worker (learn/eval_workers.py: whole
+    profiles of an evaluation). Seeds or sweep runs in parallel processes start with none, so
+    they never oversubscribe the machine."""
+    from bullet_transfer.core.processes import physics_workers_for
+    from bullet_transfer.learn.eval_workers import set_eval_workers
     from bullet_transfer.sim.parallel import set_physics_workers
 
-    n = getattr(args, "physics_workers", None)
+    n = getattr(args, "sim_workers", None)
     if n is None:
-        env = os.environ.get(PHYSICS_WORKERS_ENV, "").strip()
+        env = os.environ.get(SIM_WORKERS_ENV, "").strip()
         if env and not env.isdigit():
-            raise ConfigError(f"${PHYSICS_WORKERS_ENV}={env!r}: must be a whole number >= 0")
+            raise ConfigError(f"${SIM_WORKERS_ENV}={env!r}: must be a whole number >= 0")
         n = int(env) if env else physics_workers_for(1)
     if n < 0:
-        raise ConfigError(f"--physics-workers {n}: must be at least 0")
+        raise ConfigError(f"--sim-workers {n}: must be at least 0")
     set_physics_workers(n)
+    set_eval_workers(min(n, 1))
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        _use_physics_workers(args)
+        _use_sim_workers(args)
         return args.func(args)
     except USER_ERRORS as exc:
         print(f"bullet-transfer: error: {exc}", file=sys.stderr)

@@ -6,4 +6,4 @@ import os
 # (sim/parallel.py). pytest-xdist already fills the cores with test workers, so commands run by
 # the tests keep all physics in-process; tests/test_physics_workers.py turns the workers on
 # explicitly (they change no number, only the wall time).
-os.environ.setdefault("BULLET_TRANSFER_PHYSICS_WORKERS", "0")
+os.environ.setdefault("BULLET_TRANSFER_SIM_WORKERS", "0")

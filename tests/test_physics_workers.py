@@ -121,9 +121,9 @@ def test_a_killed_worker_is_an_error_not_a_hang(workers):
 
 
 def test_cli_refuses_a_negative_worker_count(capsys, monkeypatch, tmp_path):
-    assert main(["pretrain", "smoke", "--out", str(tmp_path / "r"), "--physics-workers", "-1"]) == 2
-    assert "--physics-workers -1: must be at least 0" in capsys.readouterr().err
-    monkeypatch.setenv("BULLET_TRANSFER_PHYSICS_WORKERS", "two")
+    assert main(["pretrain", "smoke", "--out", str(tmp_path / "r"), "--sim-workers", "-1"]) == 2
+    assert "--sim-workers -1: must be at least 0" in capsys.readouterr().err
+    monkeypatch.setenv("BULLET_TRANSFER_SIM_WORKERS", "two")
     assert main(["pretrain", "smoke", "--out", str(tmp_path / "r")]) == 2
-    assert "BULLET_TRANSFER_PHYSICS_WORKERS='two'" in capsys.readouterr().err
+    assert "BULLET_TRANSFER_SIM_WORKERS='two'" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()

@@ -16,7 +16,7 @@ from bullet_transfer.analysis.aggregate import aggregate_run
 from bullet_transfer.cli import main
 from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.run import sweep as sw
-from bullet_transfer.run.workers import threads_per_worker
+from bullet_transfer.core.processes import threads_per_worker
 from sweep_faults import FAILED_ONCE, inject_failures
 
 TIMING = {"wall_seconds", "sim_seconds", "update_seconds"}

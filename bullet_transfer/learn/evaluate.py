@@ -16,9 +16,11 @@ import torch
 from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.core import seeds
 from bullet_transfer.envs.nav_batch import NavBatch
-from bullet_transfer.learn.networks import SkillModel
+from bullet_transfer.learn import eval_workers
+from bullet_transfer.learn.networks import ModelSpec, SkillModel
 from bullet_transfer.learn.reading import ReadingCorrection
 from bullet_transfer.learn.rollout import run_episodes
+from bullet_transfer.sim.parallel import physics_workers
 
 
 @dataclass
@@ -43,7 +45,9 @@ class BatchPool:
         self._batches: dict[tuple, NavBatch] = {}
 
     def get(self, profile: HardwareProfile, n: int) -> NavBatch:
-        key = (profile.drive, profile.body, n)  # one loaded body per drive type and URDF
+        # One loaded body per drive type and URDF, and per physics placement (an evaluation
+        # whose other profiles run in an evaluation worker keeps its physics here).
+        key = (profile.drive, profile.body, n, physics_workers())
         if key not in self._batches:
             self._batches[key] = NavBatch(self.cfg, [profile] * n)
         batch = self._batches[key]
@@ -56,6 +60,101 @@ class BatchPool:
         self._batches.clear()
 
 
+@dataclass(frozen=True)
+class ProfileJob:
+    """The episodes of one profile in an evaluation: ``episodes`` per task of ``tasks``, with
+    latents ``latents[i]`` (numpy, float32) for task i; sensor noise from ``stream``. Jobs are
+    independent of each other, so they may run in any process (learn/eval_workers.py)."""
+
+    tasks: tuple[int, ...]
+    profile: HardwareProfile
+    latents: np.ndarray               # (len(tasks), z_dim)
+    episodes: int
+    stream: list[int]                 # seed of the profile's noise generator
+    keep_paths: int = 0
+    reading_offset: np.ndarray | None = None   # (2,) calibration (transfer.adapter)
+    reading_correction: ReadingCorrection | None = None
+
+
+@dataclass
+class ProfileResult:
+    success: np.ndarray               # (len(tasks), episodes) bool
+    final_distance: np.ndarray        # (len(tasks), episodes)
+    true_paths: dict[int, np.ndarray]      # config task index -> (k, T+1, 2)
+    observed_paths: dict[int, np.ndarray]
+
+
+def evaluate_profile(model: SkillModel, cfg: Config, job: ProfileJob, pool: BatchPool) -> ProfileResult:
+    """Run one job: all (task, episode) pairs in chunks of at most ``evaluation.max_batch``."""
+    T, episodes = len(job.tasks), job.episodes
+    success = np.zeros((T, episodes), dtype=bool)
+    dist = np.zeros((T, episodes))
+    res = ProfileResult(success, dist, {}, {})
+    latents = torch.from_numpy(job.latents)
+    pairs = np.repeat(np.arange(T), episodes)
+    chunk = min(len(pairs), cfg.evaluation.max_batch)
+    batch = pool.get(job.profile, chunk)
+    offset = None if job.reading_offset is None else torch.from_numpy(job.reading_offset).expand(chunk, 2)
+    for start in range(0, len(pairs), chunk):
+        sel = pairs[start:start + chunk]
+        k = len(sel)
+        # Pad a short last chunk by repeating pairs; only the first k are recorded.
+        padded = np.resize(sel, chunk)
+        ro = run_episodes(model, batch, np.asarray(job.tasks)[padded], latents[padded], deterministic=True,
+                          seed=job.stream if start == 0 else None, reading_offset=offset,
+                          reading_correction=job.reading_correction)
+        ep = np.arange(start, start + k) % episodes
+        success[sel, ep] = ro.success[:k]
+        dist[sel, ep] = ro.final_distance[:k]
+        for ti in np.unique(sel):
+            key = int(job.tasks[ti])
+            idx = np.flatnonzero(sel == ti)
+            have = len(res.true_paths.get(key, ()))
+            take = idx[:max(0, job.keep_paths - have)]
+            if len(take):
+                new_true = ro.true_xy[:, take].transpose(1, 0, 2)
+                new_obs = ro.observed_xy[:, take].transpose(1, 0, 2)
+                res.true_paths[key] = np.concatenate([res.true_paths.get(key, new_true[:0]), new_true])
+                res.observed_paths[key] = np.concatenate([res.observed_paths.get(key, new_obs[:0]), new_obs])
+    return res
+
+
+def evaluate_jobs(model: SkillModel, cfg: Config, jobs: Sequence[ProfileJob],
+                  pool: BatchPool | None = None) -> list[ProfileResult]:
+    """Every job's result, in order; with evaluation workers (learn/eval_workers.py) some jobs
+    run there while this process runs the rest (same numbers either way)."""
+    own_pool = pool is None
+    pool = pool or BatchPool(cfg)
+    try:
+        remote, pending = eval_workers.submit(_run_in_worker, model, cfg, jobs)
+        with eval_workers.local_lane(pending is not None):
+            out = {i: evaluate_profile(model, cfg, jobs[i], pool) for i in range(len(jobs)) if i not in remote}
+        if pending is not None:
+            out.update(zip(remote, pending.result()))
+        return [out[i] for i in range(len(jobs))]
+    finally:
+        if own_pool:
+            pool.close()
+
+
+_worker_pools: dict[str, BatchPool] = {}  # in an evaluation worker: config hash -> its bodies
+
+
+def _run_in_worker(cfg: Config, spec: ModelSpec, weights: dict[str, np.ndarray],
+                   jobs: Sequence[ProfileJob]) -> list[ProfileResult]:
+    """An evaluation worker's task (learn/eval_workers.py): the model rebuilt from its weights,
+    the jobs run on bodies kept loaded between calls for the same config."""
+    model = SkillModel(spec)
+    model.load_state_dict({k: torch.from_numpy(v) for k, v in weights.items()})
+    model.requires_grad_(False)
+    if cfg.hash() not in _worker_pools:
+        for old in _worker_pools.values():
+            old.close()
+        _worker_pools.clear()
+        _worker_pools[cfg.hash()] = BatchPool(cfg)
+    return [evaluate_profile(model, cfg, job, _worker_pools[cfg.hash()]) for job in jobs]
+
+
 def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profiles: Sequence[HardwareProfile],
                    latents: torch.Tensor, episodes: int, seed: int, keep_paths: int = 0,
                    pool: BatchPool | None = None, reading_offset: torch.Tensor | None = None,
@@ -64,42 +163,15 @@ def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profile
     Episodes are stepped ``cfg.evaluation.max_batch`` at a time; profile j's noise comes from
     the stream ``seeds.profile_stream(seed, j)``. ``reading_offset`` (2,): the calibration of a
     new robot (transfer.adapter), applied to every profile of this call, as is ``reading_correction``."""
-    own_pool = pool is None
-    pool = pool or BatchPool(cfg)
-    T, E = len(tasks), len(profiles)
-    success = np.zeros((T, E, episodes), dtype=bool)
-    dist = np.zeros((T, E, episodes))
-    res = CellResults(list(tasks), [p.name for p in profiles], success, dist)
-    # All (task, episode) pairs of one profile, in chunks of at most max_slots episodes.
-    pairs = np.repeat(np.arange(T), episodes)
-    chunk = min(len(pairs), cfg.evaluation.max_batch)
-    try:
-        for j, prof in enumerate(profiles):
-            batch = pool.get(prof, chunk)
-            for start in range(0, len(pairs), chunk):
-                sel = pairs[start:start + chunk]
-                k = len(sel)
-                # Pad a short last chunk by repeating pairs; only the first k are recorded.
-                padded = np.resize(sel, chunk)
-                z = latents[padded, j]
-                ro = run_episodes(model, batch, np.asarray(tasks)[padded], z, deterministic=True,
-                                  seed=seeds.profile_stream(seed, j) if start == 0 else None,
-                                  reading_offset=None if reading_offset is None else reading_offset.expand(chunk, 2),
-                                  reading_correction=reading_correction)
-                ep = np.arange(start, start + k) % episodes
-                success[sel, j, ep] = ro.success[:k]
-                dist[sel, j, ep] = ro.final_distance[:k]
-                for ti in np.unique(sel):
-                    key = (int(tasks[ti]), prof.name)
-                    idx = np.flatnonzero(sel == ti)
-                    have = len(res.true_paths.get(key, ()))
-                    take = idx[:max(0, keep_paths - have)]
-                    if len(take):
-                        new_true = ro.true_xy[:, take].transpose(1, 0, 2)
-                        new_obs = ro.observed_xy[:, take].transpose(1, 0, 2)
-                        res.true_paths[key] = np.concatenate([res.true_paths.get(key, new_true[:0]), new_true])
-                        res.observed_paths[key] = np.concatenate([res.observed_paths.get(key, new_obs[:0]), new_obs])
-    finally:
-        if own_pool:
-            pool.close()
+    offset = None if reading_offset is None else reading_offset.detach().numpy().reshape(2)
+    jobs = [ProfileJob(tuple(int(t) for t in tasks), prof, latents[:, j].detach().numpy(), episodes,
+                       seeds.profile_stream(seed, j), keep_paths, offset, reading_correction)
+            for j, prof in enumerate(profiles)]
+    results = evaluate_jobs(model, cfg, jobs, pool)
+    res = CellResults(list(tasks), [p.name for p in profiles], np.stack([r.success for r in results], 1),
+                      np.stack([r.final_distance for r in results], 1))
+    for prof, r in zip(profiles, results):
+        for t, paths in r.true_paths.items():
+            res.true_paths[(t, prof.name)] = paths
+            res.observed_paths[(t, prof.name)] = r.observed_paths[t]
     return res

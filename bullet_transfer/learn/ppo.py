@@ -40,7 +40,7 @@ from torch import nn
 from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.core import seeds
 from bullet_transfer.envs.nav_batch import NavBatch, observation_size
-from bullet_transfer.learn.evaluate import BatchPool, evaluate_cells
+from bullet_transfer.learn.evaluate import BatchPool, ProfileJob, evaluate_cells, evaluate_jobs
 from bullet_transfer.learn.latents import cell_latents, fix_oracle_embedding, embedding_ids, spec_for_variant
 from bullet_transfer.learn.losses import (NonFiniteError, check_finite, embedding_loss, gae,
                                           normalise_within_groups, r_squared, sample_latents)
@@ -271,12 +271,12 @@ class Trainer:
             self.eval_env_steps += res.success.size * T
             return res.success.mean(-1)
         rates = np.full(cells.shape, np.nan)
-        for j in np.flatnonzero(cells.any(0)):  # one call per profile, for its selected tasks
-            rows = np.flatnonzero(cells[:, j])
-            res = evaluate_cells(self.model, self.cfg, [tasks[i] for i in rows], [profiles[j]],
-                                 latents[rows][:, [j]], episodes, seed=seeds.cell_subset(seed, int(j)),
-                                 pool=self._eval_pool())
-            rates[rows, j] = res.success[:, 0].mean(-1)
+        cols = np.flatnonzero(cells.any(0))  # one job per profile, for its selected tasks
+        rows = [np.flatnonzero(cells[:, j]) for j in cols]
+        jobs = [ProfileJob(tuple(tasks[i] for i in r), profiles[j], latents[r, j].numpy(), episodes,
+                           seeds.profile_stream(seeds.cell_subset(seed, int(j)), 0)) for j, r in zip(cols, rows)]
+        for j, r, res in zip(cols, rows, evaluate_jobs(self.model, self.cfg, jobs, pool=self._eval_pool())):
+            rates[r, j] = res.success.mean(-1)
             self.eval_env_steps += res.success.size * T
         return rates
 

@@ -37,6 +37,9 @@ class Stage:
     action: Callable[[], Any]
     seed: int | None = None             # the seed a per-seed stage belongs to
     check: Callable[[], Any] | None = None  # validates the outputs: ArtifactError / Incomplete
+    # The stages whose outputs this one reads; None: every stage before it. A stage with its
+    # inputs ready may run beside another (run/runner.py runs one aside on a second core).
+    after: tuple[str, ...] | None = None
 
     def outputs_exist(self) -> bool:
         return all(p.exists() for p in self.outputs())
@@ -57,20 +60,26 @@ def seed_stages(cfg: Config, run: RunFolder, seed: int, progress: bool, tensorbo
         read_cells(sd.cells, ex, require=cfg.new_hardware)
         read_evaluation_summary(sd.evaluation_summary, ex)
 
-    out = [Stage(f"seed_{seed}/pretrain", lambda: [sd.checkpoint],
+    pretrain = f"seed_{seed}/pretrain"
+    estimator = (f"seed_{seed}/estimator",) if cfg.identification.online else ()
+    # A calibrated transfer identifies the robot with the estimator; the paper's does not.
+    transfer_after = (pretrain, *(estimator if cfg.transfer.adapter == "calibration" else ()))
+    transfers = tuple(f"seed_{seed}/transfer/{h}" for h in cfg.new_hardware)
+    out = [Stage(pretrain, lambda: [sd.checkpoint],
                  lambda: pretrain_run(cfg, sd.path, seed, resume=True, progress=progress,
                                       tensorboard=tensorboard, callbacks=callbacks), seed=seed,
-                 check=lambda: check_pretrain(sd, cfg, seed))]
+                 check=lambda: check_pretrain(sd, cfg, seed), after=())]
     if cfg.identification.online:
-        out.append(Stage(f"seed_{seed}/estimator", lambda: [sd.estimator], lambda: run_estimator(sd), seed=seed,
-                         check=lambda: load_checked_estimator(sd.estimator, ex)))
-    out += [Stage(f"seed_{seed}/transfer/{h}", lambda h=h: [sd.transfer_result(h)],
-                  lambda h=h: run_transfer(sd, h), seed=seed, check=lambda h=h: check_transfer(sd, h, ex))
-            for h in cfg.new_hardware]
+        out.append(Stage(estimator[0], lambda: [sd.estimator], lambda: run_estimator(sd), seed=seed,
+                         check=lambda: load_checked_estimator(sd.estimator, ex), after=(pretrain,)))
+    out += [Stage(name, lambda h=h: [sd.transfer_result(h)], lambda h=h: run_transfer(sd, h), seed=seed,
+                  check=lambda h=h: check_transfer(sd, h, ex), after=transfer_after)
+            for name, h in zip(transfers, cfg.new_hardware)]
     out.append(Stage(f"seed_{seed}/evaluate", lambda: [sd.cells], lambda: run_evaluation(sd), seed=seed,
-                     check=evaluated))
+                     check=evaluated, after=(pretrain, *transfers)))
     out += [Stage(f"seed_{seed}/identify/{h}", lambda h=h: [sd.identification(h)],
-                  lambda h=h: run_identification(sd, h), seed=seed, check=lambda h=h: read_identification(sd, h, ex))
+                  lambda h=h: run_identification(sd, h), seed=seed, check=lambda h=h: read_identification(sd, h, ex),
+                  after=(pretrain, *estimator, f"seed_{seed}/evaluate"))
             for h in cfg.new_hardware]
     return out
 

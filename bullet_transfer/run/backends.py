@@ -24,7 +24,7 @@ import os
 from collections.abc import Callable
 from typing import Any
 
-from bullet_transfer.run.workers import process_pool, thread_env, threads_per_worker, worker_threads
+from bullet_transfer.core.processes import process_pool, thread_env, threads_per_worker, worker_threads
 
 BACKENDS = ("local", "ray")
 RAY_HINT = "the ray backend needs Ray: pip install 'bullet-transfer[ray]'"

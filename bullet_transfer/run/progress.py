@@ -1,7 +1,7 @@
 """Live per-seed progress of ``run --workers N``: the workers send, the parent draws.
 
 A worker process (run/runner.py ``_run_seed_stages``) puts small dicts on the queue the pool
-gave it (run/workers.py): ``{"seed", "stage", "index", "stages"}`` when a stage starts,
+gave it (core/processes.py): ``{"seed", "stage", "index", "stages"}`` when a stage starts,
 ``{"seed", "env_steps", "max_env_steps", "success"[, "eval_min"]}`` after each pretraining
 iteration (:class:`RowReporter`, a pretraining callback) and ``{"seed", "done": True}`` at the
 end. The parent drains the queue while it waits for the seeds and draws one tqdm line per seed

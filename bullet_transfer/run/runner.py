@@ -42,7 +42,14 @@ from bullet_transfer.pipeline.validate import ArtifactError, Incomplete, config_
 from bullet_transfer.report.build import build_report
 from bullet_transfer.run.claim import claim_folder
 from bullet_transfer.run.progress import RowReporter, SeedLines, send
-from bullet_transfer.run.workers import SPAWN, process_pool, progress_queue, worker_threads
+from bullet_transfer.core.processes import SPAWN, process_pool, progress_queue, worker_threads
+from bullet_transfer.run.overlap import AsideLane, can_overlap, run_overlapped
+from bullet_transfer.sim.parallel import physics_workers
+
+
+# A second process costs ~2-3 s of imports; runs with a smaller pretraining budget (smoke:
+# 20k env steps) have stages of a second or less, and stay in one process.
+ASIDE_MIN_BUDGET = 1_000_000
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -207,6 +214,17 @@ class Runner:
         if errors:
             raise errors[0][1]  # the worker's own exception (the CLI maps user errors to exit 2)
 
+    def _aside_lane(self, todo: list[Stage]) -> AsideLane | None:
+        """A second process for stages whose inputs are ready while this one runs another (the
+        estimator beside the transfer and the evaluation): only with a core to spare (the
+        simulation workers' setting, cli --sim-workers) and two stages that do not read each other."""
+        if physics_workers() < 1 or not can_overlap(todo):  # --sim-workers 0: one process
+            return None
+        if self.cfg.learner.max_env_steps < ASIDE_MIN_BUDGET:  # seconds of stages: not worth a spawn
+            return None
+        return AsideLane(lambda st: (_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir),
+                                     st.seed, [st.name], self.tensorboard), self.cfg.learner.torch_threads)
+
     def run(self, pretrain_only: bool = False) -> dict[str, Any]:
         """Every stage not done yet; with ``pretrain_only`` just the pretrainings (a sweep
         schedules them apart from the short stages that follow; the report is not built)."""
@@ -223,17 +241,14 @@ class Runner:
                 self._run_seeds_in_parallel([st for st in stages if st.seed is not None], bar)
                 stages = [st for st in stages if st.seed is None]
             ran: set = set()
+            todo = []
             for stage in stages:
-                bar.set_description(f"run [{stage.name}]")
                 if self._must_run(stage, ran):
                     ran.add(stage.seed)
-                    t0 = time.perf_counter()
-                    stage.action()
-                    # The report is rebuilt every time (cheap; unchanged figures are not
-                    # redrawn); its wall time is kept from the last real build.
-                    self._mark_done(stage.name, round(time.perf_counter() - t0, 2),
-                                    time.strftime("%Y-%m-%dT%H:%M:%S"))
-                bar.update(1)
+                    todo.append(stage)
+                else:
+                    bar.update(1)
+            run_overlapped(todo, self._mark_done, bar, aside=self._aside_lane(todo))
             bar.close()
             self.record["last_run_seconds"] = round(time.perf_counter() - start, 2)
             self._save_record()

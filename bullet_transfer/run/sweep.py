@@ -33,7 +33,7 @@ from typing import Any
 
 from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.run.backends import BACKENDS, RayNotInstalled, Task, make_backend
-from bullet_transfer.run.workers import available_cpus
+from bullet_transfer.core.processes import available_cpus
 
 __all__ = ["BACKENDS", "MAX_ATTEMPTS", "PHASES", "RayNotInstalled", "RunStatus", "SweepDriver", "SweepResult",
            "attempt", "format_summary", "run_one", "run_sweep"]

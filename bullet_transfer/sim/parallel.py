@@ -20,13 +20,16 @@ from __future__ import annotations
 
 import atexit
 import itertools
-import multiprocessing
 import os
 import pickle
 import signal
+import socket
+import subprocess
 import sys
 import time
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,10 +37,6 @@ import numpy as np
 from .world import BatchedWorld
 
 __all__ = ["PhysicsWorkerError", "RemoteClient", "RemoteGroup", "physics_workers", "place_worlds", "set_physics_workers", "shutdown"]
-
-# pybullet does not survive fork (and the caller may hold torch's thread pools): spawn.
-_SPAWN = multiprocessing.get_context("spawn")
-
 
 class PhysicsWorkerError(RuntimeError):
     """A physics worker failed (its exception text is in the message) or died."""
@@ -139,13 +138,12 @@ _ids = itertools.count()
 
 def set_physics_workers(n: int) -> None:
     """Use ``n`` physics worker processes for batches made from now on (0: all physics in this
-    process). Workers start on first use and are reused by every later batch."""
+    process). Workers start on first use and are reused by every later batch; batches made
+    before keep theirs. :func:`shutdown` stops them."""
     global _wanted
     if int(n) < 0:
         raise ValueError(f"physics workers must be >= 0, got {n}")
     _wanted = int(n)
-    if len(_workers) > _wanted:
-        shutdown(keep=_wanted)
 
 
 def physics_workers() -> int:
@@ -167,23 +165,52 @@ def place_worlds(n_worlds: int) -> list[int | None]:
     return [None] * (n_worlds - remote) + [k % workers for k in range(remote)]
 
 
+class _Process:
+    """A physics worker's process: ``python -c`` on this module, its end of a socket pair as a
+    multiprocessing Connection. Not multiprocessing's spawn: that re-imports the parent's main
+    module in the child (the CLI's, which imports torch: ~1 s and ~200 MB per worker)."""
+
+    def __init__(self, name: str):
+        self.name = name
+        parent, child = socket.socketpair()
+        package_root = str(Path(__file__).resolve().parents[2])
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+               "PYTHONPATH": os.pathsep.join([package_root, *filter(None, [os.environ.get("PYTHONPATH")])])}
+        try:
+            self._popen = subprocess.Popen(
+                [sys.executable, "-c", "from bullet_transfer.sim.parallel import _main; _main()", str(child.fileno())],
+                pass_fds=[child.fileno()], env=env, stdin=subprocess.DEVNULL)
+        finally:
+            child.close()
+        self.conn = Connection(parent.detach())
+        self.pid = self._popen.pid
+
+    def is_alive(self) -> bool:
+        return self._popen.poll() is None
+
+    @property
+    def exitcode(self) -> int | None:
+        return self._popen.poll()
+
+    def join(self, timeout: float | None = None) -> None:
+        try:
+            self._popen.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pass
+
+    def kill(self) -> None:
+        self._popen.kill()
+
+
+def _main() -> None:
+    """Entry point of a physics worker process (see _Process)."""
+    _serve(Connection(int(sys.argv[1])))
+
+
 def _worker(k: int) -> _Worker:
     while len(_workers) <= k:
-        parent, child = _SPAWN.Pipe(duplex=True)
-        # The worker needs only numpy and pybullet: keep torch's thread pools out of it.
-        env = {name: os.environ.get(name) for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-        os.environ.update({"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
-        try:
-            process = _SPAWN.Process(target=_serve, args=(child,), daemon=True, name=f"physics-{len(_workers)}")
-            process.start()
-        finally:
-            for name, value in env.items():
-                if value is None:
-                    os.environ.pop(name, None)
-                else:
-                    os.environ[name] = value
-        child.close()
-        _workers.append(_Worker(process, parent))
+        process = _Process(f"physics-{len(_workers)}")
+        _workers.append(_Worker(process, process.conn))
     return _workers[k]
 
 

@@ -1,4 +1,4 @@
-"""The worker layer shared by ``run`` and ``sweep``: how many cores, how many torch threads
+"""Worker processes shared by `run`, `sweep` and the evaluation workers: how many cores, how many torch threads
 per worker, and the spawned process pools whose workers all get the same set-up.
 
 Do not import torch, numpy or the simulator at module level here: a spawned worker imports
@@ -108,3 +108,35 @@ def process_pool(max_workers: int, threads: int, progress: Any = None) -> Proces
     :func:`progress_queue`). Create and use it inside :func:`worker_threads`."""
     return ProcessPoolExecutor(max_workers=max_workers, mp_context=SPAWN,
                                initializer=init_worker, initargs=(threads, progress))
+
+
+# One spawned helper process shared by the evaluation workers (learn/eval_workers.py) and the
+# stages run aside (run/overlap.py): they are never busy at once, and one torch import costs
+# seconds of a core the run needs.
+_helper: ProcessPoolExecutor | None = None
+_helper_threads = 0
+
+
+def helper_pool(threads: int) -> ProcessPoolExecutor:
+    """The shared helper (one worker with ``threads`` torch threads), started on first use;
+    asked for with another thread count, it is replaced."""
+    global _helper, _helper_threads
+    if _helper is not None and _helper_threads != threads:
+        stop_helper()
+    if _helper is None:
+        with worker_threads(threads):
+            _helper = process_pool(1, threads)
+            _helper.submit(os.getpid)  # spawn it now: the first real task does not wait for imports
+        _helper_threads = threads
+    return _helper
+
+
+def helper_running() -> bool:
+    return _helper is not None
+
+
+def stop_helper() -> None:
+    global _helper
+    if _helper is not None:
+        _helper.shutdown(wait=True, cancel_futures=True)
+        _helper = None
