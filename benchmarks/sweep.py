@@ -30,7 +30,7 @@ from bullet_transfer.pipeline.pretrain import pretrain_run
 from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.run.runner import parse_seeds
 from bullet_transfer.run.sweep import run_sweep
-from bullet_transfer.run.workers import process_pool
+from bullet_transfer.core.processes import process_pool
 
 
 def timeline(out: Path) -> tuple[list[str], dict[int, int], float]:
