@@ -36,7 +36,7 @@ import yaml  # noqa: E402
 from bullet_transfer.config import (MAX_SEED, ConfigError, EvaluationConfig, load_config,  # noqa: E402
                                     with_overrides)
 from bullet_transfer.core.io import OutputError, check_output_path  # noqa: E402
-from bullet_transfer.learn.checkpoint import CheckpointError, NonFiniteCheckpointError  # noqa: E402
+from bullet_transfer.core.errors import CheckpointError, NonFiniteCheckpointError  # noqa: E402
 
 USER_ERRORS = (ConfigError, CheckpointError, OutputError)
 
@@ -74,11 +74,11 @@ def _locked(path: str | Path, command: str):
 
 
 def _pretrain(args: argparse.Namespace) -> int:
+    out = _out(args.out)
+    cfg = _load(args)  # before the learner (torch) is imported: a bad config is a quick error
     from bullet_transfer.pipeline.pretrain import pretrain_run
     from bullet_transfer.pipeline.tensorboard import require_tensorboard
 
-    out = _out(args.out)
-    cfg = _load(args)
     seed = cfg.seeds[0] if args.seed is None else args.seed
     if not 0 <= seed <= MAX_SEED:
         raise ConfigError(f"--seed {seed}: allowed [0, {MAX_SEED}]")
@@ -146,12 +146,12 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    out = _out(args.out)
+    cfg = _load(args)  # before the learner (torch) is imported: a bad config is a quick error
+    from bullet_transfer.core.processes import available_cpus
     from bullet_transfer.pipeline.layout import RunFolder
     from bullet_transfer.run.runner import Runner, parse_seeds
-    from bullet_transfer.core.processes import available_cpus
 
-    out = _out(args.out)
-    cfg = _load(args)
     seeds = parse_seeds(args.seeds) if args.seeds else None
     n_seeds = len(seeds or cfg.seeds)
     workers = args.workers if args.workers is not None else min(n_seeds, available_cpus())
@@ -174,11 +174,11 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
+    out = _out(args.out)
+    cfg = _load(args)  # before the learner (torch) is imported: a bad config is a quick error
     from bullet_transfer.run.runner import parse_seeds
     from bullet_transfer.run.sweep import RayNotInstalled, format_summary, run_sweep
 
-    out = _out(args.out)
-    cfg = _load(args)
     seeds = parse_seeds(args.seeds) if args.seeds else cfg.seeds
     try:
         res = run_sweep(cfg, seeds, out, backend=args.backend, workers=args.workers,

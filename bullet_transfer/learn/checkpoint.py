@@ -12,24 +12,15 @@ from typing import Any
 
 import torch
 
+from bullet_transfer.core.errors import CheckpointError, NonFiniteCheckpointError
 from bullet_transfer.core.io import atomic_write
 from bullet_transfer.learn.estimator import HardwareEstimator
-from bullet_transfer.learn.losses import NonFiniteError
 from bullet_transfer.learn.networks import GaussianEmbedding, ModelSpec, SkillModel
 
 FORMAT = "bullet-transfer/skill-model"
 # 2: written by the layered package (ModelSpec stores every embedding-init setting; the stored
 # config has the identification section). Version 1 folders (before that) are refused.
 VERSION = 2
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is missing, corrupt, unsafe or of another format. Message is for the user."""
-
-
-class NonFiniteCheckpointError(NonFiniteError):
-    """A checkpoint, embedding or estimator file holds NaN or inf weights: the training that
-    wrote it diverged, or the file was altered. The CLI exits 3, as for a diverged training."""
 
 
 def save_checkpoint(path: str | Path, model: SkillModel, extra: dict[str, Any]) -> Path:

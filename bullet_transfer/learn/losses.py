@@ -6,11 +6,8 @@ from __future__ import annotations
 
 import torch
 
+from bullet_transfer.core.errors import NonFiniteError
 from bullet_transfer.learn.networks import GaussianEmbedding
-
-
-class NonFiniteError(FloatingPointError):
-    """Training produced NaN or inf; the message names the iteration and the quantity."""
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:

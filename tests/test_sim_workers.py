@@ -1,8 +1,11 @@
-"""Physics workers (sim/parallel.py): the same numbers with or without them, clear errors."""
+"""Simulation workers: physics workers (sim/parallel.py), evaluation workers
+(learn/eval_workers.py) and stages aside (run/overlap.py). The same numbers with or without
+them, clear errors, no process left behind."""
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import signal
 
@@ -13,17 +16,26 @@ from bullet_transfer.cli import main
 from bullet_transfer.config import load_config
 from bullet_transfer.core.seeds import seed_everything
 from bullet_transfer.envs.nav_batch import NavBatch
-from bullet_transfer.learn.ppo import Trainer
+from bullet_transfer.core.processes import helper_running, stop_helper
+from bullet_transfer.learn import eval_workers
+from bullet_transfer.learn.evaluate import evaluate_cells
+from bullet_transfer.learn.latents import cell_latents
+from bullet_transfer.learn.ppo import Trainer, pretraining_model
+from bullet_transfer.pipeline.stages import Stage
+from bullet_transfer.run.overlap import can_overlap
+from bullet_transfer.run.runner import Runner
 from bullet_transfer.sim import parallel
 
 
 @pytest.fixture
 def workers():
-    """Physics workers on for one test; stopped afterwards."""
+    """Physics and evaluation workers on for one test; off afterwards."""
     def use(n: int) -> None:
         parallel.set_physics_workers(n)
+        eval_workers.set_eval_workers(min(n, 1))
     yield use
     parallel.set_physics_workers(0)
+    eval_workers.set_eval_workers(0)
 
 
 def _episodes(cfg, profiles, n_steps=45, seed=3) -> str:
@@ -73,7 +85,33 @@ def test_training_and_evaluation_are_bit_identical_with_workers(workers):
 
     here = digest()
     workers(1)
+    eval_workers.prewarm()  # up: the worker takes even this small evaluation's jobs
+    assert eval_workers.split(4, env_steps=1) == [1, 3]
     assert digest() == here
+
+
+def test_evaluation_jobs_in_the_worker_equal_those_run_here(workers):
+    cfg = load_config("paper")
+    model = pretraining_model(cfg)
+    latents = cell_latents(model, len(cfg.pretrain.tasks))
+    args = (model, cfg, list(cfg.pretrain.tasks), list(cfg.pretrain_profiles), latents, 12, 7)
+    here = evaluate_cells(*args, keep_paths=2)
+    workers(1)
+    eval_workers.prewarm()
+    there = evaluate_cells(*args, keep_paths=2)
+    assert np.array_equal(here.success, there.success) and np.array_equal(here.final_distance, there.final_distance)
+    assert here.true_paths.keys() == there.true_paths.keys()
+    assert all(np.array_equal(here.true_paths[k], there.true_paths[k]) for k in here.true_paths)
+    assert all(np.array_equal(here.observed_paths[k], there.observed_paths[k]) for k in here.observed_paths)
+
+
+def test_small_evaluations_do_not_start_the_worker(workers):
+    stop_helper()
+    workers(1)
+    assert eval_workers.split(4, env_steps=1_000) == []        # not worth the imports
+    assert eval_workers.split(4, env_steps=400_000) == [1, 3]  # this process keeps 0 and 2
+    assert eval_workers.split(1, env_steps=400_000) == []
+    assert not helper_running()
 
 
 def test_placement_keeps_clients_here_without_workers_and_shares_them_with():
@@ -118,6 +156,65 @@ def test_a_killed_worker_is_an_error_not_a_hang(workers):
     parallel.shutdown()  # the dead worker is replaced on next use
     workers(1)
     assert _episodes(cfg, [cfg.pretrain_profiles[0]] * 200, n_steps=3)
+
+
+def _stage(name, after=None, seed=0):
+    return Stage(name, lambda: [], lambda: None, seed=seed, after=after)
+
+
+def test_overlap_needs_two_stages_that_do_not_read_each_other():
+    chain = [_stage("p", ()), _stage("e", ("p",)), _stage("t", ("p", "e")), _stage("i", ("p", "e", "t"))]
+    assert not can_overlap(chain)
+    paper = [_stage("p", ()), _stage("e", ("p",)), _stage("t", ("p",)), _stage("v", ("p", "t")),
+             _stage("i", ("p", "e", "v")), _stage("report", None, seed=None)]
+    assert can_overlap(paper)
+    assert not can_overlap([_stage("a"), _stage("b")])  # no 'after': each reads every earlier one
+
+
+def test_stages_aside_give_the_numbers_of_a_run_in_one_process(tmp_path, monkeypatch, workers):
+    """The smoke run with its estimator aside, beside the transfer and the evaluation."""
+    from bullet_transfer.run import runner
+
+    plain = Runner(load_config("smoke"), tmp_path / "plain", progress=False).run()
+    workers(1)
+    monkeypatch.setattr(runner, "ASIDE_MIN_BUDGET", 0)
+    seen = []
+    monkeypatch.setattr(runner.AsideLane, "submit", _recording(runner.AsideLane.submit, seen))
+    aside = Runner(load_config("smoke"), tmp_path / "aside", progress=False).run()
+    assert seen == ["seed_0/estimator"]
+    assert aside["stages"].keys() == plain["stages"].keys()
+    summary = lambda run: _numbers(json.loads((tmp_path / run / "summary.json").read_text()))  # noqa: E731
+    assert summary("aside") == summary("plain")
+
+
+def _recording(submit, seen):
+    def record(self, stage):
+        seen.append(stage.name)
+        return submit(self, stage)
+    return record
+
+
+def _numbers(d):
+    if isinstance(d, dict):
+        return {k: _numbers(v) for k, v in d.items()
+                if "second" not in k and "wall" not in k and k not in ("provenance", "links", "generated_at")}
+    return [_numbers(x) for x in d] if isinstance(d, list) else d
+
+
+def test_a_stage_failing_aside_fails_the_run_and_is_not_recorded(tmp_path, monkeypatch, workers):
+    from bullet_transfer.run import runner
+
+    workers(1)
+    monkeypatch.setattr(runner, "ASIDE_MIN_BUDGET", 0)
+    monkeypatch.setattr(runner, "_run_seed_stages", _failing_stage)
+    with pytest.raises(RuntimeError, match="estimator broke"):
+        Runner(load_config("smoke"), tmp_path / "r", progress=False).run()
+    record = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert "seed_0/estimator" not in record["stages"] and "seed_0/pretrain" in record["stages"]
+
+
+def _failing_stage(*args, **kwargs):
+    raise RuntimeError("estimator broke")
 
 
 def test_cli_refuses_a_negative_worker_count(capsys, monkeypatch, tmp_path):

@@ -1,0 +1,15 @@
+"""The error types the CLI maps to exit codes, importable without torch (so that a bad config
+or path is reported in a fraction of a second, before the learner is loaded)."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, corrupt, unsafe or of another format. Message is for the user."""
+
+
+class NonFiniteError(FloatingPointError):
+    """Training produced NaN or inf; the message names the iteration and the quantity."""
+
+
+class NonFiniteCheckpointError(NonFiniteError):
+    """A checkpoint, embedding or estimator file holds NaN or inf weights: the training that
+    wrote it diverged, or the file was altered. The CLI exits 3, as for a diverged training."""
