@@ -303,3 +303,19 @@ def test_the_husky_config_holds_the_mixed_grid_and_three_new_robots():
     assert husky.sensor == cfg.profile("diff0").sensor  # only the hardware is new
     assert (weak.body, weak.actuator.gain, weak.actuator.max_speed) == (None, 0.7, 2.5)
     assert (slow.body, slow.actuator.gain, slow.actuator.max_speed) == (None, 1.0, 1.8)
+
+
+def test_importer_warnings_are_printed_once_per_urdf_not_once_per_robot():
+    """Husky's URDF has 6 links without inertia; PyBullet's C importer prints a warning for each
+    on every load. A batch of robots shows them for its first robot only (sim/client.load_urdf)."""
+    code = ("from bullet_transfer.config import load_config\n"
+            "from bullet_transfer.envs.nav_batch import NavBatch\n"
+            "cfg = load_config('configs/husky.yaml')\n"
+            "NavBatch(cfg, [cfg.profile('husky')] * 3).close()\n"
+            "print('loaded')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 0, proc.stderr
+    assert "loaded" in proc.stdout
+    warnings = (proc.stdout + proc.stderr).count("No inertial data for link")
+    assert 0 < warnings <= 6, f"{warnings} importer warnings for 3 robots"

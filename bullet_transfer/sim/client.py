@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 
 import pybullet
 from pybullet_utils import bullet_client
@@ -22,3 +23,30 @@ def direct_client() -> bullet_client.BulletClient:
     if c._client < 0:
         raise RuntimeError("pybullet.connect(DIRECT) failed")
     return c
+
+
+_loaded_before: set[str] = set()
+
+
+def load_urdf(client: bullet_client.BulletClient, path: str, **kwargs) -> int:
+    """``client.loadURDF(path, **kwargs)``, with the URDF importer's warnings (printed by
+    PyBullet's C code, e.g. Husky's "No inertial data for link" for 6 links) shown for the
+    first load of each file in this process only: a batch of 500 robots printed them 500 times.
+    A failed load still raises ``pybullet.error``."""
+    if path not in _loaded_before:
+        body = client.loadURDF(path, **kwargs)
+        _loaded_before.add(path)
+        return body
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            os.dup2(null.fileno(), 2)
+            return client.loadURDF(path, **kwargs)
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in saved:
+            os.close(fd)

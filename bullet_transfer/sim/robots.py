@@ -17,6 +17,7 @@ from typing import Dict, Tuple
 import pybullet
 
 from .bodies import DEFAULT_BODIES, Body, find_urdf
+from .client import load_urdf
 
 __all__ = ["urdf_path", "body_urdf", "joint_name_map", "HolonomicRobot", "DifferentialRobot"]
 
@@ -94,8 +95,8 @@ class HolonomicRobot:
         self.spec = body = body or DEFAULT_BODIES["holonomic"]
         self.base_xy = (float(base_xy[0]), float(base_xy[1]))
         path = body_urdf(body)
-        self.body = client.loadURDF(
-            path,
+        self.body = load_urdf(
+            client, path,
             basePosition=[self.base_xy[0], self.base_xy[1], body.start_height or 0.0],
             useFixedBase=True,
             **({} if body.scale == 1.0 else {"globalScaling": body.scale}),
@@ -156,8 +157,8 @@ class DifferentialRobot:
         self.client = client
         self.spec = body = body or DEFAULT_BODIES["differential"]
         path = body_urdf(body)
-        self.body = client.loadURDF(
-            path,
+        self.body = load_urdf(
+            client, path,
             basePosition=[0.0, 0.0, 0.2],
             flags=pybullet.URDF_USE_IMPLICIT_CYLINDER,
             **({} if body.scale == 1.0 else {"globalScaling": body.scale}),
