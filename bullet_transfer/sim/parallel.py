@@ -3,17 +3,19 @@
 A NavBatch holds its robots in several PyBullet clients (``physics.bodies_per_client`` robots
 each). With :func:`set_physics_workers` > 0, some of those clients live in spawned worker
 processes instead of this one: each control step the batch sends their commands, steps its
-own clients meanwhile, then collects their poses (:class:`RemoteGroup`: all the clients one worker holds for a
-batch, stepped with one message each way).
+own clients meanwhile, then collects their poses (:class:`RemoteGroup`: all the clients one
+worker holds for a batch, stepped with one message each way).
 
 Why the numbers do not change: a client holds exactly the same robots wherever it runs, and
 PyBullet is deterministic per client; the sensor noise, the policy and everything else stay
 in the calling process and draw from the same generators in the same order. So a run gives
-bit-identical results with 0, 1 or more physics workers (tests/test_physics_workers.py),
+bit-identical results with 0, 1 or more physics workers (tests/test_sim_workers.py),
 and the worker count is a machine setting, not a config field.
 
-The workers import only numpy, pybullet and this package's ``sim`` layer. A worker exits when
-its pipe closes (the parent ended or was killed) and on Linux also dies with its parent.
+A worker is ``python -c`` on this module (not multiprocessing's spawn, which would re-import
+the caller's main module, torch included): numpy, pybullet and this package's ``sim`` layer. It
+exits when its pipe closes (the parent ended or was killed) and on Linux also dies with its
+parent. The CLI sets the count (``--sim-workers``); a library caller uses 0 until it says otherwise.
 """
 
 from __future__ import annotations
