@@ -74,21 +74,21 @@ class NavBatch:
         self._local_parts: list[tuple[BatchedWorld, slice | np.ndarray]] = []
         self._remote_parts: list[tuple[RemoteGroup, slice | np.ndarray]] = []
         self._closed = False
-        places = place_worlds(len(chunks))
+        places = place_worlds(len(chunks))  # None: here; k: physics worker k
         specs = [dict(drive=drive, n=len(chunk), timestep=phys.timestep(drive), substeps=phys.substeps(drive),
                       solver_iterations=phys.solver_iterations, body=sim_body(drive, body))
                  for drive, body, chunk in chunks]
         try:
+            remote: dict[int, RemoteClient] = {}  # chunk index -> its client in a worker's group
             for k in sorted({p for p in places if p is not None}):
                 mine = [i for i, p in enumerate(places) if p == k]
                 group = RemoteGroup(k, [specs[i] for i in mine])
                 self._remote_parts.append((group, _as_slice(np.concatenate([chunks[i][2] for i in mine]))))
-                for j, i in enumerate(mine):
-                    places[i] = group.client(j)
-            for where, spec, (_, _, chunk) in zip(places, specs, chunks):
-                world = BatchedWorld(**spec) if where is None else where
+                remote.update((i, group.client(j)) for j, i in enumerate(mine))
+            for i, (spec, (_, _, chunk)) in enumerate(zip(specs, chunks)):
+                world = remote[i] if i in remote else BatchedWorld(**spec)
                 self.worlds.append((world, chunk))
-                if where is None:
+                if i not in remote:
                     self._local_parts.append((world, _as_slice(chunk)))
         except BaseException:
             self.close()
