@@ -10,6 +10,10 @@ machine's speed drifts by 25-50 % within a session. A ``run`` command gets a fre
 per variant and round; the script prints the wall seconds of each, the stage seconds from
 run.json, and whether every number of summary.json (timings left out) equals the first
 variant's. ``--pytest`` times the README's test command in each tree instead.
+
+It also prints the CPU seconds (user + sys of the command and every process it waited for:
+physics and evaluation workers, xdist workers). Half of that is the least wall time two cores
+could take for the same work: a target below it needs less work, not more parallelism.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import shlex
 import subprocess
 import sys
@@ -68,9 +73,9 @@ def main() -> None:
                 out = work / f"{label.replace(' ', '_')}_{rnd}"
                 cmd = (TEST_COMMAND if args.pytest else
                        [sys.executable, "-m", "bullet_transfer.cli", *args.command, *extra, "--out", str(out), "--quiet"])
-                t0 = time.perf_counter()
+                t0, cpu0 = time.perf_counter(), _children_cpu()
                 proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
-                wall = time.perf_counter() - t0
+                wall, cpu = time.perf_counter() - t0, _children_cpu() - cpu0
                 if proc.returncode != 0:
                     sys.exit(f"{label}: exit {proc.returncode}\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
                 stages, same = {}, "-"
@@ -82,21 +87,28 @@ def main() -> None:
                     same = "yes" if numbers == reference else "NO"
                 else:
                     stages = {"result": proc.stdout.strip().splitlines()[-1]}
-                rows.append((rnd, label, wall, same, stages))
-                print(f"round {rnd} | {label} | {wall:.1f} s | numbers as the first: {same} | {stages}", flush=True)
+                rows.append((rnd, label, wall, cpu, same, stages))
+                print(f"round {rnd} | {label} | {wall:.1f} s wall | {cpu:.1f} CPU s | numbers as the first: {same} "
+                      f"| {stages}", flush=True)
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old_tree)], capture_output=True)
-    print("\n| variant | wall s (each round) | mean | ratio to old |")
-    print("|---|---|---:|---:|")
-    means = {}
-    for _, label, _, _, _ in rows:
+    print("\n| variant | wall s (each round) | mean | ratio to old | CPU s (mean) | CPU / 2 |")
+    print("|---|---|---:|---:|---:|---:|")
+    means: dict[str, tuple[float, float]] = {}
+    for _, label, *_ in rows:
         if label not in means:
-            walls = [w for _, lab, w, _, _ in rows if lab == label]
-            means[label] = sum(walls) / len(walls)
-    base = next(iter(means.values()))
-    for label, m in means.items():
-        walls = ", ".join(f"{w:.1f}" for _, lab, w, _, _ in rows if lab == label)
-        print(f"| {label} | {walls} | {m:.1f} | {m / base:.2f} |")
+            mine = [(w, c) for _, lab, w, c, *_ in rows if lab == label]
+            means[label] = (sum(w for w, _ in mine) / len(mine), sum(c for _, c in mine) / len(mine))
+    base = next(iter(means.values()))[0]
+    for label, (m, c) in means.items():
+        walls = ", ".join(f"{w:.1f}" for _, lab, w, *_ in rows if lab == label)
+        print(f"| {label} | {walls} | {m:.1f} | {m / base:.2f} | {c:.1f} | {c / 2:.1f} |")
+
+
+def _children_cpu() -> float:
+    """User + sys seconds of every child process this one has waited for so far."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 if __name__ == "__main__":

@@ -82,6 +82,11 @@ class ActuatorConfig:
     """rad/s at |action| = 1 (differential robots)."""
     gain: float = field(default=1.0, metadata=_rng(0.05, 5.0))
     """Multiplies both speeds (a weaker or stronger drive)."""
+    speed_jitter: float = field(default=0.0, metadata=_rng(0.0, 0.95))
+    """Each episode the speed is weaker by a random fraction, uniform in [0, this]: a battery,
+    payload or wear that changes between runs. 0: the same drive every episode (no draw)."""
+    turn_jitter: float = field(default=0.0, metadata=_rng(0.0, 0.95))
+    """As ``speed_jitter``, for the turn rate of a differential robot, drawn independently."""
 
 
 @dataclass(frozen=True)

@@ -112,7 +112,14 @@ class NavBatch:
         self.holonomic = np.array([p.drive == "holonomic" for p in self.profiles])
         # action (a0, a1) -> command: holonomic (vx, vy) = speed * a; differential
         # (v, omega) = (speed * a0, turn rate * a1)
-        self.command_scale = np.column_stack([self.speed, np.where(self.holonomic, self.speed, self.turn)])
+        self.nominal_scale = np.column_stack([self.speed, np.where(self.holonomic, self.speed, self.turn)])
+        self.command_scale = self.nominal_scale.copy()
+        # Per-episode weakening (ActuatorConfig.speed_jitter / turn_jitter): a holonomic robot's
+        # two axes share the speed draw. Only a batch with some jitter draws, so configs without
+        # it keep their noise streams and numbers.
+        self.jitter = np.array([[a.speed_jitter, a.speed_jitter if h else a.turn_jitter]
+                                for a, h in zip(act, self.holonomic)]).reshape(-1, 2)
+        self.jittered = bool(self.jitter.any())
 
     def set_profile(self, slot: int, profile: HardwareProfile) -> None:
         """Swap the hardware of one slot (same drive type and body: the body stays loaded)."""
@@ -154,6 +161,10 @@ class NavBatch:
         self.radius[slots] = [self.tasks[t].success_radius for t in task_ids]
         self.t[slots] = 0
         self.true_pose[slots] = 0.0
+        if self.jittered:  # this episode's drive, before the first reading's noise
+            draw = self.np_random.random((len(slots), 2))
+            draw[:, 1] = np.where(self.holonomic[slots], draw[:, 0], draw[:, 1])
+            self.command_scale[slots] = self.nominal_scale[slots] * (1.0 - self.jitter[slots] * draw)
         first = self.sensors.reset(slots, self.true_pose[slots], self.np_random)
         self.reading[slots] = first
         self._obs[slots, :-1] = np.tile(_frame(first), self.window)

@@ -49,7 +49,9 @@ class CommandOdometry:
 
     def __init__(self, batch: NavBatch, diff_accel_limit: float):
         self.dt = batch.cfg.physics.control_dt
-        self.scale = batch.command_scale.copy()    # (N, 2) command units per unit action
+        # The nominal drive: a per-episode jitter (ActuatorConfig.speed_jitter) is the robot's
+        # secret, as on real hardware.
+        self.scale = batch.nominal_scale.copy()    # (N, 2) command units per unit action
         self.holonomic = batch.holonomic.copy()
         self.accel_step = diff_accel_limit * self.dt
         self.xy = np.zeros((batch.n, 2))

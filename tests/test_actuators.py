@@ -1,0 +1,127 @@
+"""Actuator models: gain and max speed, and the per-episode weakening of ActuatorConfig's
+speed_jitter / turn_jitter (a battery or payload that changes between runs)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bullet_transfer.cli import main
+from bullet_transfer.config import load_config
+from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.learn.estimator import CommandOdometry
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _mixed():
+    return load_config(ROOT / "configs" / "mixed.yaml")
+
+
+def _with_actuator(profile, **kw):
+    return dataclasses.replace(profile, actuator=dataclasses.replace(profile.actuator, **kw))
+
+
+def _drive(batch: NavBatch, action, steps: int = 10) -> np.ndarray:
+    batch.reset(np.zeros(batch.n, dtype=np.int64))
+    for _ in range(steps):
+        batch.step(np.tile(action, (batch.n, 1)))
+    return batch.true_pose.copy()
+
+
+def test_without_jitter_the_drive_is_nominal_and_no_number_is_drawn():
+    cfg = _mixed()
+    profiles = [cfg.profile("diff0"), cfg.profile("holo0")]
+    a, b = NavBatch(cfg, profiles, rng=np.random.default_rng(3)), NavBatch(cfg, profiles, rng=np.random.default_rng(3))
+    try:
+        assert not a.jittered
+        a.reset([0, 1])
+        assert np.array_equal(a.command_scale, a.nominal_scale)
+        b.reset([0, 1])
+        # The generators are in the same state: a reset without jitter draws nothing extra
+        # (configs without it keep their recorded numbers; tests/pinned_numbers.json).
+        assert a.np_random.random() == b.np_random.random()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_jitter_weakens_each_episode_within_its_range_and_follows_the_seed():
+    cfg = _mixed()
+    diff = _with_actuator(cfg.profile("diff0"), speed_jitter=0.4, turn_jitter=0.2)
+    holo = _with_actuator(cfg.profile("holo0"), speed_jitter=0.3, turn_jitter=0.9)
+    batch = NavBatch(cfg, [diff] * 8 + [holo] * 8, rng=np.random.default_rng(0))
+    try:
+        scales = []
+        for _ in range(3):
+            batch.reset(np.zeros(16, dtype=np.int64))
+            scales.append(batch.command_scale.copy())
+        ratio = np.stack(scales) / batch.nominal_scale  # (episodes, slots, 2)
+        assert np.all(ratio <= 1.0)
+        assert np.all(ratio[:, :8, 0] >= 0.6) and np.all(ratio[:, :8, 1] >= 0.8)
+        assert np.all(ratio[:, 8:] >= 0.7)
+        assert np.array_equal(ratio[:, 8:, 0], ratio[:, 8:, 1])  # a holonomic robot: one speed draw
+        assert not np.allclose(ratio[:, :8, 0], ratio[:, :8, 1])  # differential: independent draws
+        assert len(np.unique(ratio[:, :8, 0])) == 24  # a new draw per slot and episode
+        # Only the reset slots get a new drive; the others keep theirs.
+        before = batch.command_scale.copy()
+        batch.reset([0], slots=[3])
+        changed = np.flatnonzero((batch.command_scale != before).any(axis=1))
+        assert changed.tolist() == [3]
+        again = NavBatch(cfg, [diff] * 8 + [holo] * 8, rng=np.random.default_rng(0))
+        try:
+            again.reset(np.zeros(16, dtype=np.int64))
+            assert np.array_equal(again.command_scale, scales[0])
+        finally:
+            again.close()
+    finally:
+        batch.close()
+
+
+def test_a_jittered_robot_drives_and_turns_less_than_the_nominal_one():
+    cfg = _mixed()
+    nominal = cfg.profile("diff0")
+    weak = _with_actuator(nominal, speed_jitter=0.6, turn_jitter=0.6)
+    batch = NavBatch(cfg, [nominal] * 4 + [weak] * 4, rng=np.random.default_rng(1))
+    try:
+        pose = _drive(batch, [1.0, 0.0])
+        dist = np.hypot(pose[:, 0], pose[:, 1])
+        factor = batch.command_scale[4:, 0] / batch.nominal_scale[4:, 0]
+        assert dist[4:].max() < dist[:4].min()
+        # Distance follows the drawn speed (the same physics, a scaled command).
+        assert np.allclose(dist[4:] / dist[:4].mean(), factor, atol=0.08)
+        pose = _drive(batch, [0.0, 0.3], steps=5)
+        turned = np.abs(pose[:, 2])
+        assert turned[4:].max() < turned[:4].min()
+    finally:
+        batch.close()
+
+
+def test_odometry_knows_only_the_nominal_drive():
+    cfg = _mixed()
+    weak = _with_actuator(cfg.profile("diff0"), speed_jitter=0.5, turn_jitter=0.5)
+    batch = NavBatch(cfg, [weak] * 4, rng=np.random.default_rng(2))
+    try:
+        batch.reset(np.zeros(4, dtype=np.int64))
+        assert not np.array_equal(batch.command_scale, batch.nominal_scale)
+        odo = CommandOdometry(batch, diff_accel_limit=5.0)
+        assert np.array_equal(odo.scale, batch.nominal_scale)  # the episode's draw stays hidden
+    finally:
+        batch.close()
+
+
+@pytest.mark.parametrize(("value", "says"), [("-0.1", "0.95"), ("0.96", "0.95"), (".nan", "finite")])
+def test_a_jitter_out_of_range_is_one_line_naming_file_key_and_range(tmp_path, capsys, value, says):
+    text = (ROOT / "configs" / "smoke.yaml").read_text()
+    bad = text.replace("sensor: {bias: [0.6, 0.0]", f"actuator: {{speed_jitter: {value}}}, sensor: {{bias: [0.6, 0.0]", 1)
+    assert bad != text
+    (tmp_path / "bad.yaml").write_text(bad)
+    out = tmp_path / "out"
+    code = main(["pretrain", str(tmp_path / "bad.yaml"), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "bad.yaml" in err and "actuator.speed_jitter" in err and says in err
+    assert not out.exists()
