@@ -61,14 +61,17 @@ def separation_margins(model) -> dict[str, float]:
 
 def expected_nearest(cfg: Config, hardware: str) -> str | None:
     """The pretrained profile of the same drive whose sensor bias is closest to the new one's
-    (paper: sensor 3); None when two are equally close (no prediction to check)."""
+    (paper: sensor 3); among equally close ones, the one with the new robot's body (a grid of
+    several bodies: configs/husky_grid.yaml). None when two are equally close in both (no
+    prediction to check)."""
     new = cfg.profile(hardware)
-    d = {p.name: float(np.linalg.norm(np.array(p.sensor.bias) - np.array(new.sensor.bias)))
-         for p in cfg.pretrain_profiles if p.drive == new.drive}
-    ranked = sorted(d.values())
-    if not ranked or (len(ranked) > 1 and ranked[1] - ranked[0] < 1e-9):
+    ranked = sorted((float(np.linalg.norm(np.array(p.sensor.bias) - np.array(new.sensor.bias))), p.body != new.body, p.name)
+                    for p in cfg.pretrain_profiles if p.drive == new.drive)
+    if not ranked:
         return None
-    return min(d, key=d.get)
+    if len(ranked) > 1 and ranked[1][0] - ranked[0][0] < 1e-9 and ranked[1][1] == ranked[0][1]:
+        return None
+    return ranked[0][2]
 
 
 # ----------------------------------------------------------------------------- claim rows

@@ -111,7 +111,7 @@ def _transfer_calibrated(model, cfg, profile, task, seed, estimator, progress) -
                                                    cfg.estimator.diff_accel_limit, heading)
         to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
         with torch.no_grad():
-            emb.mean.copy_(to_latent(bias[None], profile.drive))
+            emb.mean.copy_(to_latent(bias[None], profile.drive, profile.body))
             emb.log_std.fill_(math.log(tc.calibration_init_std))
             offset.mean.copy_((bias - to_latent.clip(bias, profile.drive))[None])
         # history.csv: numbers only, one row per iteration; the first is the identification.

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -78,22 +79,33 @@ class CommandOdometry:
 class BiasToLatent:
     """Affine least-squares map sensor bias -> z_e mean, per drive type, fitted on the pretrained
     (bias, z_e mean) pairs; also the box those biases span (the pretrained range). On paper
-    seed 0 the fit residual was 0.010 at each corner: the embedding is nearly affine in the bias."""
+    seed 0 the fit residual was 0.010 at each corner: the embedding is nearly affine in the bias.
+
+    Where a drive's pretrained robots have several bodies (configs/husky_grid.yaml: the shipped
+    differential robot and Husky), each body gets its own intercept and the bias slope is
+    shared: z_e = W bias + b_body, so a body's sensor it never pretrained with is predicted from
+    how the other bodies' embeddings move with the bias (seed 0 of husky_grid: zero-shot 0.90-1.00
+    at Husky's W (0, 1) + b_husky, 0.01-0.62 at the paper transfer's z_e). A body none of them has
+    gets the mean intercept. With one body per drive this is exactly the single affine fit."""
 
     def __init__(self, model: SkillModel, pretrained: Sequence[HardwareProfile]):
         means = model.hw_embedding.mean.detach()[:len(pretrained)].double()
         self.weights: dict[str, torch.Tensor] = {}
+        self.intercepts: dict[tuple[str, Any], torch.Tensor] = {}
         self.low: dict[str, torch.Tensor] = {}
         self.high: dict[str, torch.Tensor] = {}
         self.hull: dict[str, np.ndarray | None] = {}
         for drive in sorted({p.drive for p in pretrained}):
             idx = [j for j, p in enumerate(pretrained) if p.drive == drive]
+            bodies = list(dict.fromkeys(pretrained[j].body for j in idx))  # first-seen order
             bias = torch.tensor([pretrained[j].sensor.bias for j in idx], dtype=torch.float64)
-            design = torch.cat([bias, torch.ones(len(idx), 1, dtype=torch.float64)], 1)
+            onehot = torch.tensor([[float(pretrained[j].body == b) for b in bodies] for j in idx], dtype=torch.float64)
+            design = torch.cat([bias, onehot], 1)
             # SVD least squares: the minimum-norm exact fit when the biases do not span the plane
             # (e.g. two profiles), where a QR-based solver returns a wrong fit.
-            solution = np.linalg.lstsq(design.numpy(), means[idx].numpy(), rcond=None)[0]
-            self.weights[drive] = torch.from_numpy(solution)  # (3, z_hw_dim)
+            solution = torch.from_numpy(np.linalg.lstsq(design.numpy(), means[idx].numpy(), rcond=None)[0])
+            self.weights[drive] = torch.cat([solution[:2], solution[2:].mean(0, keepdim=True)])  # (3, z_hw_dim)
+            self.intercepts.update(((drive, b), solution[2 + k]) for k, b in enumerate(bodies))
             self.low[drive], self.high[drive] = bias.min(0).values.float(), bias.max(0).values.float()
             self.hull[drive] = None if _fills_box(bias) else convex_hull(bias.numpy())
 
@@ -108,10 +120,11 @@ class BiasToLatent:
         inside = np.stack([nearest_in_hull(p, hull) for p in points])
         return torch.as_tensor(inside, dtype=bias.dtype).reshape(bias.shape)
 
-    def __call__(self, bias: torch.Tensor, drive: str) -> torch.Tensor:
-        """z_e for the in-range part of ``bias`` (the policy never saw z_e outside that range)."""
+    def __call__(self, bias: torch.Tensor, drive: str, body: Any = None) -> torch.Tensor:
+        """z_e for the in-range part of ``bias`` (the policy never saw z_e outside that range) on
+        ``body`` (a profile's ``body``; one no pretrained robot of the drive has: the mean intercept)."""
         w = self.weights[drive]
-        return (self.clip(bias, drive).double() @ w[:2] + w[2]).float()
+        return (self.clip(bias, drive).double() @ w[:2] + self.intercepts.get((drive, body), w[2])).float()
 
 
 def _fills_box(points: torch.Tensor) -> bool:

@@ -50,8 +50,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     estimate outside the pretrained range (transfer.adapter: calibration, without training).
     ``heading_bias`` (B,): subtracted from every heading the odometry and the policy see."""
     T, B = batch.episode_length, batch.n
-    drives = [p.drive for p in batch.profiles]
-    groups = {d: torch.tensor([i for i, x in enumerate(drives) if x == d]) for d in sorted(set(drives))}
+    kinds = [(p.drive, p.body) for p in batch.profiles]  # z_e = W bias + b_body (BiasToLatent)
+    groups = {k: torch.tensor([i for i, x in enumerate(kinds) if x == k]) for k in dict.fromkeys(kinds)}
     odometry = CommandOdometry(batch, diff_accel_limit)
     posterior = prior.clone()
     obs_np = batch.reset(task_ids, seed=seed)
@@ -67,8 +67,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         features[t] = estimator.features(batch.reading[:, :2] - odometry.xy, t / T, batch.holonomic)
         posterior.update(*estimator(features[t]))
         mean = posterior.mean
-        for d, idx in groups.items():
-            estimate[t, idx] = to_latent(mean[idx], d)
+        for (d, body), idx in groups.items():
+            estimate[t, idx] = to_latent(mean[idx], d, body)
             outside[idx] = mean[idx] - to_latent.clip(mean[idx], d)
 
     absorb(0)

@@ -1,18 +1,21 @@
-"""Actuator models: gain and max speed, and the per-episode weakening of ActuatorConfig's
-speed_jitter / turn_jitter (a battery or payload that changes between runs)."""
+"""Grids that vary the drive (configs/husky_grid.yaml): the per-episode weakening of
+ActuatorConfig's speed_jitter / turn_jitter (a battery or payload that changes between runs),
+and the bias -> z_e map with one intercept per body (learn/estimator.BiasToLatent)."""
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import torch
 
 from bullet_transfer.cli import main
 from bullet_transfer.config import load_config
 from bullet_transfer.envs.nav_batch import NavBatch
-from bullet_transfer.learn.estimator import CommandOdometry
+from bullet_transfer.learn.estimator import BiasToLatent, CommandOdometry
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -125,3 +128,76 @@ def test_a_jitter_out_of_range_is_one_line_naming_file_key_and_range(tmp_path, c
     assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
     assert "bad.yaml" in err and "actuator.speed_jitter" in err and says in err
     assert not out.exists()
+
+
+def _embedding_model(means) -> SimpleNamespace:
+    """What BiasToLatent reads of a model: the pretrained hardware means."""
+    return SimpleNamespace(hw_embedding=SimpleNamespace(mean=torch.tensor(np.asarray(means), dtype=torch.float32)))
+
+
+def _sensor(profile, bias):
+    return dataclasses.replace(profile, sensor=dataclasses.replace(profile.sensor, bias=bias))
+
+
+def test_one_body_per_drive_is_the_single_affine_fit():
+    cfg = _mixed()
+    pre = list(cfg.pretrain_profiles)
+    rng = np.random.default_rng(0)
+    means = rng.normal(size=(len(pre), 3))
+    to_latent = BiasToLatent(_embedding_model(means), pre)
+    for drive in ("holonomic", "differential"):
+        idx = [j for j, p in enumerate(pre) if p.drive == drive]
+        design = np.column_stack([[pre[j].sensor.bias for j in idx], np.ones(len(idx))])
+        w = np.linalg.lstsq(design, means[idx].astype(np.float32).astype(np.float64), rcond=None)[0]
+        bias = torch.tensor([[0.3, 0.2]])
+        expect = (np.array([[0.3, 0.2]], dtype=np.float32).astype(np.float64) @ w[:2] + w[2]).astype(np.float32)
+        assert torch.equal(to_latent(bias, drive), to_latent(bias, drive, pre[idx[0]].body))
+        assert np.allclose(to_latent(bias, drive).numpy(), expect, atol=1e-6)
+
+
+def test_a_body_gets_its_own_intercept_and_shares_the_bias_slope():
+    cfg = load_config(ROOT / "configs" / "husky.yaml")
+    diff, husky = cfg.profile("diff0"), cfg.profile("husky")
+    assert diff.body != husky.body
+    slope = np.array([[0.8, -0.3, 0.1], [0.2, 0.5, -0.4]])
+    b_diff, b_husky = np.array([0.1, 0.2, 0.3]), np.array([-0.5, 0.4, 0.0])
+    grid = [(diff, (0.0, 0.0)), (diff, (1.0, 0.0)), (diff, (0.0, 1.0)), (husky, (0.0, 0.0)), (husky, (1.0, 0.0))]
+    pre = [_sensor(p, b) for p, b in grid]
+    means = [np.array(b) @ slope + (b_husky if p is husky else b_diff) for p, b in grid]
+    to_latent = BiasToLatent(_embedding_model(means), pre)
+    # Husky's sensor it never pretrained with: predicted from how the shipped robot's z_e moves.
+    z = to_latent(torch.tensor([[0.0, 1.0]]), "differential", husky.body)
+    assert np.allclose(z.numpy(), slope[1] + b_husky, atol=1e-5)
+    assert np.allclose(to_latent(torch.tensor([[0.5, 0.5]]), "differential", diff.body).numpy(),
+                       0.5 * slope.sum(0) + b_diff, atol=1e-5)
+    # A body no pretrained robot has: the mean of the intercepts.
+    other = dataclasses.replace(husky.body, track=1.0)
+    assert np.allclose(to_latent(torch.tensor([[0.0, 0.0]]), "differential", other).numpy(),
+                       0.5 * (b_diff + b_husky), atol=1e-5)
+
+
+def test_the_husky_grid_config_varies_drives_and_holds_three_new_pairs():
+    cfg, old = load_config(ROOT / "configs" / "husky_grid.yaml"), load_config(ROOT / "configs" / "husky.yaml")
+    pre = list(cfg.pretrain_profiles)
+    assert {p.drive for p in pre} == {"differential"} and len({p.body for p in pre}) == 2
+    shipped = [p for p in pre if p.body is None]
+    assert all((p.actuator.speed_jitter, p.actuator.turn_jitter) == (0.35, 0.35) for p in shipped)
+    assert all(p.actuator.speed_jitter == 0.0 for p in pre if p.body is not None)
+    husky, weak, slow = (cfg.profile(n) for n in cfg.new_hardware)
+    assert husky.body == old.profile("husky").body and husky.sensor.bias == (0.0, 1.0)
+    assert (0.0, 1.0) not in {p.sensor.bias for p in pre if p.body == husky.body}  # a new sensor for Husky
+    # The actuator variants lie inside the weakening the grid saw: 1 - 0.35 <= 0.7, 1.8 / 2.5.
+    assert (weak.actuator.gain, slow.actuator.max_speed / slow.actuator.max_turn_rate) == (0.7, 1.8 / 4.0)
+    assert 1 - 0.35 <= weak.actuator.gain and 1 - 0.35 <= slow.actuator.max_speed / 2.5
+    assert cfg.transfer.adapter == "calibration" and cfg.tasks == old.tasks
+
+
+def test_the_expected_nearest_profile_prefers_the_same_body_among_equal_sensors():
+    from bullet_transfer.analysis.claims import expected_nearest
+
+    cfg = load_config(ROOT / "configs" / "husky_grid.yaml")
+    # diff_weak has diff0's and husky0's sensor: the same body decides; husky_new's sensor is
+    # diff2's only (Husky never had it).
+    assert [expected_nearest(cfg, n) for n in cfg.new_hardware] == ["diff2", "diff0", "diff0"]
+    assert expected_nearest(load_config("paper"), "sensor4") == "sensor3"
+    assert expected_nearest(load_config("mixed"), "diff_new") is None  # equidistant: no prediction
