@@ -35,10 +35,12 @@ TEST_COMMAND = [sys.executable, "-m", "pytest", "-q", "-n", "auto", "-m", "not s
 
 
 def _numbers(d):
-    """summary.json without what may differ between equal runs (timings, paths, provenance)."""
+    """summary.json without what may differ between equal runs (timings, paths, provenance; the
+    config hash, which changes when the schema gains a field, even one left at its default)."""
     if isinstance(d, dict):
         return {k: _numbers(v) for k, v in d.items()
-                if "second" not in k and "wall" not in k and k not in ("provenance", "links", "generated_at")}
+                if "second" not in k and "wall" not in k
+                and k not in ("provenance", "links", "generated_at", "config_hash")}
     if isinstance(d, list):
         return [_numbers(x) for x in d]
     return d

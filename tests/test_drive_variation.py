@@ -201,3 +201,16 @@ def test_the_expected_nearest_profile_prefers_the_same_body_among_equal_sensors(
     assert [expected_nearest(cfg, n) for n in cfg.new_hardware] == ["diff2", "diff0", "diff0"]
     assert expected_nearest(load_config("paper"), "sensor4") == "sensor3"
     assert expected_nearest(load_config("mixed"), "diff_new") is None  # equidistant: no prediction
+
+
+def test_sensor_separation_leaves_out_pairs_of_bodies_with_one_sensor():
+    from bullet_transfer.analysis.claims import separation_margins
+
+    cfg = load_config(ROOT / "configs" / "husky_grid.yaml")
+    pre = list(cfg.pretrain_profiles)  # diff0-2, husky0 (diff0's sensor), husky1 (diff1's sensor)
+    means = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.01, 0.0], [1.0, 0.02]])
+    emb = SimpleNamespace(mean=means, log_std=torch.full((5, 2), -3.0))
+    model = SimpleNamespace(task_embedding=emb, hw_embedding=emb)
+    gap = 1.0 - 2 * np.linalg.norm(np.exp([-3.0, -3.0]))  # the closest pair of different sensors
+    assert separation_margins(model)["hw"] < 0  # every pair: diff0 and husky0 overlap
+    assert np.isclose(separation_margins(model, pre)["hw"], gap - 0.01, atol=1e-4)  # husky0 vs diff1

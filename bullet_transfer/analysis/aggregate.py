@@ -94,7 +94,7 @@ def aggregate_run(run_dir: Path, episodes: int | None = None) -> RunResults:
     hardware = list(cfg.pretrain.hardware)
 
     pretrain = _pretrain_section(cfg, cells, rng)
-    margins = [EmbeddingSeparation(**separation_margins(m)) for m in models]
+    margins = [EmbeddingSeparation(**separation_margins(m, list(cfg.pretrain_profiles))) for m in models]
     claims = [pretrain_claim(pretrain.success, tasks, hardware, target), *separation_claims(margins)]
     sections = []
     for hw in cfg.new_hardware:

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from bullet_transfer.analysis.results import CellMatrix, Claim, EmbeddingSeparation, TransferSection
-from bullet_transfer.config import Config
+from bullet_transfer.config import Config, HardwareProfile
 
 __all__ = ["drive_claims", "drive_cluster_margin", "drive_linear_gap", "expected_nearest", "pretrain_claim",
            "separation_claims", "separation_margins", "transfer_claims"]
@@ -46,14 +46,19 @@ def drive_linear_gap(model, cfg: Config) -> float:
     return float((b @ axis).min() - (a @ axis).max())
 
 
-def separation_margins(model) -> dict[str, float]:
+def separation_margins(model, profiles: Sequence[HardwareProfile] | None = None) -> dict[str, float]:
     """min over pairs of ids of |mean_i - mean_j| - (|std_i| + |std_j|), per embedding
-    (keys ``task`` and ``hw``)."""
+    (keys ``task`` and ``hw``). ``profiles``: the pretrained profiles of the hardware ids; a
+    pair of them with the same sensor is left out (a grid of several bodies, as
+    configs/husky_grid.yaml: the claim is about sensor settings, and the policy may drive Husky
+    and the shipped robot alike under one sensor)."""
     out = {}
     for kind, emb in (("task", model.task_embedding), ("hw", model.hw_embedding)):
         mean, std = emb.mean.detach(), emb.log_std.detach().exp()
         n = mean.shape[0]
         pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        if kind == "hw" and profiles is not None and len(profiles) == n:
+            pairs = [(i, j) for i, j in pairs if profiles[i].sensor != profiles[j].sensor]
         out[kind] = min((float(np.linalg.norm(mean[i] - mean[j]) - np.linalg.norm(std[i]) - np.linalg.norm(std[j]))
                          for i, j in pairs), default=float("nan"))
     return out
