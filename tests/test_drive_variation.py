@@ -119,7 +119,8 @@ def test_odometry_knows_only_the_nominal_drive():
 @pytest.mark.parametrize(("value", "says"), [("-0.1", "0.95"), ("0.96", "0.95"), (".nan", "finite")])
 def test_a_jitter_out_of_range_is_one_line_naming_file_key_and_range(tmp_path, capsys, value, says):
     text = (ROOT / "configs" / "smoke.yaml").read_text()
-    bad = text.replace("sensor: {bias: [0.6, 0.0]", f"actuator: {{speed_jitter: {value}}}, sensor: {{bias: [0.6, 0.0]", 1)
+    shifted = "sensor: {bias: [0.6, 0.0]"
+    bad = text.replace(shifted, f"actuator: {{speed_jitter: {value}}}, {shifted}", 1)
     assert bad != text
     (tmp_path / "bad.yaml").write_text(bad)
     out = tmp_path / "out"

@@ -70,7 +70,8 @@ def expected_nearest(cfg: Config, hardware: str) -> str | None:
     several bodies: configs/husky_grid.yaml). None when two are equally close in both (no
     prediction to check)."""
     new = cfg.profile(hardware)
-    ranked = sorted((float(np.linalg.norm(np.array(p.sensor.bias) - np.array(new.sensor.bias))), p.body != new.body, p.name)
+    # (bias distance, other body?, name) per same-drive profile, best first
+    ranked = sorted((float(np.linalg.norm(np.subtract(p.sensor.bias, new.sensor.bias))), p.body != new.body, p.name)
                     for p in cfg.pretrain_profiles if p.drive == new.drive)
     if not ranked:
         return None
