@@ -215,3 +215,25 @@ def test_sensor_separation_leaves_out_pairs_of_bodies_with_one_sensor():
     gap = 1.0 - 2 * np.linalg.norm(np.exp([-3.0, -3.0]))  # the closest pair of different sensors
     assert separation_margins(model)["hw"] < 0  # every pair: diff0 and husky0 overlap
     assert np.isclose(separation_margins(model, pre)["hw"], gap - 0.01, atol=1e-4)  # husky0 vs diff1
+
+
+def test_simulation_batches_load_no_visual_shapes_and_drive_the_same():
+    """Husky's visual meshes cost ~7.5 MB per robot; a simulation batch leaves them out (a
+    rendered one keeps them) and every pose and reading stays bit-identical."""
+    cfg = load_config(ROOT / "configs" / "husky_grid.yaml")
+    profiles = [cfg.profile(n) for n in ("husky_new", "diff_weak", "diff0")]
+    runs = []
+    for visual in (True, False):
+        batch = NavBatch(cfg, profiles, rng=np.random.default_rng(5), visual_shapes=visual)
+        try:
+            world, _ = batch.worlds[0]
+            meshes = [shape[4] for shape in world.client.getVisualShapeData(world.robots[0].body) if shape[4]]
+            assert world.drive == "differential" and (len(meshes) > 0) == visual  # Husky's .dae meshes
+            rng = np.random.default_rng(1)
+            batch.reset([1, 2, 3])
+            steps = [batch.step(rng.uniform(-1, 1, (3, 2))) for _ in range(15)]
+            runs.append(np.concatenate([np.concatenate([obs.ravel(), info["true_position"].ravel()])
+                                        for obs, _, _, info in steps]))
+        finally:
+            batch.close()
+    assert np.array_equal(runs[0], runs[1])

@@ -98,7 +98,7 @@ class NavEnv(gym.Env):
         self.task = _index(task, "task", len(self.cfg.tasks))
         self.profile = self.cfg.profile(_hardware_index(self.cfg, hardware))
         self.observation_space, self.action_space = _spaces(self.cfg)
-        self._batch = NavBatch(self.cfg, [self.profile])
+        self._batch = NavBatch(self.cfg, [self.profile], visual_shapes=render_mode is not None)
         self._scene: TopDownScene | None = None  # made on the first render()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

@@ -46,10 +46,12 @@ def shift_positions(obs, offset, window: int):
 class NavBatch:
     """A batch of goal-reaching episodes; all randomness (sensor noise and faults) comes from
     its own generator ``np_random``: the ``rng`` given at construction, or one made from
-    ``reset(seed=...)`` as in Gymnasium."""
+    ``reset(seed=...)`` as in Gymnasium. ``visual_shapes``: load the robots' visual shapes, for
+    a batch that is rendered (gym_env's rgb_array, report/animation.py); simulation needs none."""
 
     def __init__(self, cfg: Config, profiles: Sequence[HardwareProfile],
-                 tasks: Sequence[TaskConfig] | None = None, rng: np.random.Generator | None = None):
+                 tasks: Sequence[TaskConfig] | None = None, rng: np.random.Generator | None = None,
+                 visual_shapes: bool = False):
         self.cfg = cfg
         self.profiles = list(profiles)
         self.tasks = list(tasks if tasks is not None else cfg.tasks)
@@ -76,7 +78,8 @@ class NavBatch:
         self._closed = False
         places = place_worlds(len(chunks))  # None: here; k: physics worker k
         specs = [dict(drive=drive, n=len(chunk), timestep=phys.timestep(drive), substeps=phys.substeps(drive),
-                      solver_iterations=phys.solver_iterations, body=sim_body(drive, body))
+                      solver_iterations=phys.solver_iterations, body=sim_body(drive, body),
+                      visual_shapes=visual_shapes)
                  for drive, body, chunk in chunks]
         try:
             remote: dict[int, RemoteClient] = {}  # chunk index -> its client in a worker's group

@@ -75,7 +75,7 @@ def profile_frames(model, cfg, hw: str, z_hw: torch.Tensor, seed: int, payload: 
     latents = cell_latents(model, len(cfg.pretrain.tasks), z_hw)
     z = latents[[grid_task_index(cfg, t) for t in tasks], 0]
     offset, correction = stored_calibration(payload)
-    batch = NavBatch(cfg, [cfg.profile(hw)] * n)
+    batch = NavBatch(cfg, [cfg.profile(hw)] * n, visual_shapes=True)
     try:
         ro = run_episodes(model, batch, np.asarray(tasks), z, deterministic=True, seed=seeds.rollout_animation(seed),
                           reading_offset=None if offset is None else offset.expand(n, 2),

@@ -81,6 +81,13 @@ def _zero_damping(client, body: int) -> None:
         client.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0)
 
 
+
+def _visual_flag(visual_shapes: bool) -> int:
+    """loadURDF flag: without visual shapes when nothing renders. They change no physics, and
+    Husky's meshes cost ~7.5 MB per robot (a 500-robot online evaluation held 4 GB of them and
+    two such stages side by side ran a 24 GB machine out of memory)."""
+    return 0 if visual_shapes else pybullet.URDF_IGNORE_VISUAL_SHAPES
+
 class HolonomicRobot:
     """Planar holonomic base: prismatic x, prismatic y, revolute yaw on a fixed root.
 
@@ -90,7 +97,8 @@ class HolonomicRobot:
 
     drive = "holonomic"
 
-    def __init__(self, client, base_xy: Tuple[float, float] = (0.0, 0.0), body: Body | None = None):
+    def __init__(self, client, base_xy: Tuple[float, float] = (0.0, 0.0), body: Body | None = None,
+                 visual_shapes: bool = True):
         self.client = client
         self.spec = body = body or DEFAULT_BODIES["holonomic"]
         self.base_xy = (float(base_xy[0]), float(base_xy[1]))
@@ -99,6 +107,7 @@ class HolonomicRobot:
             client, path,
             basePosition=[self.base_xy[0], self.base_xy[1], body.start_height or 0.0],
             useFixedBase=True,
+            flags=_visual_flag(visual_shapes),
             **({} if body.scale == 1.0 else {"globalScaling": body.scale}),
         )
         self.joints = joint_name_map(client, self.body)
@@ -153,14 +162,14 @@ class DifferentialRobot:
 
     drive = "differential"
 
-    def __init__(self, client, body: Body | None = None):
+    def __init__(self, client, body: Body | None = None, visual_shapes: bool = True):
         self.client = client
         self.spec = body = body or DEFAULT_BODIES["differential"]
         path = body_urdf(body)
         self.body = load_urdf(
             client, path,
             basePosition=[0.0, 0.0, 0.2],
-            flags=pybullet.URDF_USE_IMPLICIT_CYLINDER,
+            flags=pybullet.URDF_USE_IMPLICIT_CYLINDER | _visual_flag(visual_shapes),
             **({} if body.scale == 1.0 else {"globalScaling": body.scale}),
         )
         self.joints = joint_name_map(client, self.body)

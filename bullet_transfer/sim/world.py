@@ -52,10 +52,11 @@ class BatchedWorld:
         substeps: stepSimulation calls per control step.
         solver_iterations: constraint-solver iterations.
         body: the robots' body (of this drive); None: the drive's shipped body (DEFAULT_BODIES).
+        visual_shapes: load the URDF's visual shapes (rendering needs them; physics does not).
     """
 
     def __init__(self, drive: str, n: int, *, timestep: float, substeps: int, solver_iterations: int,
-                 body: Body | None = None):
+                 body: Body | None = None, visual_shapes: bool = True):
         if drive not in ROBOT_CLASSES:
             raise ValueError(f"unknown drive {drive!r}; expected one of {sorted(ROBOT_CLASSES)}")
         body = body or DEFAULT_BODIES[drive]
@@ -90,7 +91,7 @@ class BatchedWorld:
         c.setCollisionFilterGroupMask(self.ground, -1, _GROUND_GROUP, _ROBOT_GROUP)
 
         cls = ROBOT_CLASSES[drive]
-        self.robots = [cls(c, body=body) for _ in range(self.n)]
+        self.robots = [cls(c, body=body, visual_shapes=visual_shapes) for _ in range(self.n)]
         if drive == "differential":
             for r in self.robots:
                 for link in range(-1, c.getNumJoints(r.body)):
