@@ -5,15 +5,15 @@
 #   diff0-2      the shipped differential robot, biases (0, 0), (1, 0), (0, 1), each episode with a
 #                drive weakened by a random 0-35 % in speed and, independently, in turn rate
 #                (actuator speed_jitter / turn_jitter: a battery or payload that changes)
-#   husky0/1     pybullet_data's Husky (a 50 kg four-wheel skid steer), biases (0, 0) and (1, 0)
+#   husky0-2     pybullet_data's Husky (a 50 kg four-wheel skid steer), the same three biases
 # The new robots, each transferred on task 0 and run zero-shot on tasks 1-3:
-#   husky_new    Husky with a sensor it never pretrained with, bias (0, 1)
+#   husky_new    Husky with a sensor no robot pretrained with, bias (0.5, 0.5)
 #   diff_weak    the shipped robot with a weaker drive (gain 0.7) and bias (0, 0)
 #   diff_slow    the shipped robot with a slower drive (max speed 1.8 m/s) and bias (0, 0)
 # The transfer is the calibration adapter (learn/calibration.py): the bias is identified online
 # and mapped to z_e = W bias + b_body, one intercept per body (learn/estimator.BiasToLatent), then
-# probed. Measured on seed 0 (200 episodes, benchmarks/RESULTS.md, session 8): the paper's p_rho
-# learned task 0 for all three but left Husky at 0.01-0.62 on tasks 1-3.
+# probed. With Husky at only (0, 0) and (1, 0) and husky_new at (0, 1), 3 seeds reached Husky
+# task 3 0.821 only (benchmarks/RESULTS.md, session 8).
 #   bullet-transfer run configs/husky_grid.yaml --seeds 0-2 --out reports/husky_grid
 name: husky_grid
 seeds: [0, 1, 2]
@@ -43,16 +43,21 @@ hardware:
     sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
     actuator: {max_speed: 2.5}
     body: *husky_body
-  - name: husky_new
+  - name: husky2
     drive: differential
     sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
+    actuator: {max_speed: 2.5}
+    body: *husky_body
+  - name: husky_new
+    drive: differential
+    sensor: {bias: [0.5, 0.5], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
     actuator: {max_speed: 2.5}
     body: *husky_body
   - {name: diff_weak, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.7}}
   - {name: diff_slow, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 1.8}}
 pretrain:
   tasks: [0, 1, 2, 3]
-  hardware: [diff0, diff1, diff2, husky0, husky1]
+  hardware: [diff0, diff1, diff2, husky0, husky1, husky2]
 transfer:
   hardware: husky_new
   also_hardware: [diff_weak, diff_slow]
@@ -79,9 +84,9 @@ learner:
   # 10x the paper's entropy bonus: the action std fell from 0.3 to 0.09 within 1.4M steps, and
   # with it the exploration those cells need to find the turn.
   alpha3: 0.01
-  # 16 episodes per cell and iteration, as the paper grid has (20 cells here).
-  episodes_per_iter: 320
-  # An evaluation of all 20 cells costs 80k env steps (6 iterations): screen only when training
+  # 16 episodes per cell and iteration, as the paper grid has (24 cells here).
+  episodes_per_iter: 384
+  # An evaluation of all 24 cells costs 96k env steps (6 iterations): screen only when training
   # success is near the target, and every 10 iterations. Margin 0.06: pass at 0.96 on the
   # screen or 0.93 pooled over 500 episodes. At 0.04 (0.92 pooled) mixed_extended's seed 0 stopped 0.6M steps
   # earlier and its embedding carried holo_new to only 0.70 on task 2 (0.935 after the

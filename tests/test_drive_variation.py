@@ -185,8 +185,9 @@ def test_the_husky_grid_config_varies_drives_and_holds_three_new_pairs():
     assert all((p.actuator.speed_jitter, p.actuator.turn_jitter) == (0.35, 0.35) for p in shipped)
     assert all(p.actuator.speed_jitter == 0.0 for p in pre if p.body is not None)
     husky, weak, slow = (cfg.profile(n) for n in cfg.new_hardware)
-    assert husky.body == old.profile("husky").body and husky.sensor.bias == (0.0, 1.0)
-    assert (0.0, 1.0) not in {p.sensor.bias for p in pre if p.body == husky.body}  # a new sensor for Husky
+    assert husky.body == old.profile("husky").body and husky.sensor.bias == (0.5, 0.5)
+    assert {p.sensor.bias for p in pre if p.body == husky.body} == {p.sensor.bias for p in shipped}
+    assert husky.sensor.bias not in {p.sensor.bias for p in pre}  # a sensor no robot pretrained with
     # The actuator variants lie inside the weakening the grid saw: 1 - 0.35 <= 0.7, 1.8 / 2.5.
     assert (weak.actuator.gain, slow.actuator.max_speed / slow.actuator.max_turn_rate) == (0.7, 1.8 / 4.0)
     assert 1 - 0.35 <= weak.actuator.gain and 1 - 0.35 <= slow.actuator.max_speed / 2.5
@@ -197,9 +198,12 @@ def test_the_expected_nearest_profile_prefers_the_same_body_among_equal_sensors(
     from bullet_transfer.analysis.claims import expected_nearest
 
     cfg = load_config(ROOT / "configs" / "husky_grid.yaml")
-    # diff_weak has diff0's and husky0's sensor: the same body decides; husky_new's sensor is
-    # diff2's only (Husky never had it).
-    assert [expected_nearest(cfg, n) for n in cfg.new_hardware] == ["diff2", "diff0", "diff0"]
+    # diff_weak has diff0's and husky0's sensor: the same body decides. husky_new's (0.5, 0.5) is
+    # as far from (0, 0), (1, 0) and (0, 1): no prediction.
+    assert [expected_nearest(cfg, n) for n in cfg.new_hardware] == [None, "diff0", "diff0"]
+    cross = dataclasses.replace(cfg, hardware=tuple(dataclasses.replace(p, sensor=dataclasses.replace(
+        p.sensor, bias=(0.2, 0.9))) if p.name == "husky_new" else p for p in cfg.hardware))
+    assert expected_nearest(cross, "husky_new") == "husky2"  # diff2 is as close: Husky's own decides
     assert expected_nearest(load_config("paper"), "sensor4") == "sensor3"
     assert expected_nearest(load_config("mixed"), "diff_new") is None  # equidistant: no prediction
 
@@ -208,9 +212,9 @@ def test_sensor_separation_leaves_out_pairs_of_bodies_with_one_sensor():
     from bullet_transfer.analysis.claims import separation_margins
 
     cfg = load_config(ROOT / "configs" / "husky_grid.yaml")
-    pre = list(cfg.pretrain_profiles)  # diff0-2, husky0 (diff0's sensor), husky1 (diff1's sensor)
-    means = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.01, 0.0], [1.0, 0.02]])
-    emb = SimpleNamespace(mean=means, log_std=torch.full((5, 2), -3.0))
+    pre = list(cfg.pretrain_profiles)  # diff0-2, then husky0-2 with the same three sensors
+    means = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.01, 0.0], [1.0, 0.02], [0.0, 1.02]])
+    emb = SimpleNamespace(mean=means, log_std=torch.full((6, 2), -3.0))
     model = SimpleNamespace(task_embedding=emb, hw_embedding=emb)
     gap = 1.0 - 2 * np.linalg.norm(np.exp([-3.0, -3.0]))  # the closest pair of different sensors
     assert separation_margins(model)["hw"] < 0  # every pair: diff0 and husky0 overlap

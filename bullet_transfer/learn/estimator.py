@@ -84,9 +84,10 @@ class BiasToLatent:
     Where a drive's pretrained robots have several bodies (configs/husky_grid.yaml: the shipped
     differential robot and Husky), each body gets its own intercept and the bias slope is
     shared: z_e = W bias + b_body, so a body's sensor it never pretrained with is predicted from
-    how the other bodies' embeddings move with the bias (seed 0 of husky_grid, Husky at bias
-    (0, 1), 200 episodes: 0.885-1.00 on tasks 0-3 calibrated from W (0, 1) + b_husky, 0.01-0.62
-    on tasks 1-3 at the paper transfer's z_e). A body none of them has gets the mean intercept.
+    how the other bodies' embeddings move with the bias (a grid with Husky at (0, 0) and (1, 0),
+    seed 0, Husky at (0, 1), 200 episodes: 0.885-1.00 on tasks 0-3 calibrated from W (0, 1) +
+    b_husky, 0.01-0.62 on tasks 1-3 at the paper transfer's z_e; benchmarks/RESULTS.md,
+    session 8). A body none of them has gets the mean intercept.
     With one body per drive this is exactly the single affine fit."""
 
     def __init__(self, model: SkillModel, pretrained: Sequence[HardwareProfile]):
