@@ -81,12 +81,12 @@ def _zero_damping(client, body: int) -> None:
         client.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0)
 
 
-
 def _visual_flag(visual_shapes: bool) -> int:
     """loadURDF flag: without visual shapes when nothing renders. They change no physics, and
-    Husky's meshes cost ~7.5 MB per robot (a 500-robot online evaluation held 4 GB of them and
+    Husky's meshes cost 7.4 MB per robot (a 500-robot online evaluation held 4 GB of them and
     two such stages side by side ran a 24 GB machine out of memory)."""
     return 0 if visual_shapes else pybullet.URDF_IGNORE_VISUAL_SHAPES
+
 
 class HolonomicRobot:
     """Planar holonomic base: prismatic x, prismatic y, revolute yaw on a fixed root.
