@@ -22,7 +22,7 @@ from bullet_transfer.core import seeds
 from bullet_transfer.learn.checkpoint import load_model
 from bullet_transfer.learn.evaluate import evaluate_cells
 from bullet_transfer.learn.latents import cell_latents
-from bullet_transfer.learn.transfer import transfer
+from bullet_transfer.adapt.paper import transfer
 
 
 def main() -> None:

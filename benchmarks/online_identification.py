@@ -17,8 +17,8 @@ import time
 
 import numpy as np
 
-from bullet_transfer.learn.checkpoint import load_estimator
-from bullet_transfer.learn.online import evaluate_online
+from bullet_transfer.adapt.estimator import load_estimator
+from bullet_transfer.adapt.online import evaluate_online
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
 

@@ -36,9 +36,10 @@ import yaml  # noqa: E402
 from bullet_transfer.config import (MAX_SEED, ConfigError, EvaluationConfig, load_config,  # noqa: E402
                                     with_overrides)
 from bullet_transfer.core.io import OutputError, check_output_path  # noqa: E402
-from bullet_transfer.core.errors import CheckpointError, NonFiniteCheckpointError  # noqa: E402
+from bullet_transfer.core.errors import (CheckpointError, NonFiniteCheckpointError, PluginError,  # noqa: E402
+                                         PluginNonFiniteError)
 
-USER_ERRORS = (ConfigError, CheckpointError, OutputError)
+USER_ERRORS = (ConfigError, CheckpointError, OutputError, PluginError)
 
 
 def parse_overrides(pairs: list[str] | None) -> dict[str, object]:
@@ -289,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     except USER_ERRORS as exc:
         print(f"bullet-transfer: error: {exc}", file=sys.stderr)
         return 2
-    except NonFiniteCheckpointError as exc:  # NaN / inf weights in a file read back
+    except (NonFiniteCheckpointError, PluginNonFiniteError) as exc:  # NaN / inf in a file read back or a method's result
         print(f"bullet-transfer: error: {exc}", file=sys.stderr)
         return 3
     except FloatingPointError as exc:  # ppo.NonFiniteError: training diverged

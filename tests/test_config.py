@@ -186,6 +186,19 @@ def test_unknown_adapter_is_one_clear_line_and_exit_2(tmp_path):
     assert len(lines) == 1 and "transfer.adapter" in lines[0] and "calibration" in lines[0], proc.stderr
 
 
-def test_calibration_adapter_needs_online_identification():
-    with pytest.raises(ConfigError, match="identification.online"):
-        with_overrides(load_config("smoke"), {"transfer.adapter": "calibration", "identification.online": False})
+def test_calibration_without_online_identification_still_trains_the_estimator(tmp_path):
+    """The estimator stage runs when any method needs it: here the adapter, not an identifier."""
+    from bullet_transfer.pipeline.layout import RunFolder
+    from bullet_transfer.pipeline.stages import seed_stages
+
+    cfg = with_overrides(load_config("smoke"), {"transfer.adapter": "calibration",
+                                                "identification.methods": ["q_pooling", "cem"]})
+    stages = {st.name: st for st in seed_stages(cfg, RunFolder(tmp_path), 0, progress=False)}
+    assert "seed_0/estimator" in stages and "seed_0/estimator" in stages["seed_0/transfer/new"].after
+    paper = with_overrides(cfg, {"transfer.adapter": "none"})
+    assert "seed_0/estimator" not in {st.name for st in seed_stages(paper, RunFolder(tmp_path), 0, progress=False)}
+
+
+def test_the_old_online_switch_names_its_replacement():
+    with pytest.raises(ConfigError, match="identification.methods"):
+        with_overrides(load_config("smoke"), {"identification.online": False})

@@ -22,7 +22,8 @@ import torch
 import yaml
 
 from bullet_transfer.config import load_config, with_overrides
-from bullet_transfer.learn.checkpoint import load_embedding, load_estimator, load_payload
+from bullet_transfer.adapt.estimator import load_estimator
+from bullet_transfer.learn.checkpoint import load_embedding, load_payload
 
 CLI = [sys.executable, "-m", "bullet_transfer.cli"]
 EPISODES = "evaluation.episodes_per_cell=8"

@@ -15,7 +15,8 @@ import torch
 from bullet_transfer.cli import main
 from bullet_transfer.config import load_config
 from bullet_transfer.envs.nav_batch import NavBatch
-from bullet_transfer.learn.estimator import BiasToLatent, CommandOdometry
+from bullet_transfer.adapt.estimator import BiasToLatent
+from bullet_transfer.envs.correction import CommandOdometry
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -212,7 +212,8 @@ def test_nan_weights_in_a_file_read_back_exit_3_in_every_command(run_copy, case,
 
 
 def test_nan_estimator_is_refused_on_load(run_copy):
-    from bullet_transfer.learn.checkpoint import NonFiniteCheckpointError, load_estimator
+    from bullet_transfer.adapt.estimator import load_estimator
+    from bullet_transfer.learn.checkpoint import NonFiniteCheckpointError
 
     _poison(run_copy / "seed_0" / "estimator.pt", "state")
     with pytest.raises(NonFiniteCheckpointError, match="estimator parameter .* is not finite"):

@@ -1,4 +1,4 @@
-"""Noise matching (learn/reading.py): the gain makes a noisier sensor look pretrained to the
+"""Noise matching (adapt/sensor_fit.py, applied by envs/correction.py): the gain makes a noisier sensor look pretrained to the
 policy, on real PyBullet bodies, and leaves a pretrained-like sensor untouched."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import torch
 
 from bullet_transfer.config import load_config
 from bullet_transfer.envs.nav_batch import FRAME, NavBatch
-from bullet_transfer.learn.reading import (CorrectionFilter, ReadingCorrection, noise_gain, pretrained_covariance,
-                                           residual_covariance)
+from bullet_transfer.adapt.sensor_fit import noise_gain, pretrained_covariance, residual_covariance
+from bullet_transfer.envs.correction import CorrectionFilter, ObservationCorrection
 
 PRE = np.diag([0.5, 0.5])
 
@@ -61,7 +61,7 @@ def test_filtered_readings_have_the_pretrained_noise(drive):
     batch = NavBatch(cfg, [profile] * 64, rng=np.random.default_rng(1))
     rng = np.random.default_rng(2)
     try:
-        filt = CorrectionFilter(ReadingCorrection(k, np.asarray(bias), 5.0), batch)
+        filt = CorrectionFilter(ObservationCorrection(gain=k, bias=np.asarray(bias), diff_accel_limit=5.0), batch)
         obs = torch.from_numpy(batch.reset(np.zeros(64, dtype=int)))
         filt.start(batch)
         newest = FRAME * (batch.window - 1)
@@ -87,7 +87,8 @@ def test_window_frames_keep_their_own_corrections():
     profile = _profile(cfg, "holonomic", (0.3, 0.2), ((1.0, 0.0), (0.0, 1.0)))
     batch = NavBatch(cfg, [profile] * 4, rng=np.random.default_rng(3))
     try:
-        filt = CorrectionFilter(ReadingCorrection(noise_gain(np.eye(2), PRE, 0.25), np.array([0.3, 0.2]), 5.0), batch)
+        filt = CorrectionFilter(ObservationCorrection(gain=noise_gain(np.eye(2), PRE, 0.25), bias=np.array([0.3, 0.2]),
+                                                    diff_accel_limit=5.0), batch)
         batch.reset(np.zeros(4, dtype=int))
         filt.start(batch)
         w, seen = batch.window, []
@@ -106,7 +107,7 @@ def test_window_frames_keep_their_own_corrections():
 def test_heading_bias_is_read_from_standing_robots():
     """Real differential bodies with a 0.15 rad heading bias: the first readings (every episode
     starts at heading 0) give it within 0.02; an unbiased sensor gives exactly 0."""
-    from bullet_transfer.learn.reading import heading_bias_estimate
+    from bullet_transfer.adapt.sensor_fit import heading_bias_estimate
     cfg = load_config("mixed")
     for true_bias, expect in ((0.15, 0.15), (0.0, 0.0)):
         base = next(p for p in cfg.hardware if p.drive == "differential")
@@ -121,7 +122,7 @@ def test_heading_bias_is_read_from_standing_robots():
 
 
 def test_rotate_headings_subtracts_the_angle_from_every_frame():
-    from bullet_transfer.learn.reading import rotate_headings
+    from bullet_transfer.envs.correction import rotate_headings
     h = torch.tensor([[0.3, 1.0, -2.0], [0.0, 0.5, 3.0]], dtype=torch.float64)  # (B, window)
     obs = torch.zeros(2, FRAME * 3 + 1, dtype=torch.float64)
     obs[:, 2::FRAME][:, :3], obs[:, 3::FRAME][:, :3] = torch.cos(h), torch.sin(h)
@@ -136,7 +137,7 @@ def test_pretrained_range_is_the_convex_hull():
     and goes to the nearest point of its hypotenuse; a grid of four corners keeps the box."""
     import torch as _t
 
-    from bullet_transfer.learn.estimator import _fills_box, convex_hull, nearest_in_hull
+    from bullet_transfer.adapt.estimator import _fills_box, convex_hull, nearest_in_hull
     tri = convex_hull(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]))
     np.testing.assert_allclose(nearest_in_hull(np.array([0.8, 0.8]), tri), [0.5, 0.5])
     np.testing.assert_allclose(nearest_in_hull(np.array([-0.4, 0.3]), tri), [0.0, 0.3])

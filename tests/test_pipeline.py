@@ -19,7 +19,7 @@ from bullet_transfer.pipeline.evaluate import run_evaluation
 from bullet_transfer.pipeline.transfer import run_transfer
 from bullet_transfer.core.io import OutputError, read_csv
 from bullet_transfer.pipeline.pretrain import pretrain_run
-from bullet_transfer.learn.transfer import transfer
+from bullet_transfer.adapt.paper import transfer
 from bullet_transfer.run.runner import RunLock, Runner, parse_seeds
 
 
@@ -316,9 +316,9 @@ def test_online_estimate_follows_the_robot_not_the_latent_it_acts_with(finished_
     import numpy as np
 
     from bullet_transfer.envs.nav_batch import NavBatch
-    from bullet_transfer.learn.checkpoint import load_estimator
-    from bullet_transfer.learn.estimator import BiasToLatent, centroid_prior
-    from bullet_transfer.learn.online import run_online
+    from bullet_transfer.adapt.estimator import load_estimator
+    from bullet_transfer.adapt.estimator import BiasToLatent, centroid_prior
+    from bullet_transfer.adapt.online import run_online
 
     model, cfg, _ = load_seed(finished_run / "seed_0")
     est, payload = load_estimator(finished_run / "seed_0" / "estimator.pt")
@@ -339,8 +339,8 @@ def test_online_estimate_follows_the_robot_not_the_latent_it_acts_with(finished_
 
 
 def test_calibration_adapter_trains_only_per_hardware_parameters(finished_run):
-    from bullet_transfer.learn.calibration import transfer_calibrated
-    from bullet_transfer.learn.checkpoint import load_estimator
+    from bullet_transfer.adapt.calibration import transfer_calibrated
+    from bullet_transfer.adapt.estimator import load_estimator
 
     model, cfg, seed = load_seed(finished_run / "seed_0")
     est, _ = load_estimator(finished_run / "seed_0" / "estimator.pt")
@@ -352,7 +352,7 @@ def test_calibration_adapter_trains_only_per_hardware_parameters(finished_run):
     assert all(torch.equal(est_before[k], v) for k, v in est.state_dict().items())
     assert not any(p.requires_grad for p in model.parameters())
     assert res.env_steps >= cfg.transfer.identify_episodes * cfg.episode_length
-    assert res.reading_offset.shape == (2,) and res.embedding.mean.shape == (1, cfg.learner.z_hw_dim)
+    assert np.asarray(res.correction.offset).shape == (2,) and res.embedding.mean.shape == (1, cfg.learner.z_hw_dim)
     # transfer.min_iterations: at least that many probes, a policy-gradient step between two,
     # even when the first probe already passes (the mixed grids set 3).
     three = with_overrides(cfg, {"transfer.min_iterations": 3, "transfer.max_env_steps": 10**6})

@@ -1,9 +1,11 @@
 """Identification results over seeds: per new profile and method, success per task with a 95%
 CI and the env steps spent on the new robot; the online claims and the no-shortcut claim.
 
-Methods: ``inference`` (q pooling) and ``cem`` at their last estimate, ``online`` (first
-episode on the robot) and ``online_carried`` (second episode, estimate carried over). The CI
-is Wilson's on the episodes pooled over seeds (each episode is a fresh robot).
+Methods: every identifier of the config (``identification.methods``). One whose points are
+scored (q pooling, CEM, most plug-ins) at its last estimate; one that measured its own episodes
+(online) in the first episode on the robot (``<name>``) and in the second, estimate carried
+over (``<name>_carried``). The CI is Wilson's on the episodes pooled over seeds (each episode
+is a fresh robot).
 """
 
 from __future__ import annotations
@@ -28,15 +30,19 @@ class IdentificationResult:
     high: list[float]
     episodes: int                 # per task, over all seeds
     env_steps: list[int]          # per seed: experience on the new robot before the scored episodes end
+    label: str = ""               # for the report (the identifier's ``label``)
+    episode_measured: bool = False  # the identifier measured its own episodes (online): the online claims
+    carried: bool = False         # ... in the second episode, with the first one's estimate carried over
 
 
 def _pooled(hw: str, method: str, tasks: list[int], counts: Sequence[Sequence[int]], episodes: Sequence[int],
-            env_steps: list[int]) -> IdentificationResult:
+            env_steps: list[int], label: str, episode_measured: bool = False,
+            carried: bool = False) -> IdentificationResult:
     k = [sum(c[i] for c in counts) for i in range(len(tasks))]
     n = sum(episodes)
     cis = [wilson_interval(ki, n) for ki in k]
     return IdentificationResult(hw, method, tasks, [ki / n for ki in k], [c[0] for c in cis], [c[1] for c in cis],
-                                n, env_steps)
+                                n, env_steps, label, episode_measured, carried)
 
 
 def identification_results(cfg: Config, seed_dirs: Sequence[SeedFolder],
@@ -49,17 +55,20 @@ def identification_results(cfg: Config, seed_dirs: Sequence[SeedFolder],
             continue
         docs = [read_identification(sd, hw, Expect(cfg, s)) for sd, s in zip(seed_dirs, seeds)]
         tasks = list(cfg.pretrain.tasks)
-        for method in ("inference", "cem"):
+        for method in cfg.identification.methods:
+            label = docs[0].get("labels", {}).get(method, method)
             last = [d["curves"][method][-1] for d in docs if d["curves"].get(method)]
             if len(last) == len(docs) and all("successes_per_task" in p for p in last):
                 out.append(_pooled(hw, method, tasks, [p["successes_per_task"] for p in last],
-                                   [p["episodes"] for p in last], [p["env_steps"] for p in last]))
-        online = [d.get("online") for d in docs]
-        if all(online):
-            out.append(_pooled(hw, "online", online[0]["tasks"], [o["first_successes"] for o in online],
-                               [o["episodes"] for o in online], [o["first_env_steps"] for o in online]))
-            out.append(_pooled(hw, "online_carried", online[0]["tasks"], [o["carried_successes"] for o in online],
-                               [o["episodes"] for o in online], [o["carried_env_steps"] for o in online]))
+                                   [p["episodes"] for p in last], [p["env_steps"] for p in last], label))
+            own = [d.get(method) for d in docs]
+            if all(isinstance(o, dict) and "first_successes" in o for o in own):
+                out.append(_pooled(hw, method, own[0]["tasks"], [o["first_successes"] for o in own],
+                                   [o["episodes"] for o in own], [o["first_env_steps"] for o in own],
+                                   f"{label}, first episode", episode_measured=True))
+                out.append(_pooled(hw, f"{method}_carried", own[0]["tasks"], [o["carried_successes"] for o in own],
+                                   [o["episodes"] for o in own], [o["carried_env_steps"] for o in own],
+                                   f"{label}, estimate carried over", episode_measured=True, carried=True))
     return out
 
 
@@ -77,10 +86,9 @@ def identification_claims(cfg: Config, results: Sequence[IdentificationResult],
     and with the estimate carried over; the estimate follows the robot, not the acted z_e."""
     target, out = cfg.learner.success_target, []
     for res in results:
-        if not res.method.startswith("online"):
+        if not res.episode_measured:
             continue
-        when = ("in the first episode" if res.method == "online"
-                else "in the second episode, estimate carried over")
+        when = "in the second episode, estimate carried over" if res.carried else "in the first episode"
         for i, t in enumerate(res.tasks):
             out.append(Claim(claim=f"online identification: task {t} solved under {res.hardware} {when} "
                                    f"(<= {max(res.env_steps)} env steps on the robot, nothing trained)",

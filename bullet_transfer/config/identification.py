@@ -35,14 +35,23 @@ class IdentificationConfig:
     """Lower bound of the search std after each generation."""
     eval_episodes: int = field(default=64, metadata=_rng(1, 100_000))
     """Episodes per task scoring each estimate on the curve."""
-    online: bool = True
-    """Also identify online from the sensor stream (estimator section; no gradient step)."""
+    methods: tuple[str, ...] = field(default=("q_pooling", "cem", "online"),
+                                     metadata={"method": "identifier", "max_length": 200})
+    """The identifiers run on every new robot, by name (core/methods.py): q_pooling (q's estimate
+    pooled over probe episodes), cem (a search over z_e), online (the estimator section: z_e from
+    the sensor stream at every step), a plug-in's entry-point name or ``package.module:Class``.
+    Each is a curve of success vs env steps on the robot in the report."""
     online_episodes: int = field(default=500, metadata=_rng(1, 100_000))
     """Fresh robots per task scoring online identification (first and carried-over episode)."""
     shortcut_episodes: int = field(default=64, metadata=_rng(1, 100_000))
     """Episodes per (profile, wrong z_e) pair of the no-shortcut test."""
     shortcut_min_r2: float = field(default=0.8, metadata=_rng(-1e6, 1.0))
     """Claim: the estimate's R^2 against the true profile at the last step is at least this."""
+
+    @property
+    def online(self) -> bool:
+        """Online identification (and so the estimator stage and its no-shortcut test) is run."""
+        return "online" in self.methods
 
 
 @dataclass(frozen=True)

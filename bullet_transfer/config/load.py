@@ -20,7 +20,10 @@ from typing import Any
 import numpy as np
 import yaml
 
+from bullet_transfer.core import methods
+
 from .body import resolve_bodies
+from .identification import IdentificationConfig
 from .schema import MAX_SEED, Config
 
 
@@ -96,6 +99,8 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
             return None
         (inner,) = (a for a in typing.get_args(tp) if a is not type(None))
         return _build(inner, value, src, key, meta)
+    if meta.get("options"):
+        return _options(value, src, key)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             _fail(src, key, f"expected a mapping, got {type(value).__name__}")
@@ -103,6 +108,9 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
         fields = {f.name: f for f in dataclasses.fields(tp) if f.name != "source"}
         unknown = sorted({k if isinstance(k, str) and k.isprintable() else _show(k) for k in value}
                          - set(fields))
+        if unknown and tp is IdentificationConfig and unknown == ["online"]:
+            _fail(src, f"{key}.online", "replaced by identification.methods: list the identifiers to run "
+                                        "(default [q_pooling, cem, online]; leave out online for none)")
         if unknown:
             _fail(src, f"{key}.{unknown[0]}" if key else unknown[0],
                   f"unknown key; allowed keys: {sorted(fields)}")
@@ -155,6 +163,11 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
         if not value.isprintable():  # control characters would reach folder names and terminals
             _fail(src, key, f"{_show(value)} contains a control or non-printable character")
         _check_range(src, key, value, meta)
+        if "method" in meta:
+            try:
+                methods.check_name(meta["method"], value)
+            except KeyError as exc:
+                _fail(src, key, exc.args[0])
         return value
     raise TypeError(f"unsupported config type {tp!r} at {key}")  # a schema bug, not user input
 
@@ -222,9 +235,15 @@ def _check_semantics(cfg: Config) -> None:
         _fail(src, "transfer_map.low", f"{cfg.transfer_map.low} must not exceed high {cfg.transfer_map.high}")
     if len(cfg.transfer_map.axis()) > 41:
         _fail(src, "transfer_map.step", "grid too fine: at most 41 points per axis")
-    if cfg.transfer.adapter == "calibration" and not cfg.identification.online:
-        _fail(src, "transfer.adapter", "'calibration' starts from online identification; "
-                                       "set identification.online: true")
+    if cfg.transfer.adapter == "finetune":  # a property of the built-in, checked without importing it
+        _fail(src, "transfer.adapter", "'finetune' trains every network, so it is not a transfer of the "
+                                       "pretrained model: it runs as a baseline (--baselines) and in the "
+                                       "transfer map (transfer_map.compare_finetune)")
+    if cfg.transfer.adapter_options and methods.is_builtin("adapter", cfg.transfer.adapter):
+        _fail(src, "transfer.adapter_options", f"the built-in adapter {cfg.transfer.adapter!r} takes no options "
+                                               f"(its settings are transfer.* fields)")
+    if len(set(cfg.identification.methods)) != len(cfg.identification.methods):
+        _fail(src, "identification.methods", "each identifier at most once")
     lo, hi = cfg.learner.log_q_clip
     if lo >= hi:
         _fail(src, "learner.log_q_clip", f"lower bound {lo} must be below upper bound {hi}")
@@ -233,6 +252,42 @@ def _check_semantics(cfg: Config) -> None:
     for j, s in enumerate(cfg.seeds):
         if not 0 <= s <= MAX_SEED:  # numpy and torch refuse negative / overlong seeds
             _fail(src, f"seeds[{j}]", f"{_show(s)} is out of range; allowed [0, {MAX_SEED}]")
+
+
+MAX_OPTIONS = 32
+
+
+def _options(value: Any, src: str, key: str) -> tuple[tuple[str, Any], ...]:
+    """A method's options: a mapping of names to numbers, booleans, strings or lists of them,
+    kept as sorted (name, value) pairs (hashable; lists become tuples)."""
+    if not isinstance(value, dict):
+        _fail(src, key, f"expected a mapping of option names to values, got {type(value).__name__}")
+    if len(value) > MAX_OPTIONS:
+        _fail(src, key, f"{len(value)} options; at most {MAX_OPTIONS} allowed")
+    out = []
+    for name, v in value.items():
+        if not isinstance(name, str) or not name.isidentifier():
+            _fail(src, key, f"option name {_show(name)} must be a Python identifier (it is a keyword argument)")
+        sub = f"{key}.{name}"
+        if isinstance(v, list):
+            if len(v) > MAX_LIST_ITEMS:
+                _fail(src, sub, f"{len(v)} items; at most {MAX_LIST_ITEMS} allowed")
+            out.append((name, tuple(_option_scalar(x, src, f"{sub}[{i}]") for i, x in enumerate(v))))
+        else:
+            out.append((name, _option_scalar(v, src, sub)))
+    return tuple(sorted(out))
+
+
+def _option_scalar(v: Any, src: str, key: str) -> Any:
+    if isinstance(v, bool) or v is None:
+        return v
+    if isinstance(v, int):
+        return _build(int, v, src, key, {})
+    if isinstance(v, float):
+        return _build(float, v, src, key, {})
+    if isinstance(v, str):
+        return _build(str, v, src, key, {})
+    _fail(src, key, f"expected a number, boolean, string or list of them, got {type(v).__name__}")
 
 
 def config_from_dict(data: Any, source: str = "<memory>") -> Config:

@@ -16,6 +16,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from bullet_transfer.core import methods
+
 from .body import BodyConfig
 from .identification import EstimatorConfig, IdentificationConfig, _rng
 
@@ -153,9 +155,14 @@ class TransferConfig:
     """Gradient steps on p_rho per iteration."""
     init_std_floor: float = field(default=0.05, metadata=_rng(1e-4, 10.0))
     """p_rho starts with the spread of the pretrained latents as its std, at least this."""
-    adapter: str = field(default="none", metadata={"choices": ("none", "calibration")})
-    """none: the paper's p_rho alone. calibration: identify online, split the bias between p_rho
-    and a 2-D reading offset, then train both if the probes fail (learn/calibration.py)."""
+    adapter: str = field(default="none", metadata={"method": "adapter", "max_length": 200})
+    """The method that adapts to the new robot, by name (core/methods.py): none (the paper's p_rho
+    alone), calibration (identify online, split the bias between p_rho and a 2-D reading offset,
+    then train both if the probes fail: adapt/calibration.py), a plug-in's entry-point name, or a
+    reference ``package.module:Class`` (docs/extending.md). finetune trains every network and runs
+    as a baseline and in the transfer map only."""
+    adapter_options: tuple[tuple[str, Any], ...] = field(default=(), metadata={"options": True})
+    """Keyword arguments handed to the adapter's constructor (a mapping in YAML); built-ins take none."""
     identify_episodes: int = field(default=64, metadata=_rng(1, 100_000))
     """calibration: online-identification episodes whose pooled bias estimate starts the transfer."""
     calibration_init_std: float = field(default=0.1, metadata=_rng(1e-4, 10.0))
@@ -349,12 +356,31 @@ class Config:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d.pop("source")
+        d["transfer"]["adapter_options"] = options_dict(self.transfer.adapter_options)
         for hw in d["hardware"]:  # the shipped body is left out: the hash of such a config is unchanged
             if hw.get("body") is None:
                 hw.pop("body", None)
         return d
 
     def hash(self) -> str:
-        """Stable hash of the experiment (the file path is not part of it)."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        """Stable hash of the experiment (the file path is not part of it), with the version of
+        every plug-in method it names: a new release of a plug-in is a new experiment."""
+        data = self.to_dict()
+        plugins = plugin_versions(self)
+        if plugins:  # built-in methods only: the hash of every config written before plug-ins
+            data["plugin_versions"] = plugins
+        blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def options_dict(items: tuple[tuple[str, Any], ...]) -> dict[str, Any]:
+    """A method's options as the plain mapping its constructor receives (lists for tuples)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in items}
+
+
+def plugin_versions(cfg: Config) -> dict[str, str | None]:
+    """``kind:name`` -> the plug-in's distribution and version, for every method of ``cfg`` that
+    is not a built-in (none: an empty mapping)."""
+    named = [("adapter", cfg.transfer.adapter), *(("identifier", m) for m in cfg.identification.methods)]
+    return {f"{kind}:{name}": methods.version(kind, name) for kind, name in named
+            if not methods.is_builtin(kind, name)}

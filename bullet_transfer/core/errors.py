@@ -13,3 +13,12 @@ class NonFiniteError(FloatingPointError):
 class NonFiniteCheckpointError(NonFiniteError):
     """A checkpoint, embedding or estimator file holds NaN or inf weights: the training that
     wrote it diverged, or the file was altered. The CLI exits 3, as for a diverged training."""
+
+
+class PluginError(ValueError):
+    """A transfer or identification method (a plug-in or a built-in resolved by name) cannot be
+    loaded, raised, or returned something of the wrong type. The message names it; exit 2."""
+
+
+class PluginNonFiniteError(NonFiniteError):
+    """A method returned a NaN or inf latent or correction. The message names it; exit 3."""

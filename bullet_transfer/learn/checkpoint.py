@@ -14,7 +14,6 @@ import torch
 
 from bullet_transfer.core.errors import CheckpointError, NonFiniteCheckpointError
 from bullet_transfer.core.io import atomic_write
-from bullet_transfer.learn.estimator import HardwareEstimator
 from bullet_transfer.learn.networks import GaussianEmbedding, ModelSpec, SkillModel
 
 FORMAT = "bullet-transfer/skill-model"
@@ -30,7 +29,7 @@ def save_checkpoint(path: str | Path, model: SkillModel, extra: dict[str, Any]) 
 
 
 def load_payload(path: str | Path) -> dict[str, Any]:
-    return _load(path, "checkpoint", FORMAT)
+    return load_torch_file(path, "checkpoint", FORMAT)
 
 
 def load_model(path: str | Path) -> tuple[SkillModel, dict[str, Any]]:
@@ -49,7 +48,7 @@ def save_embedding(path: str | Path, emb: GaussianEmbedding, extra: dict[str, An
     return atomic_write(path, lambda fh: torch.save(payload, fh))
 
 
-def _load(path: str | Path, what: str, fmt: str) -> dict[str, Any]:
+def load_torch_file(path: str | Path, what: str, fmt: str) -> dict[str, Any]:
     """The payload of a checkpoint, embedding or estimator file (``what``), refused with one clear
     line when it is missing, unsafe, unreadable, or of another format (``fmt``) or version."""
     path = Path(path)
@@ -96,27 +95,7 @@ def _non_finite_tensor(payload: Any) -> str | None:
 
 
 def load_embedding(path: str | Path) -> tuple[GaussianEmbedding, dict[str, Any]]:
-    payload = _load(path, "embedding", f"{FORMAT}/embedding")
+    payload = load_torch_file(path, "embedding", f"{FORMAT}/embedding")
     emb = GaussianEmbedding(int(payload["num_ids"]), int(payload["dim"]), init_log_std=0.0, init_scale=0.0)
     emb.load_state_dict(payload["state"])
     return emb, payload
-
-
-def save_estimator(path: str | Path, est: HardwareEstimator, extra: dict[str, Any]) -> Path:
-    """The online-identification estimator with its constructor parameters."""
-    payload = {"format": FORMAT + "/estimator", "version": VERSION, "state": est.state_dict(),
-               "hidden": list(est.hidden), "position_scale": est.position_scale,
-               "min_log_std": est.min_log_std, "max_log_std": est.max_log_std, **extra}
-    return atomic_write(path, lambda fh: torch.save(payload, fh))
-
-
-def load_estimator(path: str | Path) -> tuple[HardwareEstimator, dict[str, Any]]:
-    payload = _load(path, "estimator", f"{FORMAT}/estimator")
-    try:
-        est = HardwareEstimator(tuple(payload["hidden"]), float(payload["position_scale"]),
-                                float(payload["min_log_std"]), float(payload["max_log_std"]))
-        est.load_state_dict(payload["state"])
-    except (KeyError, TypeError, RuntimeError) as exc:
-        raise CheckpointError(f"{path}: estimator does not match its parameters ({exc})") from None
-    est.requires_grad_(False)
-    return est, payload

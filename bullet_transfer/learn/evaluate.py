@@ -15,10 +15,10 @@ import torch
 
 from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.core import seeds
+from bullet_transfer.envs.correction import ObservationCorrection
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn import eval_workers
 from bullet_transfer.learn.networks import ModelSpec, SkillModel
-from bullet_transfer.learn.reading import ReadingCorrection
 from bullet_transfer.learn.rollout import run_episodes
 from bullet_transfer.sim.parallel import physics_workers
 
@@ -72,8 +72,7 @@ class ProfileJob:
     episodes: int
     stream: list[int]                 # seed of the profile's noise generator
     keep_paths: int = 0
-    reading_offset: np.ndarray | None = None   # (2,) calibration (transfer.adapter)
-    reading_correction: ReadingCorrection | None = None
+    correction: ObservationCorrection | None = None   # the new robot's (transfer.adapter)
 
 
 @dataclass
@@ -94,15 +93,13 @@ def evaluate_profile(model: SkillModel, cfg: Config, job: ProfileJob, pool: Batc
     pairs = np.repeat(np.arange(T), episodes)
     chunk = min(len(pairs), cfg.evaluation.max_batch)
     batch = pool.get(job.profile, chunk)
-    offset = None if job.reading_offset is None else torch.from_numpy(job.reading_offset).expand(chunk, 2)
     for start in range(0, len(pairs), chunk):
         sel = pairs[start:start + chunk]
         k = len(sel)
         # Pad a short last chunk by repeating pairs; only the first k are recorded.
         padded = np.resize(sel, chunk)
         ro = run_episodes(model, batch, np.asarray(job.tasks)[padded], latents[padded], deterministic=True,
-                          seed=job.stream if start == 0 else None, reading_offset=offset,
-                          reading_correction=job.reading_correction)
+                          seed=job.stream if start == 0 else None, correction=job.correction)
         ep = np.arange(start, start + k) % episodes
         success[sel, ep] = ro.success[:k]
         dist[sel, ep] = ro.final_distance[:k]
@@ -157,15 +154,15 @@ def _run_in_worker(cfg: Config, spec: ModelSpec, weights: dict[str, np.ndarray],
 
 def evaluate_cells(model: SkillModel, cfg: Config, tasks: Sequence[int], profiles: Sequence[HardwareProfile],
                    latents: torch.Tensor, episodes: int, seed: int, keep_paths: int = 0,
-                   pool: BatchPool | None = None, reading_offset: torch.Tensor | None = None,
-                   reading_correction: ReadingCorrection | None = None) -> CellResults:
+                   pool: BatchPool | None = None, correction: ObservationCorrection | None = None) -> CellResults:
     """Run ``episodes`` per cell; ``latents[i, j]`` is the full z for (tasks[i], profiles[j]).
     Episodes are stepped ``cfg.evaluation.max_batch`` at a time; profile j's noise comes from
-    the stream ``seeds.profile_stream(seed, j)``. ``reading_offset`` (2,): the calibration of a
-    new robot (transfer.adapter), applied to every profile of this call, as is ``reading_correction``."""
-    offset = None if reading_offset is None else reading_offset.detach().numpy().reshape(2)
+    the stream ``seeds.profile_stream(seed, j)``. ``correction``: a new robot's (transfer.adapter),
+    applied to every profile of this call; its offset is one (2,) for all slots."""
+    if correction is not None and correction.offset is not None:  # numpy: a job may be pickled to a worker
+        correction = correction.with_offset(torch.as_tensor(correction.offset).detach().numpy().reshape(2))
     jobs = [ProfileJob(tuple(int(t) for t in tasks), prof, latents[:, j].detach().numpy(), episodes,
-                       seeds.profile_stream(seed, j), keep_paths, offset, reading_correction)
+                       seeds.profile_stream(seed, j), keep_paths, correction)
             for j, prof in enumerate(profiles)]
     results = evaluate_jobs(model, cfg, jobs, pool)
     res = CellResults(list(tasks), [p.name for p in profiles], np.stack([r.success for r in results], 1),

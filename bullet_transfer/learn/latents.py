@@ -12,6 +12,8 @@ variants share all of it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 
 from bullet_transfer.config import Config, HardwareProfile
@@ -74,3 +76,17 @@ def cell_latents(model: SkillModel, n_tasks: int, hw_latents: torch.Tensor | Non
 def grid_task_index(cfg: Config, task: int) -> int:
     """Config task index -> position in the pretraining grid (the task embedding id)."""
     return list(cfg.pretrain.tasks).index(task)
+
+
+def task_latent(model: SkillModel, cfg: Config, task: int, n: int) -> torch.Tensor:
+    """The mean z_t of config task ``task``, repeated for ``n`` slots."""
+    ti, _ = embedding_ids(model.spec, torch.tensor([grid_task_index(cfg, task)]), torch.tensor([0]))
+    return model.task_embedding.mean.detach()[ti[0]].expand(n, -1)
+
+
+def same_drive_rows(latents: torch.Tensor, pretrained: Sequence[HardwareProfile],
+                    profile: HardwareProfile) -> torch.Tensor:
+    """The rows of per-profile ``latents`` (grid order) whose profile has ``profile``'s drive
+    type; all rows when none has it."""
+    same = [j for j, p in enumerate(pretrained) if p.drive == profile.drive]
+    return latents[same] if same and len(pretrained) == latents.shape[0] else latents

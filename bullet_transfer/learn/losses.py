@@ -46,16 +46,25 @@ def embedding_loss(task_emb: GaussianEmbedding | None, hw_emb: GaussianEmbedding
     if task_emb is not None:
         logp = logp + task_emb.dist(task_idx).log_prob(zt).sum(-1)
         entropy = entropy + task_emb.entropy().mean()
-    ratio = torch.exp(logp - old_logp)
-    surrogate = torch.min(ratio * advantage, ratio.clamp(1 - clip, 1 + clip) * advantage)
-    return -surrogate.mean() - alpha1 * entropy
+    return -clipped_surrogate(torch.exp(logp - old_logp), advantage, clip).mean() - alpha1 * entropy
+
+
+def clipped_surrogate(ratio: torch.Tensor, advantage: torch.Tensor, clip: float) -> torch.Tensor:
+    """PPO's clipped surrogate per sample (maximised): min(r A, clip(r, 1 - c, 1 + c) A).
+    The one definition for pretraining, the embedding updates and every adapter."""
+    return torch.min(ratio * advantage, ratio.clamp(1 - clip, 1 + clip) * advantage)
+
+
+def normalised_returns(returns: torch.Tensor) -> torch.Tensor:
+    """Episode returns standardised over the batch: the advantage of an episode-level latent."""
+    return (returns - returns.mean()) / (returns.std(unbiased=False) + 1e-8)
 
 
 def normalise_within_groups(x: torch.Tensor, groups: torch.Tensor) -> torch.Tensor:
     out = torch.zeros_like(x)
     for g in torch.unique(groups):
         m = groups == g
-        out[m] = (x[m] - x[m].mean()) / (x[m].std(unbiased=False) + 1e-8)
+        out[m] = normalised_returns(x[m])
     return out
 
 

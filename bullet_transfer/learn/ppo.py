@@ -22,7 +22,7 @@ Reads top to bottom:
 
 Who owns what: :class:`TrainingGrid` is the batch layout (slot -> cell, ids, one-hots, env);
 :class:`Trainer` holds model and optimizers and performs the three updates; :func:`train` is
-the loop. The fine-tuning baseline (learn/finetune.py) is a Trainer with another model and a
+the loop. The fine-tuning baseline (adapt/finetune.py) is a Trainer with another model and a
 one-cell grid.
 """
 
@@ -42,7 +42,7 @@ from bullet_transfer.core import seeds
 from bullet_transfer.envs.nav_batch import NavBatch, observation_size
 from bullet_transfer.learn.evaluate import BatchPool, ProfileJob, evaluate_cells, evaluate_jobs
 from bullet_transfer.learn.latents import cell_latents, fix_oracle_embedding, embedding_ids, spec_for_variant
-from bullet_transfer.learn.losses import (NonFiniteError, check_finite, embedding_loss, gae,
+from bullet_transfer.learn.losses import (NonFiniteError, check_finite, clipped_surrogate, embedding_loss, gae,
                                           normalise_within_groups, r_squared, sample_latents)
 from bullet_transfer.learn.metrics import iteration_row
 from bullet_transfer.learn.networks import ModelSpec, SkillModel, critic_input
@@ -216,7 +216,7 @@ class Trainer:
                 if L.advantage_norm == "batch":
                     a = (a - a.mean()) / (a.std() + 1e-8)
                 ratio = torch.exp(logp - logp_old[idx])
-                pg_loss = -torch.min(ratio * a, ratio.clamp(1 - L.clip, 1 + L.clip) * a).mean()
+                pg_loss = -clipped_surrogate(ratio, a, L.clip).mean()
                 v_loss = ((m.value(cin[idx]) - retf[idx]) ** 2).mean()
                 entropy = dist.entropy().sum(-1).mean()
                 loss = pg_loss + L.value_coef * v_loss - L.alpha3 * entropy

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from bullet_transfer.envs.nav_batch import NavBatch, shift_positions
+from bullet_transfer.envs.correction import CorrectionFilter, ObservationCorrection
+from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.networks import SkillModel, inference_input
-from bullet_transfer.learn.reading import CorrectionFilter, ReadingCorrection
 
 
 @dataclass
@@ -40,11 +40,10 @@ class Rollout:
 @torch.no_grad()
 def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: torch.Tensor,
                  deterministic: bool = False, seed: int | list[int] | None = None,
-                 reading_offset: torch.Tensor | None = None, reading_correction: ReadingCorrection | None = None) -> Rollout:
+                 correction: ObservationCorrection | None = None) -> Rollout:
     """One episode per slot acting with latent ``z[slot]``; ``seed`` reseeds the batch's
-    generator first (None: it continues its stream). ``reading_offset`` (B, 2): a per-robot
-    calibration subtracted from the x, y of every frame the networks see (transfer.adapter);
-    ``reading_correction``: a noise-matching gain applied to them as well (learn/reading.py)."""
+    generator first (None: it continues its stream). ``correction``: what an adapter changes in
+    the frames the networks see (envs/correction.py; its offset may be one per slot)."""
     T, B = batch.episode_length, batch.n
     window = model.spec.inference_window
     obs_np = batch.reset(task_ids, seed=seed)
@@ -59,15 +58,13 @@ def run_episodes(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z: to
     observed = np.zeros((T + 1, B, 2))
     observed[0] = batch.reading[:, :2]
     action_window = torch.zeros(B, window, 2)
-    gain = None if reading_correction is None else CorrectionFilter(reading_correction, batch)
+    gain = None if correction is None else CorrectionFilter(correction, batch)
     if gain is not None:
         gain.start(batch)
     sim_s = pol_s = 0.0
     for t in range(T):
         t0 = time.perf_counter()
         obs = torch.from_numpy(obs_np)
-        if reading_offset is not None:
-            shift_positions(obs, reading_offset, batch.window)
         if gain is not None:
             gain.apply(obs)
         dist = model.action_dist(obs, z)

@@ -9,8 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from bullet_transfer.core.seeds import seed_everything
-from bullet_transfer.learn.checkpoint import save_estimator
-from bullet_transfer.learn.online import shortcut_r2, train_estimator
+from bullet_transfer.adapt.estimator import save_estimator
+from bullet_transfer.adapt.online import shortcut_r2, train_estimator
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
 from bullet_transfer.pipeline.provenance import provenance

@@ -11,9 +11,9 @@ import numpy as np
 
 from bullet_transfer.core import seeds
 from bullet_transfer.core.io import atomic_write, write_json
+from bullet_transfer.envs.correction import ObservationCorrection
 from bullet_transfer.learn.evaluate import BatchPool, CellResults, evaluate_cells
 from bullet_transfer.learn.latents import cell_latents
-from bullet_transfer.learn.reading import stored_calibration
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import (CELLS_PROVENANCE, PRETRAIN_PREFIX, PROVENANCE_KEY, SeedFolder, cells_key,
                                              success_key, transfer_prefix)
@@ -58,10 +58,9 @@ def run_evaluation(folder: SeedFolder | str | Path, episodes: int | None = None)
         summary[success_key(PRETRAIN_PREFIX)] = pre.success_rate.tolist()
         for hw in sorted(folder.transferred(cfg.new_hardware)):  # name order, as recorded runs did
             emb, payload = load_checked_embedding(folder.transfer_embedding(hw), hw, Expect(cfg, seed))
-            offset, correction = stored_calibration(payload)  # transfer.adapter: calibration
             res = evaluate_cells(model, cfg, tasks, [cfg.profile(hw)], cell_latents(model, n_tasks, emb.mean.detach()),
                                  episodes, seed=seeds.new_hardware_eval(seed), keep_paths=ev.saved_trajectories,
-                                 pool=pool, reading_offset=offset, reading_correction=correction)
+                                 pool=pool, correction=ObservationCorrection.from_payload(payload))
             arrays.update(cells_arrays(transfer_prefix(hw), res, ev.saved_trajectories))
             summary[success_key(transfer_prefix(hw))] = res.success_rate[:, 0].tolist()
     finally:

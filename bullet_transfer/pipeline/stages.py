@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from bullet_transfer.adapt.registry import make_adapter, needs_estimator
 from bullet_transfer.config import Config
 from bullet_transfer.pipeline.artifacts import check_pretrain, check_transfer
 from bullet_transfer.pipeline.baselines.variants import run_baselines
@@ -24,7 +25,7 @@ from bullet_transfer.pipeline.identify import run_identification
 from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.pipeline.pretrain import pretrain_run
 from bullet_transfer.pipeline.transfer import run_transfer
-from bullet_transfer.pipeline.transfer_map import run_transfer_map
+from bullet_transfer.pipeline.transfer_map import map_files, run_transfer_map
 from bullet_transfer.pipeline.validate import (Expect, load_checked_estimator, read_cells, read_evaluation_summary,
                                                read_identification)
 from bullet_transfer.pipeline.validate_run import read_baselines_summary, read_transfer_map
@@ -61,15 +62,15 @@ def seed_stages(cfg: Config, run: RunFolder, seed: int, progress: bool, tensorbo
         read_evaluation_summary(sd.evaluation_summary, ex)
 
     pretrain = f"seed_{seed}/pretrain"
-    estimator = (f"seed_{seed}/estimator",) if cfg.identification.online else ()
-    # A calibrated transfer identifies the robot with the estimator; the paper's does not.
-    transfer_after = (pretrain, *(estimator if cfg.transfer.adapter == "calibration" else ()))
+    estimator = (f"seed_{seed}/estimator",) if needs_estimator(cfg) else ()
+    # An adapter that identifies the robot first (calibration) reads the estimator; the paper's does not.
+    transfer_after = (pretrain, *(estimator if make_adapter(cfg).needs_estimator else ()))
     transfers = tuple(f"seed_{seed}/transfer/{h}" for h in cfg.new_hardware)
     out = [Stage(pretrain, lambda: [sd.checkpoint],
                  lambda: pretrain_run(cfg, sd.path, seed, resume=True, progress=progress,
                                       tensorboard=tensorboard, callbacks=callbacks), seed=seed,
                  check=lambda: check_pretrain(sd, cfg, seed), after=())]
-    if cfg.identification.online:
+    if estimator:
         out.append(Stage(estimator[0], lambda: [sd.estimator], lambda: run_estimator(sd), seed=seed,
                          check=lambda: load_checked_estimator(sd.estimator, ex), after=(pretrain,)))
     out += [Stage(name, lambda h=h: [sd.transfer_result(h)], lambda h=h: run_transfer(sd, h), seed=seed,
@@ -95,10 +96,7 @@ def run_stages(cfg: Config, run: RunFolder, seeds: tuple[int, ...], baselines: b
                          lambda: run_baselines(cfg, run, seeds, progress=progress),
                          check=lambda: read_baselines_summary(run.baselines_summary, first)))
     if transfer_map:
-        maps = [run.transfer_map_summary,
-                *([run.transfer_map_paper] if cfg.transfer.adapter != "none" and cfg.transfer_map.compare_paper_mode
-                  else []),
-                *([run.transfer_map_finetune] if cfg.transfer_map.compare_finetune else [])]
+        maps = [path for _, path in map_files(cfg, run)]
         out.append(Stage("transfer_map", lambda: maps,
                          lambda: run_transfer_map(run.seed(seeds[0]), run, progress=progress),
                          check=lambda: [read_transfer_map(m, Expect(cfg, seeds[0])) for m in maps]))

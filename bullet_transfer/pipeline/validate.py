@@ -23,7 +23,8 @@ import numpy as np
 import torch
 
 from bullet_transfer.config import Config
-from bullet_transfer.learn.checkpoint import CheckpointError, load_embedding, load_estimator
+from bullet_transfer.adapt.estimator import load_estimator
+from bullet_transfer.learn.checkpoint import CheckpointError, load_embedding
 from bullet_transfer.learn.latents import spec_for_variant
 from bullet_transfer.pipeline.layout import (CELL_FIELDS, LAYOUT_VERSION, PRETRAIN_PREFIX, PROVENANCE_KEY,
                                              RunFolder, SeedFolder, cells_key, success_key, transfer_prefix)
@@ -346,23 +347,33 @@ def _curve_ok(points: Any, T: int, scored: bool) -> bool:
 
 
 def read_identification(folder: SeedFolder, hw: str, ex: Expect) -> dict[str, Any]:
+    """identification/<hw>.json: a curve per configured identifier (points scored on every task,
+    or measured by the identifier itself), each identifier's own section where it wrote one
+    (online: first and carried-over episodes per task), and its display label."""
     path = folder.identification(hw)
     doc = read_json_doc(path, f"the identification of {hw} has not run")
     T = len(ex.tasks)
     _field(path, doc, "hardware", lambda v: v == hw, f"{hw!r}")
     _field(path, doc, "task", lambda v: v in ex.tasks, f"one of the tasks {ex.tasks}")
     curves = _field(path, doc, "curves", lambda v: isinstance(v, dict), "an object of curves")
+    missing = [m for m in ex.cfg.identification.methods if m not in curves]
+    if missing:
+        raise ArtifactError(path, f"no curve of the configured identifier {missing[0]!r}")
     for method, points in curves.items():
-        if not _curve_ok(points, T, scored=method in ("inference", "cem")):
+        scored = isinstance(points, list) and any(isinstance(p, dict) and "successes_per_task" in p for p in points)
+        if not _curve_ok(points, T, scored=scored):
             raise ArtifactError(path, f"curve {method!r} is not a list of scored points")
-    if ex.cfg.identification.online:
-        on = _field(path, doc, "online", lambda v: isinstance(v, dict), "an object")
-        _field(path, on, "tasks", lambda v: v == ex.tasks, f"the tasks {ex.tasks}")
-        _field(path, on, "episodes", _is_int, "a count")
-        for key in ("first_successes", "carried_successes"):
-            _field(path, on, key, _nums(T, _is_int), f"{T} counts")
-        for key in ("first_env_steps", "carried_env_steps"):
-            _field(path, on, key, _is_int, "a count")
+    _field(path, doc, "labels", lambda v: isinstance(v, dict) and all(isinstance(x, str) for x in v.values()),
+           "an object of method labels")
+    for method in ex.cfg.identification.methods:
+        section = doc.get(method)
+        if isinstance(section, dict) and "first_successes" in section:  # an episode-measured section (online)
+            _field(path, section, "tasks", lambda v: v == ex.tasks, f"the tasks {ex.tasks}")
+            _field(path, section, "episodes", _is_int, "a count")
+            for key in ("first_successes", "carried_successes"):
+                _field(path, section, key, _nums(T, _is_int), f"{T} counts")
+            for key in ("first_env_steps", "carried_env_steps"):
+                _field(path, section, key, _is_int, "a count")
     check_provenance(path, doc.get("provenance"), ex, stage="identify")
     return doc
 

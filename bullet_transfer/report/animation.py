@@ -23,9 +23,9 @@ import torch
 
 from bullet_transfer.core import seeds
 from bullet_transfer.core.io import atomic_write
+from bullet_transfer.envs.correction import ObservationCorrection
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.latents import cell_latents, grid_task_index
-from bullet_transfer.learn.reading import stored_calibration
 from bullet_transfer.learn.rollout import run_episodes
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
@@ -74,12 +74,11 @@ def profile_frames(model, cfg, hw: str, z_hw: torch.Tensor, seed: int, payload: 
     tasks = _tasks(cfg, n)
     latents = cell_latents(model, len(cfg.pretrain.tasks), z_hw)
     z = latents[[grid_task_index(cfg, t) for t in tasks], 0]
-    offset, correction = stored_calibration(payload)
+    correction = ObservationCorrection.from_payload(payload)
     batch = NavBatch(cfg, [cfg.profile(hw)] * n, visual_shapes=True)
     try:
         ro = run_episodes(model, batch, np.asarray(tasks), z, deterministic=True, seed=seeds.rollout_animation(seed),
-                          reading_offset=None if offset is None else offset.expand(n, 2),
-                          reading_correction=correction)
+                          correction=correction)
         return tasks, _replay(batch, cfg, tasks, ro.true_xy, ro.true_heading, size)
     finally:
         batch.close()

@@ -178,17 +178,13 @@ def _baselines_table(rows: list[BaselineRow] | None, task_names: list[str]) -> s
     return table(["baseline"] + list(heads) + ["env steps", "note"], body, num_cols=set(range(1, n + 2)))
 
 
-METHOD_LABELS = {"inference": "q pooling (last round)", "cem": "CEM over z_e (last generation)",
-                 "online": "online, first episode", "online_carried": "online, estimate carried over"}
-
-
 def _identification_table(data: ReportData) -> str:
     """Per new profile and method: success per task [95% CI] and env steps on the new robot."""
     results = data.results.identification
     if not results:
         return _not_run("Identification")
     tasks = results[0].tasks
-    body = [[r.hardware, METHOD_LABELS.get(r.method, r.method)]
+    body = [[r.hardware, r.label or r.method]
             + [_ci(r.success[i], r.low[i], r.high[i]) for i in range(len(tasks))]
             + [", ".join(map(str, r.env_steps)), r.episodes] for r in results]
     return ("<h3>Identification without gradient training: success per task [95% CI]</h3>"

@@ -29,6 +29,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from bullet_transfer.adapt.registry import check_methods
 from bullet_transfer.config import MAX_SEED, Config, ConfigError, config_from_dict
 from bullet_transfer.config.load import MAX_SEEDS
 from bullet_transfer.core.io import write_json
@@ -106,6 +107,7 @@ class Runner:
                  workers: int = 1, tensorboard: bool = False):
         if tensorboard:
             require_tensorboard()  # before the folder is claimed
+        check_methods(cfg)  # every adapter and identifier importable and of its kind, before anything runs
         self.cfg, self.run_dir, self.folder = cfg, Path(run_dir), RunFolder(run_dir)
         self.seeds = tuple(seeds) if seeds else cfg.seeds
         self.baselines, self.transfer_map, self.progress = baselines, transfer_map, progress

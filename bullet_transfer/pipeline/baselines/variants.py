@@ -25,7 +25,8 @@ from bullet_transfer.config import Config, with_overrides
 from bullet_transfer.core import seeds
 from bullet_transfer.core.io import write_json
 from bullet_transfer.learn.evaluate import BatchPool, evaluate_cells
-from bullet_transfer.learn.finetune import finetune_trainer, new_row_latents, tune_until_solved
+from bullet_transfer.adapt.base import AdaptContext
+from bullet_transfer.adapt.finetune import FinetuneAdapter
 from bullet_transfer.learn.latents import cell_latents, grid_task_index
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.evaluate import run_evaluation
@@ -55,23 +56,23 @@ def finetune(folder: SeedFolder | str | Path, progress=None) -> dict[str, Any]:
     folder = SeedFolder.of(folder)
     model, cfg, seed = load_seed(folder)
     rng = seeds.seed_everything(seed, cfg.learner.torch_threads)
-    tuner = finetune_trainer(cfg, seed, rng, model)
     tasks, new = list(cfg.pretrain.tasks), cfg.profile(cfg.transfer.hardware)
+    ctx = AdaptContext(model, cfg, new, cfg.transfer.task, seed, progress=progress)
+    tuned = FinetuneAdapter().adapt(ctx, rng)  # the rollouts draw from the stage's generator
     episodes = cfg.evaluation.episodes_per_cell
     pool = BatchPool(cfg)
     try:
-        m = tune_until_solved(tuner, cfg, progress)
+        m = tuned.model
         E = m.spec.num_hardware - 1
-        new_z = new_row_latents(m, len(tasks))
+        new_z = cell_latents(m, len(tasks), tuned.embedding.mean.detach())
         after_new = evaluate_cells(m, cfg, tasks, [new], new_z, episodes, seeds.new_hardware_eval(seed), pool=pool)
         pre_z = cell_latents(m, len(tasks), m.hw_embedding.mean.detach()[:E])
         after_pre = evaluate_cells(m, cfg, tasks, list(cfg.pretrain_profiles), pre_z, episodes,
                                    seeds.pretrain_cells_eval(seed), pool=pool)
     finally:
         pool.close()
-        tuner.close()
     before = json.loads(folder.evaluation_summary.read_text())["pretrain_success"]
-    return {"env_steps": tuner.env_steps,
+    return {"env_steps": tuned.env_steps,
             **_rates(after_new.success[:, 0]),
             "pretrain_cells_before": float(np.mean(before)), "pretrain_cells_after": float(after_pre.success.mean()),
             "trained_task_index": grid_task_index(cfg, cfg.transfer.task)}

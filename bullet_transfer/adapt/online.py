@@ -17,12 +17,13 @@ import torch
 
 from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.core import seeds
-from bullet_transfer.envs.nav_batch import NavBatch, shift_positions
-from bullet_transfer.learn.estimator import (BiasToLatent, CommandOdometry, GaussianPosterior, HardwareEstimator,
-                                             centroid_prior, jittered, new_estimator, posterior_nll)
+from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
+from bullet_transfer.adapt.estimator import (BiasToLatent, GaussianPosterior, HardwareEstimator, centroid_prior,
+                                             jittered, new_estimator, posterior_nll)
+from bullet_transfer.envs.correction import CommandOdometry, CorrectionFilter, ObservationCorrection
+from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.learn.latents import task_latent
 from bullet_transfer.learn.networks import SkillModel
-from bullet_transfer.learn.reading import rotate_headings
-from bullet_transfer.learn.transfer import task_latent
 
 
 @dataclass
@@ -38,25 +39,24 @@ class OnlineRollout:
 def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task: torch.Tensor,
                estimator: HardwareEstimator, to_latent: BiasToLatent, prior: GaussianPosterior,
                diff_accel_limit: float, acting_z_e: torch.Tensor | None = None,
-               reading_offset: torch.Tensor | None = None, deterministic: bool = True,
-               seed: list[int] | None = None, calibrate: bool = False,
-               heading_bias: np.ndarray | None = None) -> OnlineRollout:
+               correction: ObservationCorrection | None = None, deterministic: bool = True,
+               seed: list[int] | None = None, calibrate: bool = False) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
-    ``reading_offset`` (B, 2) is subtracted from the x, y of every frame the POLICY sees (a
-    per-robot calibration, transfer.adapter); the estimator always reads the raw sensor.
-    ``calibrate``: the offset follows the estimate instead, at every step: the part of the bias
-    estimate outside the pretrained range (transfer.adapter: calibration, without training).
-    ``heading_bias`` (B,): subtracted from every heading the odometry and the policy see."""
+    ``correction``: what the POLICY sees is corrected by it (envs/correction.py; its heading bias
+    also moves the headings the odometry reads); the estimator always reads the raw sensor.
+    ``calibrate``: an offset that follows the estimate, at every step: the part of the bias
+    estimate outside the pretrained range (transfer.adapter: calibration, without training)."""
     T, B = batch.episode_length, batch.n
     kinds = [(p.drive, p.body) for p in batch.profiles]  # z_e = W bias + b_body (BiasToLatent)
     groups = {k: torch.tensor([i for i, x in enumerate(kinds) if x == k]) for k in dict.fromkeys(kinds)}
     odometry = CommandOdometry(batch, diff_accel_limit)
     posterior = prior.clone()
     obs_np = batch.reset(task_ids, seed=seed)
-    heading_bias = np.zeros(B) if heading_bias is None else np.asarray(heading_bias, dtype=float)
-    rotate = torch.from_numpy(heading_bias) if np.any(heading_bias) else None
+    view = CorrectionFilter(correction or ObservationCorrection(), batch)
+    view.start(batch)
+    heading_bias = view.heading_bias
     odometry.start(batch.reading[:, 2] - heading_bias)
     features = torch.empty(T + 1, B, 4)
     estimate = torch.empty(T + 1, B, model.spec.z_hw_dim)
@@ -74,17 +74,12 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     absorb(0)
     info: dict = {}
     for t in range(T):
-        obs = torch.from_numpy(obs_np)
-        if reading_offset is not None:
-            shift_positions(obs, reading_offset, batch.window)
-        if calibrate:
-            shift_positions(obs, outside, batch.window)
-        if rotate is not None:
-            rotate_headings(obs, rotate, batch.window)
+        obs = view.apply(torch.from_numpy(obs_np), outside if calibrate else None)
         z_e = estimate[t] if acting_z_e is None else acting_z_e
         dist = model.action_dist(obs, torch.cat([z_task, z_e], -1))
         action = (dist.mean if deterministic else dist.sample()).numpy()
         obs_np, _, _, info = batch.step(action)
+        view.step(action, batch)
         odometry.step(action, batch.reading[:, 2] - heading_bias)
         absorb(t + 1)
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B)
@@ -157,17 +152,17 @@ class OnlineResult:
     carried: np.ndarray          # (T, episodes) bool
     first_env_steps: int         # experience on the robot when the first episode ends
     carried_env_steps: int
+    warm_estimate: torch.Tensor | None = None  # (episodes, z_hw_dim): z_e after the carry-over's first episode
 
 
 def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
-                    episodes: int, seed: int, carry: bool = True) -> OnlineResult:
+                    episodes: int, seed: int, carry: bool = True, calibrate: bool = False) -> OnlineResult:
     """Every episode is a fresh robot starting from the same-drive centroid prior; with
-    ``transfer.adapter: calibration`` the estimate's out-of-range part is also taken off the
-    readings the policy sees, at every step (``run_online(calibrate=True)``). Carry-over
-    (``carry``; else ``carried`` stays all False): episode 1 on the transfer task, then
-    episode 2 on each task from episode 1's posterior."""
+    ``calibrate`` (the run's adapter calibrates the readings: ``calibrates_online``) the
+    estimate's out-of-range part is also taken off the readings the policy sees, at every step
+    (``run_online(calibrate=True)``). Carry-over (``carry``; else ``carried`` stays all False):
+    episode 1 on the transfer task, then episode 2 on each task from episode 1's posterior."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
-    calibrate = cfg.transfer.adapter == "calibration"
     to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
     prior = centroid_prior(list(cfg.pretrain_profiles), [profile.drive] * episodes, ec.prior_std_scale)
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
@@ -186,7 +181,8 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     finally:
         batch.close()
     T = cfg.episode_length
-    return OnlineResult(tasks, first, carried, T, 2 * T)
+    final = None if warm is None else warm.estimate[-1]
+    return OnlineResult(tasks, first, carried, T, 2 * T, final)
 
 
 def shortcut_r2(model: SkillModel, cfg: Config, estimator: HardwareEstimator, episodes: int,
@@ -211,3 +207,31 @@ def shortcut_r2(model: SkillModel, cfg: Config, estimator: HardwareEstimator, ep
     finally:
         batch.close()
     return r_squared_per_step(ro.estimate, hw_means[[i for i, _ in slots]])
+
+
+class OnlineIdentifier:
+    """Identifier ``online``: z_e from the sensor stream at every step of the first episode
+    (nothing trained, no reward). Success is measured here, in the first episode and with the
+    estimate carried into a second (z_e changes within an episode, so no single estimate is
+    scored by the stage); its estimate is the carried posterior's z_e, mean and spread over
+    the fresh robots."""
+
+    needs_estimator = True
+    eval_seed_offset = None
+    label = "online"
+
+    def identify(self, ctx: AdaptContext) -> Identification:
+        from bullet_transfer.adapt.registry import make_adapter
+
+        cfg = ctx.cfg
+        calibrate = bool(getattr(make_adapter(cfg), "calibrates_online", False))
+        res = evaluate_online(ctx.model, cfg, ctx.estimator(), ctx.profile, cfg.identification.online_episodes,
+                              ctx.seed, calibrate=calibrate)
+        details = {"tasks": res.tasks, "episodes": int(res.first.shape[1]),
+                   "first_successes": res.first.sum(1).tolist(), "carried_successes": res.carried.sum(1).tolist(),
+                   "first_env_steps": res.first_env_steps, "carried_env_steps": res.carried_env_steps}
+        curve = [{"env_steps": res.first_env_steps, "success": float(res.first.mean())},
+                 {"env_steps": res.carried_env_steps, "success": float(res.carried.mean())}]
+        estimates = [] if res.warm_estimate is None else [
+            Estimate(res.first_env_steps, res.warm_estimate.mean(0), res.warm_estimate.std(0, unbiased=False))]
+        return Identification(estimates, curve=curve, details={**details, "curve": curve})

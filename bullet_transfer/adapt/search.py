@@ -1,7 +1,7 @@
 """Identifying a new robot without gradient training, as success vs env steps spent on it:
 ``identify_by_inference`` (q's z_e estimate pooled over probe episodes, round by round) and
-``identify_by_cem`` (a cross-entropy search over z_e on the transfer task's return). Their
-settings are ``cfg.identification``."""
+``identify_by_cem`` (a cross-entropy search over z_e on the transfer task's return), registered
+as the identifiers ``q_pooling`` and ``cem``. Their settings are ``cfg.identification``."""
 
 from __future__ import annotations
 
@@ -10,12 +10,13 @@ import math
 import numpy as np
 import torch
 
+from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
 from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.core import seeds
 from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.learn.latents import same_drive_rows, task_latent
 from bullet_transfer.learn.networks import SkillModel
 from bullet_transfer.learn.rollout import run_episodes
-from bullet_transfer.learn.transfer import same_drive_rows, task_latent
 
 
 def identify_by_inference(model: SkillModel, cfg: Config, profile: HardwareProfile, task: int,
@@ -72,3 +73,27 @@ def identify_by_cem(model: SkillModel, cfg: Config, profile: HardwareProfile, ta
     finally:
         batch.close()
     return out
+
+
+class QPoolingIdentifier:
+    """Identifier ``q_pooling``: q's z_e estimate pooled over probe episodes, round by round."""
+
+    needs_estimator = False
+    eval_seed_offset = 0
+    label = "q pooling (last round)"
+
+    def identify(self, ctx: AdaptContext) -> Identification:
+        found = identify_by_inference(ctx.model, ctx.cfg, ctx.profile, ctx.task, ctx.seed)
+        return Identification([Estimate(steps, z) for steps, z in found])
+
+
+class CEMIdentifier:
+    """Identifier ``cem``: a cross-entropy search over z_e on the training task's return."""
+
+    needs_estimator = False
+    eval_seed_offset = seeds.CEM_CURVE_OFFSET
+    label = "CEM over z_e (last generation)"
+
+    def identify(self, ctx: AdaptContext) -> Identification:
+        found = identify_by_cem(ctx.model, ctx.cfg, ctx.profile, ctx.task, ctx.seed)
+        return Identification([Estimate(steps, z) for steps, z in found])

@@ -1,5 +1,5 @@
-"""The fine-tune-everything baseline's learner: PPO on one cell (the transfer task under the
-new hardware) starting from a pretrained model, every network trainable.
+"""The fine-tune-everything baseline (adapter ``finetune``): PPO on one cell (the transfer task
+under the new hardware) starting from a pretrained model, every network trainable.
 
 It is a :class:`~bullet_transfer.learn.ppo.Trainer` with another model and a one-cell grid:
 the pretrained model plus a new hardware row (started where transfer starts p_rho) and a
@@ -13,11 +13,12 @@ import dataclasses
 import numpy as np
 import torch
 
+from bullet_transfer.adapt.base import Adaptation, AdaptContext
+from bullet_transfer.adapt.probe import ProbeBudget, new_embedding
 from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.learn.latents import cell_latents, grid_task_index
-from bullet_transfer.learn.networks import SkillModel
+from bullet_transfer.learn.networks import GaussianEmbedding, SkillModel
 from bullet_transfer.learn.ppo import Trainer, TrainingGrid
-from bullet_transfer.learn.transfer import new_embedding
 
 
 def finetune_model(cfg: Config, pretrained: SkillModel, profile: HardwareProfile | None = None) -> SkillModel:
@@ -50,17 +51,44 @@ def finetune_trainer(cfg: Config, seed: int, rng: np.random.Generator, pretraine
     return Trainer(cfg, seed, rng, model=model, grid=grid)
 
 
-def tune_until_solved(tuner: Trainer, cfg: Config, progress=None) -> SkillModel:
+def tune_until_solved(tuner: Trainer, ctx: AdaptContext) -> ProbeBudget:
     """Iterate until the training success reaches the target or the transfer budget
-    (``transfer.max_env_steps``) would be exceeded; returns the tuned model."""
-    batch = tuner.grid.batch
-    while tuner.env_steps + batch.n * batch.episode_length <= cfg.transfer.max_env_steps:
-        row = tuner.iterate()
-        if progress:
-            progress(row)
-        if row["train_success_mean"] >= cfg.learner.success_target:
+    (``transfer.max_env_steps``) would be exceeded; the tuned model is ``tuner.model``."""
+    budget = ProbeBudget(ctx, tuner.env_steps)
+    while budget.fits(tuner.grid.batch.n):
+        row = budget.record(tuner.iterate())
+        budget.steps = tuner.env_steps
+        if row["train_success_mean"] >= ctx.cfg.learner.success_target:
             break
-    return tuner.model
+    return budget
+
+
+class FinetuneAdapter:
+    """Every network trained (a baseline: it does not keep the pretrained model frozen, so it is
+    not a ``transfer.adapter``). Its Adaptation carries the tuned ``model``; z_e is the new row."""
+
+    needs_estimator = False
+    freezes_pretrained = False
+
+    def adapt(self, ctx: AdaptContext, rng: np.random.Generator | None = None) -> Adaptation:
+        """Torch draws from a stream seeded with ``ctx.seed``, the rollouts from ``rng``
+        (default: one seeded with ``ctx.seed``)."""
+        with torch.random.fork_rng():
+            torch.manual_seed(ctx.seed)
+            tuner = finetune_trainer(ctx.cfg, ctx.seed, np.random.default_rng(ctx.seed) if rng is None else rng,
+                                     ctx.model, ctx.profile)
+            try:
+                budget = tune_until_solved(tuner, ctx)
+            finally:
+                tuner.close()
+            model = tuner.model
+            E = model.spec.num_hardware - 1
+            emb = GaussianEmbedding(1, model.spec.z_hw_dim, init_log_std=0.0, init_scale=0.0)  # the new row
+            with torch.no_grad():
+                emb.mean.copy_(model.hw_embedding.mean[E:E + 1])
+                emb.log_std.copy_(model.hw_embedding.log_std[E:E + 1])
+        solved = bool(budget.history) and budget.history[-1]["train_success_mean"] >= ctx.cfg.learner.success_target
+        return Adaptation(emb, tuner.env_steps, solved, history=budget.history, model=model)
 
 
 def new_row_latents(model: SkillModel, n_tasks: int) -> torch.Tensor:

@@ -1,5 +1,6 @@
-"""Reading the robot from its sensor stream: command odometry, the per-step hardware estimator,
-its product-of-Gaussians posterior and the map from the estimated sensor bias to z_e.
+"""Reading the robot from its sensor stream: the per-step hardware estimator, its
+product-of-Gaussians posterior, the map from the estimated sensor bias to z_e, and the
+estimator's file (estimator.pt). The command odometry it reads against: envs/correction.py.
 
 Why not q: q(z | a, s^H) learned z mostly from the ACTION, which depends on the z the policy
 was given, so on a new robot (acting with a wrong z) it echoes that z back (report: pooling q
@@ -32,48 +33,12 @@ import torch
 from torch import nn
 
 from bullet_transfer.config import EstimatorConfig, HardwareProfile
-from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.core.errors import CheckpointError
+from bullet_transfer.core.io import atomic_write
+from bullet_transfer.learn.checkpoint import FORMAT, VERSION, load_torch_file
 from bullet_transfer.learn.networks import SkillModel, mlp
 
 FEATURE_SIZE = 4  # residual x, y (scaled), t / T, holonomic flag
-
-
-class CommandOdometry:
-    """Dead reckoning from the robot's own clipped commands, from the known start (0, 0).
-
-    Holonomic: exact (the velocity motors meet the command within one physics step).
-    Differential: the forward speed follows the command through an acceleration limit (the
-    friction-limited wheels lag it: the raw command overstated |v| by 0.15-0.22 m/s on the
-    mixed grid's new robot, ~0.6 m over an episode; a 5 m/s^2 limit cut that to 0.07-0.09),
-    moved along the midpoint of the previous and the new OBSERVED heading. Still approximate:
-    the estimator's learned per-step std and its t / T input absorb the rest."""
-
-    def __init__(self, batch: NavBatch, diff_accel_limit: float):
-        self.dt = batch.cfg.physics.control_dt
-        # The nominal drive: a per-episode jitter (ActuatorConfig.speed_jitter) is the robot's
-        # secret, as on real hardware.
-        self.scale = batch.nominal_scale.copy()    # (N, 2) command units per unit action
-        self.holonomic = batch.holonomic.copy()
-        self.accel_step = diff_accel_limit * self.dt
-        self.xy = np.zeros((batch.n, 2))
-        self.v = np.zeros(batch.n)
-        self.heading = np.zeros(batch.n)
-
-    def start(self, observed_heading: np.ndarray) -> None:
-        """A new episode in every slot (after the env's reset)."""
-        self.xy[:] = 0.0
-        self.v[:] = 0.0
-        self.heading = np.asarray(observed_heading, dtype=float).copy()
-
-    def step(self, action: np.ndarray, observed_heading: np.ndarray) -> np.ndarray:
-        cmd = np.clip(action, -1.0, 1.0) * self.scale
-        self.v = self.v + np.clip(cmd[:, 0] - self.v, -self.accel_step, self.accel_step)
-        h = np.arctan2(np.sin(observed_heading) + np.sin(self.heading),
-                       np.cos(observed_heading) + np.cos(self.heading))
-        self.heading = np.asarray(observed_heading, dtype=float).copy()
-        forward = (self.v * self.dt)[:, None] * np.column_stack([np.cos(h), np.sin(h)])
-        self.xy += np.where(self.holonomic[:, None], cmd * self.dt, forward)
-        return self.xy
 
 
 class BiasToLatent:
@@ -263,3 +228,23 @@ def jittered(profile: HardwareProfile, rng: np.random.Generator, jitter: float) 
 
 def new_estimator(cfg: EstimatorConfig, position_scale: float) -> HardwareEstimator:
     return HardwareEstimator(cfg.hidden, position_scale, cfg.min_log_std, cfg.max_log_std)
+
+
+def save_estimator(path, est: HardwareEstimator, extra: dict[str, Any]):
+    """The online-identification estimator with its constructor parameters."""
+    payload = {"format": FORMAT + "/estimator", "version": VERSION, "state": est.state_dict(),
+               "hidden": list(est.hidden), "position_scale": est.position_scale,
+               "min_log_std": est.min_log_std, "max_log_std": est.max_log_std, **extra}
+    return atomic_write(path, lambda fh: torch.save(payload, fh))
+
+
+def load_estimator(path) -> tuple[HardwareEstimator, dict[str, Any]]:
+    payload = load_torch_file(path, "estimator", f"{FORMAT}/estimator")
+    try:
+        est = HardwareEstimator(tuple(payload["hidden"]), float(payload["position_scale"]),
+                                float(payload["min_log_std"]), float(payload["max_log_std"]))
+        est.load_state_dict(payload["state"])
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: estimator does not match its parameters ({exc})") from None
+    est.requires_grad_(False)
+    return est, payload

@@ -1,0 +1,75 @@
+"""Fitting a new robot's sensor from its scout episodes (``transfer.adapter: calibration``): a 2x2 gain on
+the innovation that makes a noisier (or differently correlated) sensor look to the frozen
+policy like the pretrained ones.
+
+The policy was trained on readings r = x + b + e with e ~ N(0, S_pre). A new sensor with
+e ~ N(0, S_new) is identified online first (adapt/calibration.py): the residuals
+r_t - odometry_t of the scout episodes give S_new. The policy then sees every reading as
+
+    r_t + (K - I) (r_t - odometry_t - b_hat),   K = S_pre^(1/2) S_new^(-1/2)
+
+so its noise is K e with covariance K S_new K^T = S_pre: the new robot's readings have the
+pretrained noise, while the bias and the motion pass unchanged (for a holonomic robot the
+odometry from its own commands is exact, so only noise is scaled; a differential robot's
+odometry error enters scaled by (K - I)). Four numbers per robot, fixed from the
+identification; nothing is trained. Why: p_rho and the offset move the readings, but no z_e
+makes the policy average a noisier stream more (measured: covariance 1.0 I, task 0 reached
+0.893 on seed 0 with the offset alone).
+
+A differential robot's heading sensor may be biased too (the pretrained ones were not): every
+episode starts at heading 0, so the first readings of the scout episodes give the heading
+bias, and the policy then sees every heading with it subtracted (cos, sin of each frame
+rotated); the odometry moves along the corrected heading. One more number per robot.
+
+The correction itself (applied to what the policy sees) is envs/correction.py's
+ObservationCorrection; this module only fits its numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from bullet_transfer.config import HardwareProfile
+
+
+def heading_bias_estimate(first_headings: np.ndarray, z: float = 4.0) -> float:
+    """The heading bias from the first readings of episodes that all start at heading 0 (their
+    circular mean), or 0.0 when it is within ``z`` standard errors of 0."""
+    mean = float(np.arctan2(np.sin(first_headings).mean(), np.cos(first_headings).mean()))
+    spread = np.angle(np.exp(1j * (first_headings - mean)))
+    stderr = float(spread.std()) / np.sqrt(max(len(first_headings), 1))
+    return mean if abs(mean) > z * stderr else 0.0
+
+
+def _sqrt_psd(cov: np.ndarray, inverse: bool = False) -> np.ndarray:
+    w, v = np.linalg.eigh(cov)
+    w = np.clip(w, 1e-12, None)
+    return (v * (w ** (-0.5 if inverse else 0.5))) @ v.T
+
+
+def residual_covariance(residuals: np.ndarray) -> np.ndarray:
+    """(T, B, 2) residuals of B episodes -> their pooled within-episode covariance (2, 2): each
+    episode's own mean (its bias, plus the odometry's slow error) removed."""
+    centred = residuals - residuals.mean(0, keepdims=True)
+    flat = centred.reshape(-1, 2)
+    dof = max(residuals.shape[0] - 1, 1) * residuals.shape[1]
+    return flat.T @ flat / dof
+
+
+def pretrained_covariance(pretrained: Sequence[HardwareProfile], drive: str) -> np.ndarray:
+    """The mean noise covariance of the pretrained sensors of ``drive`` (all of them if none)."""
+    same = [p for p in pretrained if p.drive == drive] or list(pretrained)
+    return np.mean([np.asarray(p.sensor.covariance, dtype=float) for p in same], axis=0)
+
+
+def noise_gain(new_cov: np.ndarray, pre_cov: np.ndarray, tolerance: float) -> np.ndarray | None:
+    """K with K new_cov K^T = pre_cov, or None when every eigenvalue of new_cov relative to
+    pre_cov lies within a factor (1 + tolerance) of 1 (the sensor already looks pretrained;
+    the sampling error of 64 scout episodes is ~3% of a variance)."""
+    white = _sqrt_psd(pre_cov, inverse=True)
+    ratios = np.linalg.eigvalsh(white @ new_cov @ white)
+    if ratios.max() <= 1.0 + tolerance and ratios.min() >= 1.0 / (1.0 + tolerance):
+        return None
+    return _sqrt_psd(pre_cov) @ _sqrt_psd(new_cov, inverse=True)
