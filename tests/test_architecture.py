@@ -2,7 +2,7 @@
 
 Layers, bottom to top (a module may import its own layer and the ones below):
 
-    core, sim (no project imports) | config | envs | learn | pipeline | analysis | report | run | cli
+    core, sim (no project imports) | config | envs | learn | adapt | pipeline | analysis | report | run | api | cli
 
 Function-level imports count too: hiding an upward import inside a function is still one.
 """
@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "bullet_transfer"
-RANK = {"core": 0, "sim": 0, "config": 1, "envs": 2, "learn": 3, "pipeline": 4, "analysis": 5,
-        "report": 6, "run": 7, "cli": 8}
+RANK = {"core": 0, "sim": 0, "config": 1, "envs": 2, "learn": 3, "adapt": 4, "pipeline": 5, "analysis": 6,
+        "report": 7, "run": 8, "api": 9, "cli": 10}
 MAX_MODULE_LINES, MAX_FUNCTION_LINES = 400, 80
 
 
@@ -84,7 +84,7 @@ def test_sim_and_core_import_no_project_module():
 def test_learn_imports_nothing_from_the_layers_that_use_it():
     graph = _graph()
     bad = [f"{m} -> {t}" for m, ts in graph.items() if _layer(m) == "learn"
-           for t in ts if _layer(t) in ("pipeline", "analysis", "report", "run", "cli")]
+           for t in ts if _layer(t) in ("adapt", "pipeline", "analysis", "report", "run", "api", "cli")]
     assert not bad, bad
 
 

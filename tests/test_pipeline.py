@@ -247,23 +247,47 @@ def _numbers(doc, path=""):
         yield path, doc
 
 
+def _as_first_pinned(summary: dict) -> dict:
+    """summary.json laid out as when the digests were first pinned (e6ec43e), so one digest per
+    CPU type keeps guarding the same numbers: without the identification rows and the method
+    column of ``cells``, q pooling under its old key ``inference``. Every value since is in the
+    pinned value list (PINNED's ``values``), which names a value that moves."""
+    doc = json.loads(json.dumps(summary))
+    doc["cells"] = [{k: v for k, v in c.items() if k != "method"} for c in doc["cells"] if c["stage"] != "identification"]
+    for methods in doc.get("identification", {}).values():
+        if "q_pooling" in methods:
+            methods["inference"] = methods.pop("q_pooling")
+    return doc
+
+
 def test_smoke_numbers_match_the_pinned_digest(finished_run):
     """Refactors must not move numbers: the smoke run's summary and baselines numbers hash to the
-    digest recorded for this CPU type and torch version (a feature that adds numbers, such as
-    online identification, re-pins it after checking that every earlier value is unchanged) (torch's CPU kernels round per CPU type,
-    so a digest is valid on one type only; an unrecorded type is skipped with its digest)."""
+    digest recorded for this CPU type and torch version (torch's CPU kernels round per CPU type,
+    so a digest is valid on one type only). Where the CPU type also has its value list pinned,
+    the first values that moved are named. A feature that adds numbers re-pins after checking
+    that every earlier value is unchanged (an unrecorded type is skipped with its digest)."""
     import hashlib
 
     from bullet_transfer.pipeline.provenance import cpu_model
 
-    docs = [json.loads((finished_run / name).read_text()) for name in ("summary.json", "baselines/summary.json")]
-    blob = json.dumps([list(_numbers(d)) for d in docs], sort_keys=True)
-    digest = hashlib.sha256(blob.encode()).hexdigest()[:16]
+    summary, baselines = (json.loads((finished_run / name).read_text()) for name in ("summary.json", "baselines/summary.json"))
     key = f"{cpu_model()} | torch {torch.__version__}"
     pins = json.loads(PINNED.read_text())
+    values = [[[k, v] for k, v in _numbers(d)] for d in (summary, baselines)]
+    blob = json.dumps([list(_numbers(d)) for d in (_as_first_pinned(summary), baselines)], sort_keys=True)
+    digest = hashlib.sha256(blob.encode()).hexdigest()[:16]
     if key not in pins:
         pytest.skip(f"no digest pinned for {key!r}; this machine's is {digest}: add it to {PINNED.name}")
-    assert digest == pins[key], f"smoke numbers moved on {key!r}: digest {digest}, pinned {pins[key]}"
+    pin = pins[key]
+    if "values" in pin:
+        pinned = json.loads(PINNED.with_name(pin["values"]).read_text())
+        for doc_name, now, then in zip(("summary.json", "baselines/summary.json"), values, pinned):
+            now_d, then_d = dict(map(tuple, now)), dict(map(tuple, then))
+            moved = [f"{p}: {then_d.get(p)!r} -> {now_d.get(p)!r}" for p in sorted(set(now_d) | set(then_d))
+                     if now_d.get(p) != then_d.get(p)]
+            assert not moved, f"smoke numbers moved on {key!r} in {doc_name}: " + "; ".join(moved[:5]) + \
+                (f" (and {len(moved) - 5} more)" if len(moved) > 5 else "")
+    assert digest == pin["digest"], f"smoke numbers moved on {key!r}: digest {digest}, pinned {pin['digest']}"
 
 
 def test_finished_runs_summary_fits_its_schema_and_links_what_ran(finished_run):

@@ -23,7 +23,6 @@ import yaml
 from bullet_transfer.core import methods
 
 from .body import resolve_bodies
-from .identification import IdentificationConfig
 from .schema import MAX_SEED, Config
 
 
@@ -108,9 +107,9 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
         fields = {f.name: f for f in dataclasses.fields(tp) if f.name != "source"}
         unknown = sorted({k if isinstance(k, str) and k.isprintable() else _show(k) for k in value}
                          - set(fields))
-        if unknown and tp is IdentificationConfig and unknown == ["online"]:
-            _fail(src, f"{key}.online", "replaced by identification.methods: list the identifiers to run "
-                                        "(default [q_pooling, cem, online]; leave out online for none)")
+        for k in unknown:
+            if f"{key}.{k}" in REPLACED_KEYS:
+                _fail(src, f"{key}.{k}", REPLACED_KEYS[f"{key}.{k}"])
         if unknown:
             _fail(src, f"{key}.{unknown[0]}" if key else unknown[0],
                   f"unknown key; allowed keys: {sorted(fields)}")
@@ -255,6 +254,9 @@ def _check_semantics(cfg: Config) -> None:
 
 
 MAX_OPTIONS = 32
+REPLACED_KEYS = {"identification.online": "replaced by identification.methods: list the identifiers to run "
+                                          "(default [q_pooling, cem, online]; leave out online for none)"}
+"""Keys of older configs, with what replaced them."""
 
 
 def _options(value: Any, src: str, key: str) -> tuple[tuple[str, Any], ...]:
@@ -369,6 +371,8 @@ def with_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
             if not isinstance(node, dict) or p not in node:
                 raise ConfigError(f"{cfg.source}: override '{dotted}': unknown key '{p}'")
             node = node[p]
+        if dotted in REPLACED_KEYS:
+            raise ConfigError(f"{cfg.source}: override '{dotted}': {REPLACED_KEYS[dotted]}")
         if not isinstance(node, dict) or parts[-1] not in node:
             raise ConfigError(f"{cfg.source}: override '{dotted}': unknown key '{parts[-1]}'")
         node[parts[-1]] = value

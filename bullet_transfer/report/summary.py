@@ -31,7 +31,7 @@ __all__ = ["SCHEMA_VERSION", "SummaryRow", "summary_document", "summary_links", 
 class SummaryRow:
     """One cell; the field order is summary.csv's column order."""
 
-    stage: str                              # pretrain | transfer
+    stage: str                              # pretrain | transfer | identification
     hardware: str
     task_id: int
     task: str
@@ -43,6 +43,7 @@ class SummaryRow:
     episodes_per_seed: int | None           # None: the first seed has no such cells
     transfer_env_steps: float | None = None  # transfer rows: env steps on the new robot, mean over seeds
     nearest_pretrained: str | None = None   # transfer rows: the pretrained profile nearest in z_e (most seeds)
+    method: str | None = None               # transfer rows: the adapter; identification rows: the identifier
 
 
 def _episodes_per_seed(data: ReportData, prefix: str) -> int | None:
@@ -71,8 +72,14 @@ def summary_rows(data: ReportData) -> list[SummaryRow]:
         rows += [SummaryRow(stage="transfer", hardware=tr.hardware, task_id=t, task=data.cfg.tasks[t].name,
                             success=tr.success.rate[i][0], low=tr.success.low[i][0], high=tr.success.high[i][0],
                             trained=t == tr.trained_task, n_seeds=n_seeds, episodes_per_seed=episodes,
-                            transfer_env_steps=steps, nearest_pretrained=nearest)
+                            transfer_env_steps=steps, nearest_pretrained=nearest, method=data.cfg.transfer.adapter)
                  for i, t in enumerate(data.tasks)]
+    for r in data.results.identification:  # every identifier beside the adapter, success per task pooled
+        rows += [SummaryRow(stage="identification", hardware=r.hardware, task_id=t, task=data.cfg.tasks[t].name,
+                            success=r.success[i], low=r.low[i], high=r.high[i], trained=False, n_seeds=n_seeds,
+                            episodes_per_seed=r.episodes // n_seeds, transfer_env_steps=sum(r.env_steps) / len(r.env_steps),
+                            method=r.method)
+                 for i, t in enumerate(r.tasks)]
     return rows
 
 
