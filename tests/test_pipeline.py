@@ -280,7 +280,7 @@ def test_smoke_numbers_match_the_pinned_digest(finished_run):
         pytest.skip(f"no digest pinned for {key!r}; this machine's is {digest}: add it to {PINNED.name}")
     pin = pins[key]
     if "values" in pin:
-        pinned = json.loads(PINNED.with_name(pin["values"]).read_text())
+        pinned = json.loads((PINNED.parent / pin["values"]).read_text())
         for doc_name, now, then in zip(("summary.json", "baselines/summary.json"), values, pinned):
             now_d, then_d = dict(map(tuple, now)), dict(map(tuple, then))
             moved = [f"{p}: {then_d.get(p)!r} -> {now_d.get(p)!r}" for p in sorted(set(now_d) | set(then_d))

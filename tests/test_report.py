@@ -96,7 +96,10 @@ def test_report_builds_and_references_existing_pngs(run_dir):
     assert summary["claims"] and all("passed" in c for c in summary["claims"])
     csv_lines = (run_dir / "summary.csv").read_text().strip().splitlines()
     assert csv_lines[0].startswith("stage,hardware,task_id")
-    assert len(csv_lines) == 1 + 2 * 2 + 2  # header + pretrain 2x2 + transfer profile x 2 tasks
+    stages = [line.split(",")[0] for line in csv_lines[1:]]
+    # pretrain 2x2 + the transfer profile x 2 tasks, then 4 identifier rows (q_pooling, cem, online and
+    # its carried-over episode) x 2 tasks
+    assert stages == ["pretrain"] * 4 + ["transfer"] * 2 + ["identification"] * 8
     text = index.read_text()
     assert "PASS" in text or "FAIL" in text
     assert "not run" not in text  # every optional artifact is present in this run
@@ -281,7 +284,8 @@ def test_summary_has_every_new_profile_equal_to_its_claims(tmp_path):
     for rows in (summary["cells"], csv_rows):
         transfer = [r for r in rows if r["stage"] == "transfer"]
         assert {r["hardware"] for r in transfer} == {"new", "new_b", "new_c"}
-        assert len(rows) == 4 + 3 * 2  # 2 x 2 pretraining cells, 3 new profiles x 2 tasks
+        cells = [r for r in rows if r["stage"] in ("pretrain", "transfer")]
+        assert len(cells) == 4 + 3 * 2  # 2 x 2 pretraining cells, 3 new profiles x 2 tasks
     claims = {c["claim"]: c["value"] for c in summary["claims"]}
     for r in summary["cells"]:
         if r["stage"] == "transfer" and not r["trained"]:
@@ -293,7 +297,7 @@ def test_summary_has_every_new_profile_equal_to_its_claims(tmp_path):
             sec = summary["transfer_profiles"][r["hardware"]]
             assert r["transfer_env_steps"] == sec["env_steps"][0] > 0
             assert r["nearest_pretrained"] == sec["nearest"][0]
-        else:
+        elif r["stage"] == "pretrain":
             assert r["transfer_env_steps"] is None and r["nearest_pretrained"] is None
     from bullet_transfer.report.schema import validate_summary
     validate_summary(summary)

@@ -234,10 +234,10 @@ def _check_semantics(cfg: Config) -> None:
         _fail(src, "transfer_map.low", f"{cfg.transfer_map.low} must not exceed high {cfg.transfer_map.high}")
     if len(cfg.transfer_map.axis()) > 41:
         _fail(src, "transfer_map.step", "grid too fine: at most 41 points per axis")
-    if cfg.transfer.adapter == "finetune":  # a property of the built-in, checked without importing it
-        _fail(src, "transfer.adapter", "'finetune' trains every network, so it is not a transfer of the "
-                                       "pretrained model: it runs as a baseline (--baselines) and in the "
-                                       "transfer map (transfer_map.compare_finetune)")
+    if cfg.transfer.adapter in methods.BASELINE_ONLY:  # freezes_pretrained = False, known without importing it
+        _fail(src, "transfer.adapter", f"{cfg.transfer.adapter!r} trains every network, so it is not a transfer of "
+                                       f"the pretrained model: it runs as a baseline (--baselines) and in the "
+                                       f"transfer map (transfer_map.compare_finetune)")
     if cfg.transfer.adapter_options and methods.is_builtin("adapter", cfg.transfer.adapter):
         _fail(src, "transfer.adapter_options", f"the built-in adapter {cfg.transfer.adapter!r} takes no options "
                                                f"(its settings are transfer.* fields)")

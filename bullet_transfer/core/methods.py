@@ -36,6 +36,9 @@ BUILTIN: dict[str, dict[str, str]] = {
 # the map beside another adapter's) and the fine-tune-everything baseline.
 PAPER_ADAPTER = "none"
 FINETUNE_ADAPTER = "finetune"
+BASELINE_ONLY = frozenset({FINETUNE_ADAPTER})
+"""Built-in adapters that train the shared networks (freezes_pretrained = False): baselines, not a
+transfer.adapter. Known without importing them, so the config loader refuses one in a quick line."""
 
 _registered: dict[str, dict[str, Any]] = {kind: {} for kind in KINDS}
 _REFERENCE = re.compile(r"^[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*:[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*$")
