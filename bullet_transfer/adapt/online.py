@@ -1,5 +1,5 @@
 """Online identification: the policy updates z_e at every step from the hardware estimator's
-posterior (learn/estimator.py), on a new robot, with no gradient step and no reward.
+posterior (adapt/estimator.py), on a new robot, with no gradient step and no reward.
 
 ``run_online`` is the one rollout: it serves training the estimator (acting with a z_e that
 has nothing to do with the robot, so no action shortcut can be learned), the online mode

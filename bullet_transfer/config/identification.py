@@ -56,7 +56,7 @@ class IdentificationConfig:
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    """The hardware estimator of online identification (learn/estimator.py), trained after
+    """The hardware estimator of online identification (adapt/estimator.py), trained after
     pretraining on the pretrained profiles with every pretrained network frozen."""
 
     hidden: tuple[int, ...] = field(default=(64, 64), metadata=_rng(1, 4096))

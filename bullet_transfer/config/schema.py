@@ -170,7 +170,7 @@ class TransferConfig:
     noise_tolerance: float = field(default=0.25, metadata=_rng(0.0, 1e6))
     """calibration: a new sensor whose identified noise covariance differs from the pretrained
     one by more than a factor (1 + this) along some axis gets a gain that matches it
-    (learn/reading.py); within it, readings pass unchanged. 1e6 turns the gain off."""
+    (adapt/sensor_fit.py); within it, readings pass unchanged. 1e6 turns the gain off."""
     min_iterations: int = field(default=1, metadata=_rng(1, 10_000))
     """Train at least this many iterations (a start that solves the training task may not fit the
     others); calibration: at least this many probes, with a policy-gradient step between two."""
