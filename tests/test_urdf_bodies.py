@@ -237,6 +237,72 @@ def _not_xml(tmp: Path) -> str:
     return "garbage.urdf"
 
 
+_CYL = '<cylinder radius="0.1" length="0.04"/>'
+
+
+def _edited(shipped: str, *pairs: tuple[str, str], name: str = "edited.urdf", encoding: str = "utf-8"):
+    """A body whose URDF is a shipped one with ``pairs`` (old, new) replaced (each must occur)."""
+    def make(tmp: Path) -> dict:
+        text = (ROOT / "urdf" / shipped).read_text()
+        for old, new in pairs:
+            assert old in text, old
+            text = text.replace(old, new)
+        (tmp / name).write_text(text, encoding=encoding)
+        return {"urdf": name}
+    return make
+
+
+def _many_links(tmp: Path) -> dict:
+    text = (ROOT / "urdf" / "differential.urdf").read_text()
+    extra = "".join(f'<link name="l{i}"/><joint name="j{i}" type="fixed"><parent link="chassis"/>'
+                    f'<child link="l{i}"/></joint>' for i in range(5000))
+    (tmp / "many.urdf").write_text(text.replace("</robot>", extra + "</robot>"))
+    return {"urdf": "many.urdf"}
+
+
+# A URDF that passes the XML check but that PyBullet cannot load, or physically meaningless
+# bodies (issue 30): refused while the config is read, one line naming the profile and file.
+HOSTILE = {
+    "mesh outside": (_edited("differential.urdf", (_CYL, '<mesh filename="%s/etc/passwd"/>' % "/".join([".."] * 30))),
+                     ["hardware[2].body.urdf", "'new'", "edited.urdf: PyBullet cannot load it"]),
+    "dev zero mesh": (_edited("differential.urdf", (_CYL, '<mesh filename="/dev/zero"/>')),
+                      ["'/dev/zero' is not a regular file"]),
+    "missing child link": (_edited("differential.urdf", ('<child link="left_wheel"/>', '<child link="nowhere"/>')),
+                           ["child link 'nowhere' does not exist"]),
+    "UTF-16 file": (_edited("differential.urdf", ('<?xml version="1.0"?>', '<?xml version="1.0" encoding="UTF-16"?>'),
+                            encoding="utf-16"), ["hardware[2].body.urdf", "'new'"]),
+    "5000 fixed links": (_many_links, ["5004 links; at most 256"]),
+    "NaN mass": (_edited("differential.urdf", ('<mass value="6.0"/>', '<mass value="nan"/>')),
+                 ["<mass value='nan'> must be 1 finite number"]),
+    "inf mass": (_edited("differential.urdf", ('<mass value="6.0"/>', '<mass value="inf"/>')), ["finite number"]),
+    "negative mass": (_edited("differential.urdf", ('<mass value="6.0"/>', '<mass value="-10"/>')),
+                      ["link mass -10 is out of range"]),
+    "huge mass": (_edited("differential.urdf", ('<mass value="6.0"/>', '<mass value="1e300"/>')),
+                  ["link mass 1e+300 is out of range"]),
+    "NaN joint origin": (_edited("differential.urdf", ('<origin xyz="0 0.2 0" rpy="0 0 0"/>',
+                                                       '<origin xyz="nan 0.2 0" rpy="0 0 0"/>')), ["finite number"]),
+    "wheel cylinder radius 0": (_edited("differential.urdf", (_CYL, '<cylinder radius="0" length="0.04"/>')),
+                                ["<cylinder radius> [0.0] must be > 0"]),
+    "wheel radius NaN": (_edited("differential.urdf", (_CYL, '<cylinder radius="nan" length="0.04"/>')),
+                         ["finite number"]),
+    "wheel radius -0.1": (_edited("differential.urdf", (_CYL, '<cylinder radius="-0.1" length="0.04"/>')),
+                          ["must be > 0"]),
+    "wheel radius inf": (_edited("differential.urdf", (_CYL, '<cylinder radius="inf" length="0.04"/>')),
+                         ["finite number"]),
+    "effort 0": (_edited("differential.urdf", ('effort="3"', 'effort="0"')), ["has no effort limit"]),
+    "effort NaN": (_edited("differential.urdf", ('effort="3"', 'effort="nan"')), ["finite number"]),
+    "effort inf": (_edited("differential.urdf", ('effort="3"', 'effort="inf"')), ["finite number"]),
+    "zero joint axis": (_edited("differential.urdf", ('<axis xyz="0 1 0"/>', '<axis xyz="0 0 0"/>')),
+                        ["its axis is zero"]),
+    "two root links": (_edited("differential.urdf", ("</robot>", '<link name="extra"/></robot>')),
+                       ["exactly one root link", "'extra'"]),
+    "NaN inertia": (_edited("differential.urdf", ('ixx="0.05"', 'ixx="nan"')), ["finite number"]),
+    "negative inertia": (_edited("differential.urdf", ('ixx="0.05"', 'ixx="-0.05"')), ["inertia ixx=-0.05"]),
+    "measured track 0": (_edited("differential.urdf", ('<origin xyz="0 0.2 0" rpy="0 0 0"/>', '<origin xyz="0 0 0" rpy="0 0 0"/>'),
+                                 ('<origin xyz="0 -0.2 0" rpy="0 0 0"/>', '<origin xyz="0 0 0" rpy="0 0 0"/>')),
+                         ["track 0 m is out of range", "set body.track"]),
+}
+
 BROKEN = {  # name: (body, words the one line must hold)
     "missing file": (lambda tmp: {"urdf": "robots/missing.urdf"},
                      ["hardware[2].body.urdf", "'new'", "robots/missing.urdf", "not found"]),
@@ -250,6 +316,9 @@ BROKEN = {  # name: (body, words the one line must hold)
     "not XML": (lambda tmp: {"urdf": _not_xml(tmp)},
                 ["hardware[2].body.urdf", "'new'", "garbage.urdf", "not valid XML"]),
 }
+
+
+BROKEN.update(HOSTILE)
 
 
 @pytest.mark.parametrize("case", sorted(BROKEN))
@@ -283,6 +352,13 @@ def test_the_readme_snippet_loads():
     data["hardware"][2] = {**profile, "name": "new"}
     body = config_from_dict(data).profile("new").body
     assert body == BodyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in HUSKY.items()})
+
+
+def test_a_holonomic_joint_along_the_wrong_axis_is_refused(tmp_path):
+    body = _edited("holonomic.urdf", ('<axis xyz="1 0 0"/>', '<axis xyz="0 0 1"/>'))(tmp_path)
+    (tmp_path / "c.yaml").write_text("")  # the URDF is found beside the config file
+    with pytest.raises(ConfigError, match=r"'new'.*planar joint x moves the body by .* it must move it along world x"):
+        load_config(_config("holonomic", body, tmp_path))
 
 
 def test_holonomic_joint_types_are_checked():

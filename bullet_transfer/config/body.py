@@ -2,19 +2,24 @@
 
 A profile without ``body`` drives its drive's shipped body (sim/bodies.py ``DEFAULT_BODIES``:
 urdf/holonomic.urdf, urdf/differential.urdf); one with ``body`` names its own URDF. The URDF
-is parsed here with xml.etree (no PyBullet client); PyBullet loads it later in sim/. The
-drive kind is the profile's ``drive``.
+is parsed and checked here with xml.etree (config/urdf_checks.py), then loaded once by PyBullet
+in a scratch DIRECT client (sim/probe.py), so a body the testbed cannot drive is refused while
+the config is read. The drive kind is the profile's ``drive``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import stat
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 from bullet_transfer.sim.bodies import DEFAULT_BODIES, Body, find_urdf
+from bullet_transfer.sim.probe import BodyError, probe_body
+
+from .urdf_checks import body_fingerprint, check_urdf_tree
 
 from .identification import _rng
 
@@ -94,9 +99,12 @@ def resolve_body(src: str, key: str, profile: str, drive: str, body: BodyConfig,
     path = find_urdf(body.urdf, base)
     where = f"profile {profile!r}"
     if path is None:
-        fail(src, f"{key}.urdf", f"{where}: URDF file {body.urdf!r} not found (looked beside the config, "
-                                 f"among the shipped URDFs and in pybullet_data)")
-    joints = _urdf_joints(src, f"{key}.urdf", where, path, fail)
+        odd = _not_a_file(body.urdf, base)
+        fail(src, f"{key}.urdf", f"{where}: URDF {body.urdf!r} " + (f"is {odd}, not a regular file" if odd else
+                                 "not found (looked beside the config, among the shipped URDFs and in pybullet_data)"))
+    root = _urdf_root(src, f"{key}.urdf", where, path, fail)
+    check_urdf_tree(root, path, lambda msg: fail(src, f"{key}.urdf", f"{where}: {msg}"))
+    joints = _urdf_joints(root)
     for role, *types in _ROLES[drive]:
         names = getattr(body, role)
         if role in ("left_wheels", "right_wheels") and not names:
@@ -109,7 +117,23 @@ def resolve_body(src: str, key: str, profile: str, drive: str, body: BodyConfig,
                 fail(src, f"{key}.{role}[{j}]", f"{where}: wheel joint {name!r} has no effort limit in "
                                                 f"{path.name}; set {key}.wheel_torque")
     absolute = Path(body.urdf).is_absolute() or base is None or not (base / body.urdf).is_file()
-    return body if absolute else dataclasses.replace(body, urdf=str(path))
+    resolved = body if absolute else dataclasses.replace(body, urdf=str(path))
+    try:  # PyBullet loads it once, as a run would, before anything is trained
+        probe_body(sim_body(drive, resolved), body_fingerprint(path))
+    except BodyError as exc:
+        fail(src, f"{key}.urdf", f"{where}: {path.name}: {exc}")
+    return resolved
+
+
+def _not_a_file(name: str, base: Path | None) -> str | None:
+    """What a URDF path that exists but is not a regular file is (None: it does not exist)."""
+    for p in ([base / name] if base is not None and not Path(name).is_absolute() else []) + [Path(name)]:
+        try:
+            mode = p.stat().st_mode
+        except OSError:
+            continue
+        return "a directory" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "a device or socket"
+    return None
 
 
 def _check_joint(src, key, where, path, joints, name, allowed, fail) -> None:
@@ -122,11 +146,15 @@ def _check_joint(src, key, where, path, joints, name, allowed, fail) -> None:
                        f"this role needs {' or '.join(allowed)}")
 
 
-def _urdf_joints(src: str, key: str, where: str, path: Path, fail: Fail) -> dict[str, tuple[str, float]]:
-    """``{joint name: (type, effort limit or 0)}`` of a URDF file."""
+def _urdf_root(src: str, key: str, where: str, path: Path, fail: Fail) -> ET.Element:
+    """The parsed URDF (one line, naming the file, for one that is too large, unreadable or not XML)."""
     try:
-        if path.stat().st_size > MAX_URDF_BYTES:
-            fail(src, key, f"{where}: {path} is larger than {MAX_URDF_BYTES // 2**20} MiB; not a URDF")
+        size = path.stat().st_size
+    except OSError as exc:
+        fail(src, key, f"{where}: cannot read {path} ({exc})")
+    if size > MAX_URDF_BYTES:
+        fail(src, key, f"{where}: {path} is larger than {MAX_URDF_BYTES // 2**20} MiB; not a URDF")
+    try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
         fail(src, key, f"{where}: {path} is not valid XML ({exc})")
@@ -134,6 +162,11 @@ def _urdf_joints(src: str, key: str, where: str, path: Path, fail: Fail) -> dict
         fail(src, key, f"{where}: cannot read {path} ({exc})")
     if root.tag != "robot":
         fail(src, key, f"{where}: {path} is not a URDF (its root element is <{root.tag}>, not <robot>)")
+    return root
+
+
+def _urdf_joints(root: ET.Element) -> dict[str, tuple[str, float]]:
+    """``{joint name: (type, effort limit or 0)}`` of a parsed URDF."""
     joints = {}
     for j in root.findall("joint"):  # not a <transmission>'s <joint name=...> reference
         if j.get("name") is None or j.get("type") is None:

@@ -18,6 +18,8 @@ from typing import Any
 
 from bullet_transfer.core import methods
 
+from bullet_transfer.sim.bodies import find_urdf
+
 from .body import BodyConfig
 from .identification import EstimatorConfig, IdentificationConfig, _rng
 
@@ -369,6 +371,9 @@ class Config:
         plugins = plugin_versions(self)
         if plugins:  # built-in methods only: the hash of every config written before plug-ins
             data["plugin_versions"] = plugins
+        bodies = body_files(self)
+        if bodies:  # shipped bodies only: unchanged
+            data["body_files"] = bodies
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -384,3 +389,16 @@ def plugin_versions(cfg: Config) -> dict[str, str | None]:
     named = [("adapter", cfg.transfer.adapter), *(("identifier", m) for m in cfg.identification.methods)]
     return {f"{kind}:{name}": methods.version(kind, name) for kind, name in named
             if not methods.is_builtin(kind, name)}
+
+
+def body_files(cfg: Config) -> dict[str, str]:
+    """Profile name -> the fingerprint of its URDF and meshes (config/urdf_checks.py), for every
+    profile that names its own body: a body edited after a run is a new config."""
+    from .urdf_checks import body_fingerprint
+
+    out = {}
+    for hw in cfg.hardware:
+        if hw.body is not None:
+            path = find_urdf(hw.body.urdf)
+            out[hw.name] = body_fingerprint(path) if path is not None else "missing"
+    return out

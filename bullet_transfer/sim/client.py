@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 
@@ -37,6 +38,16 @@ def load_urdf(client: bullet_client.BulletClient, path: str, **kwargs) -> int:
         body = client.loadURDF(path, **kwargs)
         _loaded_before.add(path)
         return body
+    with quiet_c_output():
+        return client.loadURDF(path, **kwargs)
+
+
+@contextlib.contextmanager
+def quiet_c_output(keep_first_load_warnings: bool = False):
+    """stdout and stderr of PyBullet's C code (and everything else) sent to /dev/null. With
+    ``keep_first_load_warnings`` the URDFs loaded inside still count as never loaded, so their
+    first real load shows the importer's warnings (the config loader's probe, sim/probe.py)."""
+    before = set(_loaded_before)
     sys.stdout.flush()
     sys.stderr.flush()
     saved = [os.dup(1), os.dup(2)]
@@ -44,9 +55,11 @@ def load_urdf(client: bullet_client.BulletClient, path: str, **kwargs) -> int:
         with open(os.devnull, "w") as null:
             os.dup2(null.fileno(), 1)
             os.dup2(null.fileno(), 2)
-            return client.loadURDF(path, **kwargs)
+            yield
     finally:
         os.dup2(saved[0], 1)
         os.dup2(saved[1], 2)
         for fd in saved:
             os.close(fd)
+        if keep_first_load_warnings:
+            _loaded_before.intersection_update(before)
