@@ -64,7 +64,7 @@ def run_copy(finished_run, tmp_path) -> Path:
 HOLD = ("import fcntl, os, sys\n"
         "f = open(sys.argv[1], 'a+')\n"
         "fcntl.flock(f, fcntl.LOCK_EX)\n"
-        "f.seek(0); f.truncate(); f.write(f'{os.getpid()}\\n'); f.flush()\n"
+        "f.seek(0); f.truncate(); f.write(f'{os.getpid()} {sys.argv[2]}\\n'); f.flush()\n"
         "print('held', flush=True)\n"
         "sys.stdin.read()\n")
 
@@ -72,8 +72,8 @@ HOLD = ("import fcntl, os, sys\n"
 class _Holder:
     """A live process holding ``folder/.lock`` (as a paused ``run`` would) until closed."""
 
-    def __init__(self, folder: Path):
-        self.proc = subprocess.Popen([sys.executable, "-c", HOLD, str(folder / ".lock")],
+    def __init__(self, folder: Path, command: str = "run"):
+        self.proc = subprocess.Popen([sys.executable, "-c", HOLD, str(folder / ".lock"), command],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         assert self.proc.stdout.readline().strip() == "held"
 
@@ -104,7 +104,7 @@ def test_commands_refuse_a_folder_whose_lock_a_live_process_holds(run_copy, comm
         assert code == 2, err
         line = _one_line_error(err, "in use", str(run_copy))
         if command != "run":  # `run` keeps its own wording (tests/test_hostile_input.py)
-            assert "a run is in progress" in line and f"process {holder.proc.pid}" in line, line
+            assert f"`bullet-transfer run` (process {holder.proc.pid}) holds" in line, line
             assert f"`{command.split('-')[0]}`" in line, line
         assert _snapshot(run_copy) == before  # nothing written, the holder's lock file included
     finally:
@@ -120,7 +120,19 @@ def test_report_of_a_running_folder_via_subprocess_says_run_in_progress(run_copy
     finally:
         holder.close()
     assert proc.returncode == 2, proc.stderr
-    _one_line_error(proc.stderr, "a run is in progress", "`report`")
+    _one_line_error(proc.stderr, "`bullet-transfer run` (process", "`report`")
+
+
+def test_a_report_holding_the_lock_is_named_as_the_report(run_copy):
+    """The lock file says which command holds it: a report is not described as a run."""
+    holder = _Holder(run_copy, "report")
+    try:
+        proc = subprocess.run([*CLI, "evaluate", str(run_copy)], capture_output=True, text=True, timeout=120)
+    finally:
+        holder.close()
+    assert proc.returncode == 2, proc.stderr
+    line = _one_line_error(proc.stderr, f"`bullet-transfer report` (process", "`evaluate`")
+    assert "run is in progress" not in line, line
 
 
 def test_pretrain_into_a_locked_standalone_folder_is_refused(tmp_path, capsys):
@@ -131,7 +143,7 @@ def test_pretrain_into_a_locked_standalone_folder_is_refused(tmp_path, capsys):
         assert cli_main(["pretrain", "smoke", "--out", str(out), *FAST]) == 2
     finally:
         holder.close()
-    _one_line_error(capsys.readouterr().err, "a run is in progress", "`pretrain`")
+    _one_line_error(capsys.readouterr().err, "`bullet-transfer run` (process", "`pretrain`")
     assert sorted(p.name for p in out.iterdir()) == [".lock"]  # no checkpoint, no metrics
 
 
@@ -163,7 +175,7 @@ def test_a_held_sweep_lock_stops_a_command_on_one_of_its_runs(tmp_path, capsys):
     inner = _mark(sweep / "runs" / "seed_0", "run.json")
     holder = _Holder(sweep)
     try:
-        with pytest.raises(OutputError, match="a run is in progress"):
+        with pytest.raises(OutputError, match="`bullet-transfer run` \\(process"):
             with lock_folders(inner / "seed_0", "transfer"):
                 pass
     finally:

@@ -25,10 +25,19 @@ def _profile(cfg, drive: str, bias, cov):
 
 
 def test_gain_matches_the_pretrained_covariance_exactly():
-    for new in (np.diag([1.0, 1.0]), np.array([[0.5, 0.3], [0.3, 0.5]]), np.diag([0.1, 2.0])):
+    for new in (np.diag([1.0, 1.0]), np.array([[0.5, 0.3], [0.3, 0.5]]), np.diag([0.2, 2.0])):
         k = noise_gain(new, PRE, tolerance=0.25)
         assert k is not None
         np.testing.assert_allclose(k @ new @ k.T, PRE, atol=1e-9)
+
+
+def test_a_much_quieter_axis_is_not_amplified():
+    """0.1 against 0.5 would need a gain of 2.24 > transfer.noise_max_gain (2): that axis passes
+    unchanged, the noisier one is matched."""
+    k = noise_gain(np.diag([0.1, 2.0]), PRE, tolerance=0.25)
+    np.testing.assert_allclose(k @ np.diag([0.1, 2.0]) @ k.T, np.diag([0.1, 0.5]), atol=1e-9)
+    k = noise_gain(np.diag([0.1, 2.0]), PRE, tolerance=0.25, max_gain=3.0)  # allowed: matched exactly
+    np.testing.assert_allclose(k @ np.diag([0.1, 2.0]) @ k.T, PRE, atol=1e-9)
 
 
 def test_no_gain_within_the_tolerance():

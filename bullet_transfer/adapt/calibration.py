@@ -108,7 +108,8 @@ def _adapt(ctx: AdaptContext, estimator: HardwareEstimator) -> Adaptation:
     solved = False
     try:
         bias, noise_cov, heading, steps = _scout(ctx, estimator, rng)
-        gain = noise_gain(noise_cov, pretrained_covariance(cfg.pretrain_profiles, profile.drive), tc.noise_tolerance)
+        gain = noise_gain(noise_cov, pretrained_covariance(cfg.pretrain_profiles, profile.drive), tc.noise_tolerance,
+                          tc.noise_max_gain)
         fixed = ObservationCorrection()
         if gain is not None or heading:
             fixed = ObservationCorrection(gain=np.eye(2) if gain is None else gain, bias=bias.double().numpy(),

@@ -39,6 +39,7 @@ from bullet_transfer.learn.checkpoint import FORMAT, VERSION, load_torch_file
 from bullet_transfer.learn.networks import SkillModel, mlp
 
 FEATURE_SIZE = 4  # residual x, y (scaled), t / T, holonomic flag
+ANY_DRIVE = "*"   # BiasToLatent's fit over every pretrained profile
 
 
 class BiasToLatent:
@@ -62,8 +63,10 @@ class BiasToLatent:
         self.low: dict[str, torch.Tensor] = {}
         self.high: dict[str, torch.Tensor] = {}
         self.hull: dict[str, np.ndarray | None] = {}
-        for drive in sorted({p.drive for p in pretrained}):
-            idx = [j for j, p in enumerate(pretrained) if p.drive == drive]
+        # Per drive; and ANY_DRIVE, fitted on every pretrained profile, for a new robot whose
+        # drive no pretrained robot has (as p_rho then starts from all of them: probe.new_embedding).
+        for drive in [*sorted({p.drive for p in pretrained}), ANY_DRIVE]:
+            idx = [j for j, p in enumerate(pretrained) if p.drive == drive or drive == ANY_DRIVE]
             bodies = list(dict.fromkeys(pretrained[j].body for j in idx))  # first-seen order
             bias = torch.tensor([pretrained[j].sensor.bias for j in idx], dtype=torch.float64)
             onehot = torch.tensor([[float(pretrained[j].body == b) for b in bodies] for j in idx], dtype=torch.float64)
@@ -76,10 +79,14 @@ class BiasToLatent:
             self.low[drive], self.high[drive] = bias.min(0).values.float(), bias.max(0).values.float()
             self.hull[drive] = None if _fills_box(bias) else convex_hull(bias.numpy())
 
+    def _drive(self, drive: str) -> str:
+        return drive if drive in self.weights else ANY_DRIVE
+
     def clip(self, bias: torch.Tensor, drive: str) -> torch.Tensor:
         """The nearest point of the pretrained range: the convex hull of the pretrained biases
         (for a grid of them, the box; for the mixed grid's three, a triangle: the box's far
         corner (1, 1) is as far from every pretrained sensor as (-0.4, 0.3) is)."""
+        drive = self._drive(drive)
         hull = self.hull[drive]
         if hull is None:
             return torch.maximum(torch.minimum(bias, self.high[drive]), self.low[drive])
@@ -90,6 +97,7 @@ class BiasToLatent:
     def __call__(self, bias: torch.Tensor, drive: str, body: Any = None) -> torch.Tensor:
         """z_e for the in-range part of ``bias`` (the policy never saw z_e outside that range) on
         ``body`` (a profile's ``body``; one no pretrained robot of the drive has: the mean intercept)."""
+        drive = self._drive(drive)
         w = self.weights[drive]
         return (self.clip(bias, drive).double() @ w[:2] + self.intercepts.get((drive, body), w[2])).float()
 

@@ -64,12 +64,24 @@ def pretrained_covariance(pretrained: Sequence[HardwareProfile], drive: str) -> 
     return np.mean([np.asarray(p.sensor.covariance, dtype=float) for p in same], axis=0)
 
 
-def noise_gain(new_cov: np.ndarray, pre_cov: np.ndarray, tolerance: float) -> np.ndarray | None:
-    """K with K new_cov K^T = pre_cov, or None when every eigenvalue of new_cov relative to
-    pre_cov lies within a factor (1 + tolerance) of 1 (the sensor already looks pretrained;
-    the sampling error of 64 scout episodes is ~3% of a variance)."""
+def noise_gain(new_cov: np.ndarray, pre_cov: np.ndarray, tolerance: float,
+               max_gain: float = 2.0) -> np.ndarray | None:
+    """The 2x2 gain K on the innovation, or None when the sensor already looks pretrained: every
+    eigenvalue of new_cov relative to pre_cov within a factor (1 + tolerance) of 1 (the sampling
+    error of 64 scout episodes is ~3% of a variance).
+
+    Exact matching, K new_cov K^T = pre_cov with K = S_pre^(1/2) S_new^(-1/2), as long as K
+    amplifies no axis by more than ``max_gain`` (transfer.noise_max_gain). A sensor quieter than
+    that along some axis: in the basis where the pretrained noise is white, the noisier
+    directions are shrunk to it and the quieter ones pass unchanged; None when none is noisier.
+    (Matching a noiseless sensor exactly took a gain of 2.2e5: success 0.0.)"""
     white = _sqrt_psd(pre_cov, inverse=True)
-    ratios = np.linalg.eigvalsh(white @ new_cov @ white)
+    ratios, basis = np.linalg.eigh(white @ new_cov @ white)
     if ratios.max() <= 1.0 + tolerance and ratios.min() >= 1.0 / (1.0 + tolerance):
         return None
-    return _sqrt_psd(pre_cov) @ _sqrt_psd(new_cov, inverse=True)
+    if ratios.min() >= 1.0 / max_gain ** 2:
+        return _sqrt_psd(pre_cov) @ _sqrt_psd(new_cov, inverse=True)
+    if ratios.max() <= 1.0 + tolerance:
+        return None
+    shrink = 1.0 / np.sqrt(np.maximum(ratios, 1.0))
+    return _sqrt_psd(pre_cov) @ (basis * shrink) @ basis.T @ white

@@ -173,6 +173,11 @@ class TransferConfig:
     """calibration: a new sensor whose identified noise covariance differs from the pretrained
     one by more than a factor (1 + this) along some axis gets a gain that matches it
     (adapt/sensor_fit.py); within it, readings pass unchanged. 1e6 turns the gain off."""
+    noise_max_gain: float = field(default=2.0, metadata=_rng(1.0, 1e6))
+    """calibration: the most the noise-matching gain may amplify the readings along any axis. A
+    sensor quieter than that (relative to the pretrained noise) is not matched along its quiet
+    axes: they pass unchanged and only its noisier axes are shrunk. (Matching a noiseless sensor
+    exactly took a gain of 2.2e5, which amplified the odometry's error: success 0.0.)"""
     min_iterations: int = field(default=1, metadata=_rng(1, 10_000))
     """Train at least this many iterations (a start that solves the training task may not fit the
     others); calibration: at least this many probes, with a policy-gradient step between two."""

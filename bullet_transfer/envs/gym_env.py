@@ -69,6 +69,21 @@ def _action(action: Any) -> np.ndarray:
     return a[None]
 
 
+RESET_OPTIONS = ("task",)
+
+
+def _check_options(options: Any) -> None:
+    """reset's ``options``: None or a dict whose keys are RESET_OPTIONS (ValueError otherwise:
+    a misspelt key silently ignored would run the wrong task)."""
+    if options is None:
+        return
+    if not isinstance(options, dict):
+        raise ValueError(f"options must be a dict such as {{'task': 1}} or None, got {type(options).__name__}")
+    unknown = sorted(str(k)[:40] for k in options if k not in RESET_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {unknown}; allowed: {list(RESET_OPTIONS)}")
+
+
 def _check_started(batch: NavBatch) -> None:
     if not batch.started:
         raise gym.error.ResetNeeded("Cannot call env.step() before calling env.reset()")
@@ -102,7 +117,8 @@ class NavEnv(gym.Env):
         self._scene: TopDownScene | None = None  # made on the first render()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        if options and "task" in options:  # checked before the reset changes anything
+        _check_options(options)  # before the reset changes anything
+        if options and "task" in options:
             task = _index(options["task"], "options['task']", len(self.cfg.tasks))
         else:
             task = self.task
@@ -170,6 +186,8 @@ class NavVectorEnv(VectorEnv):
         self._needs_reset = np.zeros(num_envs, dtype=bool)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options:  # the vector env takes its tasks at construction
+            raise ValueError(f"NavVectorEnv.reset takes no options (its tasks are set at construction), got {options!r:.80}")
         super().reset(seed=seed)
         self._needs_reset[:] = False
         return self._batch.reset(self.env_tasks, seed=self.np_random), {}

@@ -28,7 +28,10 @@ from bullet_transfer.sim.parallel import RemoteClient, RemoteGroup, place_worlds
 from bullet_transfer.sim.world import BatchedWorld
 
 FRAME = 4  # x, y, cos h, sin h
-POSITION_LIMIT = 100.0  # observations are clipped here, far beyond any reachable position
+# Observations are clipped here. It lies beyond every reading a config can make near the start and
+# the goals (bias <= 100, goal <= 50, noise std <= 10 by the schema: 210 at 6 std), so the clip
+# never hides where a robot is (at 100 a bias of 100 read as the clip at the start).
+POSITION_LIMIT = 1000.0
 
 
 def observation_size(window: int) -> int:

@@ -17,9 +17,10 @@ class RunLock:
     """An exclusive flock on ``run_dir/.lock``: released by the kernel if the process dies,
     so a crashed run never leaves the folder locked."""
 
-    def __init__(self, run_dir: str | Path, command: str | None = None):
+    def __init__(self, run_dir: str | Path, command: str | None = None, holder: str = "run"):
         self.path = RunFolder(run_dir).lock
         self.command = command  # a command on an existing folder (report, evaluate): its wording
+        self.holder = command or holder  # what the lock file says holds it (run, sweep, report, ...)
         self._fh = None
 
     def __enter__(self) -> "RunLock":
@@ -35,12 +36,11 @@ class RunLock:
             if self.command is None:
                 raise OutputError(f"{self.path.parent} is in use by another bullet-transfer process "
                                   f"(lock {self.path}); wait for it or choose another --out") from None
-            raise OutputError(f"{self.path.parent} is in use: a run is in progress there ({_holder(self.path)} "
-                              f"holds {self.path}); run `{self.command}` again when it has finished "
-                              f"(nothing was written)") from None
+            raise OutputError(f"{self.path.parent} is in use: {_holder(self.path)} holds {self.path}; run "
+                              f"`{self.command}` again when it has finished (nothing was written)") from None
         fh.seek(0)
         fh.truncate()
-        fh.write(f"{os.getpid()}\n")
+        fh.write(f"{os.getpid()} {self.holder}\n")
         fh.flush()
         self._fh = fh
         return self
@@ -53,12 +53,14 @@ class RunLock:
 
 
 def _holder(lock: Path) -> str:
-    """'process <pid>' from the lock file the holder wrote, else 'another process'."""
+    """What the lock file says holds it: '`bullet-transfer report` (process 123)', else 'another process'."""
     try:
-        first = lock.read_text()[:32].split("\n", 1)[0].strip()
+        pid, _, command = lock.read_text()[:64].split("\n", 1)[0].strip().partition(" ")
     except (OSError, ValueError):
-        first = ""
-    return f"bullet-transfer process {first}" if first.isdigit() else "another process"
+        return "another process"
+    if not pid.isdigit():
+        return "another process"
+    return f"`bullet-transfer {command}` (process {pid})" if command.isidentifier() else f"bullet-transfer process {pid}"
 
 
 def _is_run_folder(path: Path) -> bool:

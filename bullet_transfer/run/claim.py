@@ -9,6 +9,7 @@ Call these under the folder's :class:`~bullet_transfer.pipeline.lock.RunLock`.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +46,15 @@ def refuse_other_config(record: dict[str, Any] | None, cfg: Config, folder: Path
                           f"{cfg.hash()}{note}); choose another --out")
 
 
+def _same_text(folder: RunFolder, cfg: Config) -> bool:
+    """config.yaml holds ``cfg``'s values exactly (its hash may differ: the files it names)."""
+    try:
+        data = yaml.safe_load(folder.config_file.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False
+    return data == json.loads(json.dumps(cfg.to_dict()))
+
+
 def write_config_once(folder: RunFolder, cfg: Config) -> None:
     """``config.yaml``, headed by the config hash, unless the folder has it already (a claimed
     folder's file is of the same config)."""
@@ -58,6 +68,13 @@ def claim_folder(folder: RunFolder, cfg: Config, record: Path, *, kind: str = "r
     """Claim ``folder`` for ``cfg``: refuse it when its ``record`` holds another config, write
     its config.yaml once. Returns the record as read (None for a new folder)."""
     found = read_record(record, kind)
+    if found is not None and found.get("config_hash") != cfg.hash() and _same_text(folder, cfg):
+        # The same config, but a file it names (a body's URDF or mesh) changed since: every stage
+        # is of the old body, so the record moves to the new hash and each stage is rebuilt.
+        print(f"bullet-transfer: {folder.path}: a robot body file of this config changed since the {kind} was "
+              f"written (hash {found.get('config_hash')} -> {cfg.hash()}); rebuilding every stage", file=sys.stderr)
+        found = {**found, "config_hash": cfg.hash()}
+        write_text(folder.config_file, f"# config hash {cfg.hash()}\n" + yaml.safe_dump(cfg.to_dict(), sort_keys=False))
     refuse_other_config(found, cfg, folder.path, kind=kind, this=this, note=note)
     write_config_once(folder, cfg)
     return found

@@ -144,7 +144,7 @@ class SweepDriver:
     def run(self) -> SweepResult:
         from bullet_transfer.pipeline.lock import RunLock
 
-        with RunLock(self.folder.path):
+        with RunLock(self.folder.path, holder="sweep"):
             self.claim()
             self.write_record()
             self.run_tasks()

@@ -167,6 +167,17 @@ def place_worlds(n_worlds: int) -> list[int | None]:
     return [None] * (n_worlds - remote) + [k % workers for k in range(remote)]
 
 
+# PyBullet's C module prints its build time on stderr when imported (before any bullet_transfer
+# import, which imports it): the worker imports it with fd 2 on /dev/null, as the CLI does.
+_WORKER_CODE = ("import os\n"
+                "null, saved = os.open(os.devnull, os.O_WRONLY), os.dup(2)\n"
+                "os.dup2(null, 2)\n"
+                "import pybullet\n"
+                "os.dup2(saved, 2); os.close(null); os.close(saved)\n"
+                "from bullet_transfer.sim.parallel import _main\n"
+                "_main()\n")
+
+
 class _Process:
     """A physics worker's process: ``python -c`` on this module, its end of a socket pair as a
     multiprocessing Connection. Not multiprocessing's spawn: that re-imports the parent's main
@@ -180,7 +191,7 @@ class _Process:
                "PYTHONPATH": os.pathsep.join([package_root, *filter(None, [os.environ.get("PYTHONPATH")])])}
         try:
             self._popen = subprocess.Popen(
-                [sys.executable, "-c", "from bullet_transfer.sim.parallel import _main; _main()", str(child.fileno())],
+                [sys.executable, "-c", _WORKER_CODE, str(child.fileno())],
                 pass_fds=[child.fileno()], env=env, stdin=subprocess.DEVNULL)
         finally:
             child.close()
