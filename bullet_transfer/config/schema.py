@@ -16,11 +16,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from bullet_transfer.core import methods
-
-from bullet_transfer.sim.bodies import find_urdf
-
 from .body import BodyConfig
+from .hashing import body_files, plugin_versions
 from .identification import EstimatorConfig, IdentificationConfig, _rng
 
 DRIVES = ("holonomic", "differential")
@@ -386,24 +383,3 @@ class Config:
 def options_dict(items: tuple[tuple[str, Any], ...]) -> dict[str, Any]:
     """A method's options as the plain mapping its constructor receives (lists for tuples)."""
     return {k: list(v) if isinstance(v, tuple) else v for k, v in items}
-
-
-def plugin_versions(cfg: Config) -> dict[str, str | None]:
-    """``kind:name`` -> the plug-in's distribution and version, for every method of ``cfg`` that
-    is not a built-in (none: an empty mapping)."""
-    named = [("adapter", cfg.transfer.adapter), *(("identifier", m) for m in cfg.identification.methods)]
-    return {f"{kind}:{name}": methods.version(kind, name) for kind, name in named
-            if not methods.is_builtin(kind, name)}
-
-
-def body_files(cfg: Config) -> dict[str, str]:
-    """Profile name -> the fingerprint of its URDF and meshes (config/urdf_checks.py), for every
-    profile that names its own body: a body edited after a run is a new config."""
-    from .urdf_checks import body_fingerprint
-
-    out = {}
-    for hw in cfg.hardware:
-        if hw.body is not None:
-            path = find_urdf(hw.body.urdf)
-            out[hw.name] = body_fingerprint(path) if path is not None else "missing"
-    return out
