@@ -37,7 +37,7 @@ from bullet_transfer.config import (MAX_SEED, ConfigError, EvaluationConfig, loa
                                     with_overrides)
 from bullet_transfer.core.io import OutputError, check_output_path  # noqa: E402
 from bullet_transfer.core.errors import (CheckpointError, NonFiniteCheckpointError, PluginError,  # noqa: E402
-                                         PluginNonFiniteError)
+                                         PluginNonFiniteError, WorkerFailure)
 
 USER_ERRORS = (ConfigError, CheckpointError, OutputError, PluginError)
 
@@ -296,6 +296,9 @@ def main(argv: list[str] | None = None) -> int:
     except FloatingPointError as exc:  # ppo.NonFiniteError: training diverged
         print(f"bullet-transfer: training stopped: {exc}", file=sys.stderr)
         return 3
+    except WorkerFailure as exc:  # a worker process died twice under a stage
+        print(f"bullet-transfer: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("bullet-transfer: interrupted", file=sys.stderr)
         return 130

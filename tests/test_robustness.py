@@ -185,3 +185,44 @@ def test_physics_workers_print_no_pybullet_banner(tmp_path):
                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "pybullet build time" not in proc.stderr, proc.stderr
+
+
+# ----------------------------------------------------------------------------- a killed worker
+def _summary_numbers(run: Path) -> dict:
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_pipeline import _numbers
+
+    import json
+
+    return dict(_numbers(json.loads((run / "summary.json").read_text())))
+
+
+def test_a_killed_physics_worker_is_one_line_the_stage_is_retried_and_the_numbers_are_identical(tmp_path):
+    """SIGKILL of the physics worker mid-run (smoke starts one for the online evaluation):
+    one line naming the worker and the stage, the run retried once as a sweep's runs are, and
+    the same numbers as an uninterrupted run."""
+    import time
+
+    args = ["run", "smoke", "--quiet", "--sim-workers", "1", "--set", "evaluation.episodes_per_cell=8"]
+    clean = subprocess.run([*CLI, *args, "--out", str(tmp_path / "clean")], capture_output=True, text=True,
+                           timeout=300)
+    assert clean.returncode == 0, clean.stderr
+    proc = subprocess.Popen([*CLI, *args, "--out", str(tmp_path / "killed")], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    killed = None
+    deadline = time.time() + 240
+    while killed is None and proc.poll() is None and time.time() < deadline:
+        found = subprocess.run(["pgrep", "-P", str(proc.pid), "-f", "bullet_transfer.sim.parallel import _main"],
+                               capture_output=True, text=True).stdout.split()
+        if found:
+            time.sleep(1.0)  # mid-stage
+            os.kill(int(found[0]), 9)
+            killed = int(found[0])
+        time.sleep(0.1)
+    _, err = proc.communicate(timeout=300)
+    assert killed is not None, "no physics worker was started"
+    assert proc.returncode == 0, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "physics worker physics-0" in lines[0] and "in stage seed_0/" in lines[0] \
+        and lines[0].endswith("retrying"), err
+    assert _summary_numbers(tmp_path / "killed") == _summary_numbers(tmp_path / "clean")

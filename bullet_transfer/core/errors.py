@@ -22,3 +22,7 @@ class PluginError(ValueError):
 
 class PluginNonFiniteError(NonFiniteError):
     """A method returned a NaN or inf latent or correction. The message names it; exit 3."""
+
+
+class WorkerFailure(RuntimeError):
+    """A worker process of a run died under a stage again after the retry. One line; exit 1."""

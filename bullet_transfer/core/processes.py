@@ -140,3 +140,15 @@ def stop_helper() -> None:
     if _helper is not None:
         _helper.shutdown(wait=True, cancel_futures=True)
         _helper = None
+
+
+def drop_helper() -> None:
+    """Drop the helper after one of its processes died (its pool is broken): the next use starts
+    a new one."""
+    global _helper
+    if _helper is not None:
+        try:
+            _helper.shutdown(wait=False, cancel_futures=True)
+        except Exception:  # noqa: BLE001 - a broken pool may refuse a clean shutdown; it is dropped either way
+            pass
+        _helper = None

@@ -27,9 +27,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from concurrent.futures.process import BrokenProcessPool
+
 from tqdm import tqdm
 
 from bullet_transfer.adapt.registry import check_methods
+from bullet_transfer.core.errors import WorkerFailure
+from bullet_transfer.sim import parallel
+from bullet_transfer.sim.parallel import PhysicsWorkerError
 from bullet_transfer.config import MAX_SEED, Config, ConfigError, config_from_dict
 from bullet_transfer.config.load import MAX_SEEDS
 from bullet_transfer.core.io import write_json
@@ -43,7 +48,7 @@ from bullet_transfer.pipeline.validate import ArtifactError, Incomplete, config_
 from bullet_transfer.report.build import build_report
 from bullet_transfer.run.claim import claim_folder
 from bullet_transfer.run.progress import RowReporter, SeedLines, send
-from bullet_transfer.core.processes import SPAWN, process_pool, progress_queue, worker_threads
+from bullet_transfer.core.processes import SPAWN, drop_helper, process_pool, progress_queue, worker_threads
 from bullet_transfer.run.overlap import AsideLane, can_overlap, run_overlapped
 from bullet_transfer.sim.parallel import physics_workers
 
@@ -96,6 +101,18 @@ def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int,
         done.append((stage.name, round(time.perf_counter() - t0, 2), time.strftime("%Y-%m-%dT%H:%M:%S")))
     send(queue, {"seed": seed, "done": True})
     return done
+
+
+# A worker process that died under a stage (PhysicsWorkerError: a physics worker; BrokenProcessPool:
+# a seed worker or the helper): the run is tried MAX_ATTEMPTS times in all, as a sweep's runs are.
+WORKER_FAILURES = (PhysicsWorkerError, BrokenProcessPool)
+MAX_ATTEMPTS = 2
+
+
+def _restart_workers() -> None:
+    """Stop the helper and the physics workers after one died: the next use starts new ones."""
+    drop_helper()
+    parallel.shutdown()
 
 
 class Runner:
@@ -236,9 +253,34 @@ class Runner:
             for tmp in self.folder.stale_temporaries():
                 tmp.unlink(missing_ok=True)
             self._save_record()
-            stages = [st for st in self.stages() if not pretrain_only or st.name.endswith("/pretrain")]
             start = time.perf_counter()
-            bar = tqdm(total=len(stages), desc="run", unit="stage", disable=not self.progress, dynamic_ncols=True)
+            for attempt in range(1, MAX_ATTEMPTS + 1):
+                try:
+                    self._run_stages(pretrain_only)
+                    break
+                except WORKER_FAILURES as exc:
+                    # A dead worker process (killed, out of memory): as a sweep does, the run is
+                    # tried once more; it resumes from the stages finished so far.
+                    where = ", ".join(self._unfinished(pretrain_only)[:2]) or "the report"
+                    what = f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
+                    if attempt == MAX_ATTEMPTS:
+                        raise WorkerFailure(f"a worker process failed in stage {where} ({what}) again after a "
+                                            f"retry; the finished stages are kept: run again to resume") from None
+                    print(f"bullet-transfer: a worker process failed in stage {where} ({what}); retrying",
+                          file=sys.stderr)
+                    _restart_workers()
+            self.record["last_run_seconds"] = round(time.perf_counter() - start, 2)
+            self._save_record()
+        return self.record
+
+    def _unfinished(self, pretrain_only: bool) -> list[str]:
+        return [st.name for st in self.stages() if (not pretrain_only or st.name.endswith("/pretrain"))
+                and st.name not in self.record["stages"]]
+
+    def _run_stages(self, pretrain_only: bool) -> None:
+        stages = [st for st in self.stages() if not pretrain_only or st.name.endswith("/pretrain")]
+        bar = tqdm(total=len(stages), desc="run", unit="stage", disable=not self.progress, dynamic_ncols=True)
+        try:
             if self.workers > 1 and len(self.seeds) > 1:
                 self._run_seeds_in_parallel([st for st in stages if st.seed is not None], bar)
                 stages = [st for st in stages if st.seed is None]
@@ -251,7 +293,5 @@ class Runner:
                 else:
                     bar.update(1)
             run_overlapped(todo, self._mark_done, bar, aside=self._aside_lane(todo))
+        finally:
             bar.close()
-            self.record["last_run_seconds"] = round(time.perf_counter() - start, 2)
-            self._save_record()
-        return self.record

@@ -169,7 +169,8 @@ def place_worlds(n_worlds: int) -> list[int | None]:
 
 # PyBullet's C module prints its build time on stderr when imported (before any bullet_transfer
 # import, which imports it): the worker imports it with fd 2 on /dev/null, as the CLI does.
-_WORKER_CODE = ("import os\n"
+_WORKER_CODE = ("import os, signal\n"
+                "signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's; this dies with it\n"
                 "null, saved = os.open(os.devnull, os.O_WRONLY), os.dup(2)\n"
                 "os.dup2(null, 2)\n"
                 "import pybullet\n"
