@@ -300,6 +300,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bullet-transfer: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        from bullet_transfer.core.processes import kill_children
+
+        kill_children()  # the workers ignore Ctrl-C; the physics workers end with this process
         print("bullet-transfer: interrupted", file=sys.stderr)
         return 130
 

@@ -226,3 +226,31 @@ def test_a_killed_physics_worker_is_one_line_the_stage_is_retried_and_the_number
     assert len(lines) == 1 and "physics worker physics-0" in lines[0] and "in stage seed_0/" in lines[0] \
         and lines[0].endswith("retrying"), err
     assert _summary_numbers(tmp_path / "killed") == _summary_numbers(tmp_path / "clean")
+
+
+def test_ctrl_c_with_workers_alive_is_one_line_exit_130_and_leaves_no_process(tmp_path):
+    """SIGINT to the whole process group (as a terminal's Ctrl-C) while two seed workers run:
+    the workers ignore it, the parent kills them, prints one line and exits 130."""
+    import signal
+    import time
+
+    proc = subprocess.Popen([*CLI, "run", "smoke", "--out", str(tmp_path / "run"), "--quiet", "--seeds", "0-1",
+                             "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+    def group() -> list[str]:
+        return subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()
+
+    deadline = time.time() + 120
+    while len(group()) < 3 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.1)
+    assert proc.poll() is None, "the run ended before its workers started"
+    time.sleep(2.0)  # the workers are past their start-up, inside their stages
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert [ln for ln in err.splitlines() if ln.strip()] == ["bullet-transfer: interrupted"], err
+    deadline = time.time() + 10
+    while group() and time.time() < deadline:
+        time.sleep(0.2)
+    assert not group(), "processes of the run are left"

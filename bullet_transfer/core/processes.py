@@ -61,6 +61,12 @@ def init_worker(threads: int, progress: Any = None) -> None:
     """Set-up of every spawned worker (sweep and ``run``): thread limits, the parent's
     progress queue, and on Linux die with the parent. A worker that outlived a killed driver
     would keep writing its run folder while a rerun works on it too."""
+    import signal
+
+    # Ctrl-C reaches every process of the terminal's group: the parent alone handles it (one
+    # line, exit 130) and kills its workers (kill_children), which would otherwise each print
+    # a KeyboardInterrupt traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     global _progress_queue
     _progress_queue = progress
     os.environ.update(thread_env(threads))
@@ -69,7 +75,6 @@ def init_worker(threads: int, progress: Any = None) -> None:
     torch.set_num_threads(threads)
     if sys.platform.startswith("linux"):
         import ctypes
-        import signal
 
         PR_SET_PDEATHSIG = 1
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
@@ -152,3 +157,12 @@ def drop_helper() -> None:
         except Exception:  # noqa: BLE001 - a broken pool may refuse a clean shutdown; it is dropped either way
             pass
         _helper = None
+
+
+def kill_children() -> None:
+    """SIGKILL every worker process this one spawned (after Ctrl-C: they ignore SIGINT), so that
+    the pools' exit handlers do not wait for tasks that will never finish."""
+    for child in multiprocessing.active_children():
+        child.kill()
+    for child in multiprocessing.active_children():
+        child.join(timeout=5)
