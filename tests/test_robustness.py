@@ -180,11 +180,23 @@ def test_a_huge_urdf_is_named_once(tmp_path):
     assert "larger than 16 MiB" in msg and msg.count("profile 'new'") == 1 and msg.count("body.urdf") == 1, msg
 
 
-def test_physics_workers_print_no_pybullet_banner(tmp_path):
-    proc = subprocess.run([*CLI, "run", "smoke", "--out", str(tmp_path / "run"), "--sim-workers", "1", *QUICK],
-                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    assert "pybullet build time" not in proc.stderr, proc.stderr
+def test_a_run_prints_no_pybullet_banner_and_leaves_no_process_after_it_exits(tmp_path):
+    """The physics worker imports PyBullet quietly; every process the run started (physics worker,
+    helper, resource tracker) is gone once it exits normally."""
+    import time
+
+    proc = subprocess.Popen([*CLI, "run", "smoke", "--out", str(tmp_path / "run"), "--sim-workers", "1", *QUICK],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert "pybullet build time" not in err, err
+    deadline = time.time() + 10
+    while time.time() < deadline:
+        left = subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        if not left:
+            break
+        time.sleep(0.2)
+    assert not left, f"processes of the run are left: {left}"
 
 
 # ----------------------------------------------------------------------------- a killed worker
