@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from bullet_transfer.adapt import register_adapter
-from bullet_transfer.adapt.registry import check_methods, make_adapter, method_class
+from bullet_transfer.adapt.registry import check_methods, make_adapter, make_identifiers, method_class
 from bullet_transfer.config import ConfigError, load_config, with_overrides
 from bullet_transfer.core import methods
 from bullet_transfer.core.errors import PluginError
@@ -48,9 +48,15 @@ def test_the_example_plugin_is_found_by_its_entry_points():
     groups = {g: {ep.name for ep in metadata.entry_points(group=g)} for g in methods.ENTRY_POINT_GROUPS.values()}
     assert "nearest" in groups["bullet_transfer.adapters"], "pip install ./examples/plugin_nearest"
     assert "nearest" in groups["bullet_transfer.identifiers"]
-    assert methods.version("adapter", "nearest") == "bt-nearest 0.1.0"
+    assert methods.version("adapter", "nearest") == "bt-nearest 0.2.0"
     cfg = with_overrides(load_config("smoke"), {"transfer.adapter": "nearest", "transfer.adapter_options": {"episodes": 4}})
     assert make_adapter(cfg).episodes == 4
+    cfg = with_overrides(load_config("smoke"), {"identification.methods": ["q_pooling", "nearest"],
+                                                "identification.method_options": {"nearest": {"episodes": 5}}})
+    assert [getattr(i, "episodes", None) for i in make_identifiers(cfg)] == [None, 5]
+    assert cfg.to_dict()["identification"]["method_options"] == {"nearest": {"episodes": 5}}
+    other = with_overrides(cfg, {"identification.method_options": {"nearest": {"episodes": 6}}})
+    assert other.hash() != cfg.hash()
 
 
 def test_a_registered_class_and_a_reference_are_methods_and_hashed_with_their_options():
@@ -74,6 +80,9 @@ def test_a_registered_class_and_a_reference_are_methods_and_hashed_with_their_op
     ({"transfer.adapter": "nearest", "transfer.adapter_options": {"bad key": 1}}, "Python identifier"),
     ({"transfer.adapter": "nearest", "transfer.adapter_options": {"episodes": {"deep": 1}}}, "expected a number"),
     ({"transfer.adapter": "finetune"}, "baseline"),
+    ({"identification.method_options": {"nearest": {"episodes": 4}}}, "not one of identification.methods"),
+    ({"identification.method_options": {"cem": {"x": 1}}}, "built-in identifier 'cem' takes no options"),
+    ({"identification.method_options": {"cem": 3}}, "expected a mapping of option names"),
 ])
 def test_a_bad_method_in_a_config_is_a_config_error(override, match):
     with pytest.raises(ConfigError, match=match):
@@ -132,7 +141,8 @@ def plugin_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("plugin") / "run"
     cfg = with_overrides(load_config("smoke"), {"evaluation.episodes_per_cell": 16, "transfer.adapter": "nearest",
                                                 "transfer.adapter_options": {"episodes": 8},
-                                                "identification.methods": ["q_pooling", "cem", "online", "nearest"]})
+                                                "identification.methods": ["q_pooling", "cem", "online", "nearest"],
+                                                "identification.method_options": {"nearest": {"episodes": 6}}})
     Runner(cfg, out, seeds=(0,), progress=False).run()
     return out
 
@@ -154,6 +164,7 @@ def test_the_plugins_rows_appear_in_summary_json_csv_and_the_report(plugin_run):
     result = json.loads((plugin_run / "seed_0" / "transfer" / "new" / "result.json").read_text())
     assert result["adapter"] == "nearest" and result["nearest_profile"] in ("clean", "shifted")
     assert result["env_steps"] == 8 * load_config("smoke").episode_length
+    assert doc["identification"]["new"]["nearest"]["env_steps"] == [6 * load_config("smoke").episode_length]
 
 
 # ----------------------------------------------------------------------------- no string dispatch

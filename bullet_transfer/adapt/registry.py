@@ -41,7 +41,8 @@ def register_adapter(name: str, cls: type | str) -> None:
 
 
 def register_identifier(name: str, cls: type | str) -> None:
-    """``identification.methods: [..., NAME]`` then runs ``cls()`` on every new robot."""
+    """``identification.methods: [..., NAME]`` then runs ``cls(**identification.method_options[NAME])``
+    on every new robot."""
     methods.register("identifier", name, cls)
 
 
@@ -97,7 +98,8 @@ def make_adapter(cfg: Config, name: str | None = None) -> Adapter:
 
 
 def make_identifiers(cfg: Config) -> list[Identifier]:
-    return [_construct("identifier", n, {}) for n in cfg.identification.methods]
+    """Every identifier of ``identification.methods``, constructed with its ``method_options``."""
+    return [_construct("identifier", n, cfg.identification.options_of(n)) for n in cfg.identification.methods]
 
 
 def check_methods(cfg: Config) -> None:

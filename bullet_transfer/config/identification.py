@@ -41,12 +41,23 @@ class IdentificationConfig:
     pooled over probe episodes), cem (a search over z_e), online (the estimator section: z_e from
     the sensor stream at every step), a plug-in's entry-point name or ``package.module:Class``.
     Each is a curve of success vs env steps on the robot in the report."""
+    method_options: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = field(
+        default=(), metadata={"method_options": True})
+    """Keyword arguments of each identifier's constructor, by name (a mapping of mappings in YAML,
+    e.g. ``{nearest: {episodes: 8}}``); only for identifiers of ``methods``; built-ins take none."""
     online_episodes: int = field(default=500, metadata=_rng(1, 100_000))
     """Fresh robots per task scoring online identification (first and carried-over episode)."""
     shortcut_episodes: int = field(default=64, metadata=_rng(1, 100_000))
     """Episodes per (profile, wrong z_e) pair of the no-shortcut test."""
     shortcut_min_r2: float = field(default=0.8, metadata=_rng(-1e6, 1.0))
     """Claim: the estimate's R^2 against the true profile at the last step is at least this."""
+
+    def options_of(self, name: str) -> dict[str, Any]:
+        """The options of identifier ``name`` (lists for tuples), {} when it has none."""
+        for method, items in self.method_options:
+            if method == name:
+                return {k: list(v) if isinstance(v, tuple) else v for k, v in items}
+        return {}
 
     @property
     def online(self) -> bool:

@@ -98,8 +98,8 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
             return None
         (inner,) = (a for a in typing.get_args(tp) if a is not type(None))
         return _build(inner, value, src, key, meta)
-    if meta.get("options"):
-        return _options(value, src, key)
+    if meta.get("options") or meta.get("method_options"):
+        return _options_field(value, src, key, per_method=bool(meta.get("method_options")))
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             _fail(src, key, f"expected a mapping, got {type(value).__name__}")
@@ -171,6 +171,25 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
     raise TypeError(f"unsupported config type {tp!r} at {key}")  # a schema bug, not user input
 
 
+def _check_methods(cfg: Config, src: str) -> None:
+    """The methods a config names (core/methods.py), beyond each name resolving to one."""
+    if cfg.transfer.adapter in methods.BASELINE_ONLY:  # freezes_pretrained = False, known without importing it
+        _fail(src, "transfer.adapter", f"{cfg.transfer.adapter!r} trains every network, so it is not a transfer of "
+                                       f"the pretrained model: it runs as a baseline (--baselines) and in the "
+                                       f"transfer map (transfer_map.compare_finetune)")
+    if cfg.transfer.adapter_options and methods.is_builtin("adapter", cfg.transfer.adapter):
+        _fail(src, "transfer.adapter_options", f"the built-in adapter {cfg.transfer.adapter!r} takes no options "
+                                               f"(its settings are transfer.* fields)")
+    for name, _ in cfg.identification.method_options:
+        where = f"identification.method_options.{_show(name)}"
+        if name not in cfg.identification.methods:
+            _fail(src, where, f"not one of identification.methods {list(cfg.identification.methods)}")
+        if methods.is_builtin("identifier", name):
+            _fail(src, where, f"the built-in identifier {name!r} takes no options (its settings are identification.* fields)")
+    if len(set(cfg.identification.methods)) != len(cfg.identification.methods):
+        _fail(src, "identification.methods", "each identifier at most once")
+
+
 def _check_semantics(cfg: Config) -> None:
     """Cross-field rules that a single field's range cannot express."""
     src = cfg.source
@@ -234,15 +253,7 @@ def _check_semantics(cfg: Config) -> None:
         _fail(src, "transfer_map.low", f"{cfg.transfer_map.low} must not exceed high {cfg.transfer_map.high}")
     if len(cfg.transfer_map.axis()) > 41:
         _fail(src, "transfer_map.step", "grid too fine: at most 41 points per axis")
-    if cfg.transfer.adapter in methods.BASELINE_ONLY:  # freezes_pretrained = False, known without importing it
-        _fail(src, "transfer.adapter", f"{cfg.transfer.adapter!r} trains every network, so it is not a transfer of "
-                                       f"the pretrained model: it runs as a baseline (--baselines) and in the "
-                                       f"transfer map (transfer_map.compare_finetune)")
-    if cfg.transfer.adapter_options and methods.is_builtin("adapter", cfg.transfer.adapter):
-        _fail(src, "transfer.adapter_options", f"the built-in adapter {cfg.transfer.adapter!r} takes no options "
-                                               f"(its settings are transfer.* fields)")
-    if len(set(cfg.identification.methods)) != len(cfg.identification.methods):
-        _fail(src, "identification.methods", "each identifier at most once")
+    _check_methods(cfg, src)
     lo, hi = cfg.learner.log_q_clip
     if lo >= hi:
         _fail(src, "learner.log_q_clip", f"lower bound {lo} must be below upper bound {hi}")
@@ -257,6 +268,15 @@ MAX_OPTIONS = 32
 REPLACED_KEYS = {"identification.online": "replaced by identification.methods: list the identifiers to run "
                                           "(default [q_pooling, cem, online]; leave out online for none)"}
 """Keys of older configs, with what replaced them."""
+
+
+def _options_field(value: Any, src: str, key: str, per_method: bool) -> tuple:
+    """A method's options (transfer.adapter_options), or each method's (identification.method_options)."""
+    if not per_method:
+        return _options(value, src, key)
+    if not isinstance(value, dict):
+        _fail(src, key, f"expected a mapping of identifier names to their options, got {type(value).__name__}")
+    return tuple(sorted((str(name), _options(opts, src, f"{key}.{name}")) for name, opts in value.items()))
 
 
 def _options(value: Any, src: str, key: str) -> tuple[tuple[str, Any], ...]:

@@ -361,6 +361,7 @@ class Config:
         d = dataclasses.asdict(self)
         d.pop("source")
         d["transfer"]["adapter_options"] = options_dict(self.transfer.adapter_options)
+        d["identification"]["method_options"] = {m: options_dict(o) for m, o in self.identification.method_options}
         for hw in d["hardware"]:  # the shipped body is left out: the hash of such a config is unchanged
             if hw.get("body") is None:
                 hw.pop("body", None)

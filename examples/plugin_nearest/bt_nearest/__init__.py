@@ -19,7 +19,7 @@ from bullet_transfer.adapt import Adaptation, AdaptContext, Estimate, Identifica
 from bullet_transfer.envs.correction import CommandOdometry
 from bullet_transfer.learn.latents import same_drive_rows, task_latent
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 
 @torch.no_grad()
@@ -74,12 +74,18 @@ class NearestAdapter:
 
 
 class NearestIdentifier:
-    """``identification.methods: [..., nearest]``: the same scouting, one estimate."""
+    """``identification.methods: [..., nearest]``: the same scouting, one estimate (option
+    ``episodes`` in ``identification.method_options.nearest``, default 16)."""
 
     needs_estimator = False
     label = "nearest pretrained sensor (plug-in)"
 
+    def __init__(self, episodes: int = 16):
+        if not isinstance(episodes, int) or episodes < 1:
+            raise ValueError(f"episodes must be a whole number >= 1, got {episodes!r}")
+        self.episodes = episodes
+
     def identify(self, ctx: AdaptContext) -> Identification:
-        best, _, steps = scout(ctx, 16)
+        best, _, steps = scout(ctx, self.episodes)
         hw = ctx.model.hw_embedding
         return Identification([Estimate(steps, hw.mean.detach()[best], hw.log_std.detach()[best].exp())])
