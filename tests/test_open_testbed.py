@@ -26,7 +26,7 @@ from bullet_transfer.run.runner import Runner
 TESTS = Path(__file__).resolve().parent
 PACKAGE = TESTS.parent / "bullet_transfer"
 QUICK = ["--set", "evaluation.episodes_per_cell=8", "--set", "identification.online_episodes=8",
-         "--set", "identification.eval_episodes=8"]
+         "--set", "identification.eval_episodes=8", "--set", "learner.max_env_steps=1536"]  # 2 iterations
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:

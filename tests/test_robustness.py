@@ -31,7 +31,9 @@ from bullet_transfer.run.runner import Runner
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "bullet_transfer.cli"]
-QUICK = ["--quiet", "--set", "evaluation.episodes_per_cell=8", "--set", "identification.methods=[q_pooling]"]
+# Two pretraining iterations: these tests check what a run does, not how well it learns.
+QUICK = ["--quiet", "--set", "evaluation.episodes_per_cell=8", "--set", "identification.methods=[q_pooling]",
+         "--set", "learner.max_env_steps=1536"]
 
 
 def _field_range(cls, name):
@@ -65,7 +67,8 @@ def test_an_edited_body_is_a_new_config_run_rebuilds_and_report_refuses_the_stal
     assert again.returncode == 0, again.stderr
     assert "a robot body file of this config changed" in again.stderr
     record = yaml.safe_load((tmp_path / "run" / "run.json").read_text())
-    quick = {"evaluation.episodes_per_cell": 8, "identification.methods": ["q_pooling"]}  # QUICK's overrides
+    quick = {"evaluation.episodes_per_cell": 8, "identification.methods": ["q_pooling"],  # QUICK's overrides
+             "learner.max_env_steps": 1536}
     assert record["config_hash"] == with_overrides(load_config(cfg_file), quick).hash()
     assert subprocess.run([*CLI, "report", "run"], capture_output=True, text=True, timeout=300,
                           cwd=tmp_path).returncode == 0
@@ -215,7 +218,8 @@ def test_a_killed_physics_worker_is_one_line_the_stage_is_retried_and_the_number
     the same numbers as an uninterrupted run."""
     import time
 
-    args = ["run", "smoke", "--quiet", "--sim-workers", "1", "--set", "evaluation.episodes_per_cell=8"]
+    args = ["run", "smoke", "--quiet", "--sim-workers", "1", "--set", "evaluation.episodes_per_cell=8",
+            "--set", "learner.max_env_steps=1536"]
     clean = subprocess.run([*CLI, *args, "--out", str(tmp_path / "clean")], capture_output=True, text=True,
                            timeout=300)
     assert clean.returncode == 0, clean.stderr
