@@ -37,7 +37,7 @@ from bullet_transfer.pipeline.artifacts import load_seed, seed_folders
 from bullet_transfer.pipeline.layout import RunFolder, SeedFolder
 from bullet_transfer.pipeline.validate import Expect, load_checked_embedding, load_checked_estimator
 
-__all__ = ["AdaptedRobot", "Policy", "TransferRun", "load_run"]
+__all__ = ["AdaptedRobot", "Policy", "TransferRun", "load_run", "transferred_env"]
 
 
 class Policy:
@@ -160,6 +160,13 @@ class TransferRun:
         robot = AdaptedRobot(profile["name"], new_cfg, res, seed)
         self.adapted[robot.name] = robot
         return robot
+
+
+def transferred_env(run: str | Path, hardware: str, task: int, seed: int | None = None,
+                    render_mode: str | None = None) -> gym.Env:
+    """``gymnasium.make("BulletTransfer/Transferred-v0", run=DIR, hardware=NAME, task=T)``: the
+    env of :meth:`TransferRun.make_env`, for tools that take an env id."""
+    return load_run(run).make_env(hardware, task, render_mode=render_mode, seed=seed)
 
 
 def load_run(path: str | Path) -> TransferRun:

@@ -106,3 +106,27 @@ def test_adapt_a_robot_described_in_python(run):
         run.adapt({"name": "mine", "drive": "holonomic"})
     with pytest.raises(ConfigError, match="drive"):
         run.adapt({"name": "bad", "drive": "hovercraft"})
+
+
+@pytest.mark.filterwarnings("ignore:.*is different from the unwrapped version")  # the correction is a wrapper by design
+def test_the_transferred_robot_is_a_registered_gymnasium_env_that_passes_check_env(run):
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("BulletTransfer/Transferred-v0", run=str(run.path), hardware="new", task=1)
+    try:
+        from bullet_transfer.envs.gym_env import NavEnv
+
+        assert isinstance(env.unwrapped, NavEnv)
+        check_env(env, skip_render_check=True)  # through the correction wrapper
+        obs, _ = env.reset(seed=3)
+        policy = run.policy("new", task=1)
+        direct = run.make_env("new", task=1)
+        try:
+            first, _ = direct.reset(seed=3)
+            np.testing.assert_array_equal(obs, first)  # the correction is applied through make too
+            np.testing.assert_array_equal(env.step(policy(obs))[0], direct.step(policy(first))[0])
+        finally:
+            direct.close()
+    finally:
+        env.close()
