@@ -76,6 +76,8 @@ def test_a_registered_class_and_a_reference_are_methods_and_hashed_with_their_op
 @pytest.mark.parametrize("override, match", [
     ({"transfer.adapter": "magic"}, "unknown adapter 'magic'"),
     ({"identification.methods": ["q_pooling", "nope"]}, "unknown identifier 'nope'"),
+    ({"identification.comparisons": ["nope"]}, "unknown identifier 'nope'"),
+    ({"identification.comparisons": ["cem", "cem"]}, "identification.comparisons.*at most once"),
     ({"transfer.adapter_options": {"episodes": 4}}, "takes no options"),
     ({"transfer.adapter": "nearest", "transfer.adapter_options": {"bad key": 1}}, "Python identifier"),
     ({"transfer.adapter": "nearest", "transfer.adapter_options": {"episodes": {"deep": 1}}}, "expected a number"),

@@ -81,6 +81,22 @@ def test_rerun_trains_nothing_and_redraws_nothing(finished_run, smoke):
     assert pngs and all(p.stat().st_mtime_ns == t for p, t in pngs.items())
 
 
+def test_comparison_identifiers_run_only_with_baselines_and_join_a_finished_run_later(tmp_path):
+    cfg = with_overrides(load_config("smoke"), {"evaluation.episodes_per_cell": 8})
+    out = tmp_path / "run"
+    Runner(cfg, out, seeds=(0,), progress=False).run()
+    ident = out / "seed_0" / "identification" / "new.json"
+    assert set(json.loads(ident.read_text())["curves"]) == {"online", "transfer"}
+    assert set(json.loads((out / "summary.json").read_text())["identification"]["new"]) == {"online", "online_carried"}
+    trained = (out / "seed_0" / "checkpoint.pt").stat().st_mtime_ns
+    Runner(cfg, out, seeds=(0,), baselines=True, progress=False).run()  # the same folder, now with --baselines
+    assert not list(ident.parent.glob("*.corrupt-*"))  # incomplete, not damaged: nothing moved aside
+    assert set(json.loads(ident.read_text())["curves"]) == {"q_pooling", "cem", "online", "transfer"}
+    assert set(json.loads((out / "summary.json").read_text())["identification"]["new"]) == {
+        "q_pooling", "cem", "online", "online_carried"}
+    assert (out / "seed_0" / "checkpoint.pt").stat().st_mtime_ns == trained  # only identification was redone
+
+
 def test_second_process_on_same_folder_is_refused(tmp_path, smoke):
     with RunLock(tmp_path):
         with pytest.raises(OutputError, match="in use by another"):

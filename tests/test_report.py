@@ -44,7 +44,7 @@ def run_dir(tmp_path_factory) -> Path:
     run_estimator(sd)
     run_transfer(sd)
     run_evaluation(sd)
-    run_identification(sd)
+    run_identification(sd, comparisons=True)  # as with --baselines: every identifier's curve
     # Optional run-level artifacts, with hostile strings in their names too.
     (root / "baselines").mkdir()
     (root / "baselines" / "summary.json").write_text(json.dumps({"baselines": [

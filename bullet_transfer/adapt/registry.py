@@ -97,9 +97,11 @@ def make_adapter(cfg: Config, name: str | None = None) -> Adapter:
     return _construct("adapter", name, {})
 
 
-def make_identifiers(cfg: Config) -> list[Identifier]:
-    """Every identifier of ``identification.methods``, constructed with its ``method_options``."""
-    return [_construct("identifier", n, cfg.identification.options_of(n)) for n in cfg.identification.methods]
+def make_identifiers(cfg: Config, comparisons: bool = False) -> list[Identifier]:
+    """Every identifier of ``identification.methods`` (with ``comparisons``, --baselines: also
+    ``identification.comparisons``), constructed with its ``method_options``."""
+    return [_construct("identifier", n, cfg.identification.options_of(n))
+            for n in cfg.identification.names(comparisons)]
 
 
 def check_methods(cfg: Config) -> None:
@@ -109,12 +111,14 @@ def check_methods(cfg: Config) -> None:
     if not adapter.freezes_pretrained:
         raise PluginError(f"{_label('adapter', cfg.transfer.adapter)} trains the pretrained networks "
                           f"(freezes_pretrained = False); it can run as a baseline, not as transfer.adapter")
-    make_identifiers(cfg)
+    make_identifiers(cfg, comparisons=True)
 
 
 def needs_estimator(cfg: Config) -> bool:
-    """Whether any method of ``cfg`` reads the online-identification estimator."""
-    return bool(make_adapter(cfg).needs_estimator or any(i.needs_estimator for i in make_identifiers(cfg)))
+    """Whether any method of ``cfg`` (comparisons included: the stages do not depend on
+    --baselines) reads the online-identification estimator."""
+    return bool(make_adapter(cfg).needs_estimator or
+                any(i.needs_estimator for i in make_identifiers(cfg, comparisons=True)))
 
 
 def eval_seed_offset(identifier: Identifier) -> int:

@@ -55,7 +55,7 @@ def identification_results(cfg: Config, seed_dirs: Sequence[SeedFolder],
             continue
         docs = [read_identification(sd, hw, Expect(cfg, s)) for sd, s in zip(seed_dirs, seeds)]
         tasks = list(cfg.pretrain.tasks)
-        for method in cfg.identification.methods:
+        for method in cfg.identification.names(comparisons=True):  # those every seed ran
             label = docs[0].get("labels", {}).get(method, method)
             last = [d["curves"][method][-1] for d in docs if d["curves"].get(method)]
             if len(last) == len(docs) and all("successes_per_task" in p for p in last):

@@ -14,7 +14,7 @@ from bullet_transfer.sim.bodies import find_urdf
 def plugin_versions(cfg: Any) -> dict[str, str | None]:
     """``kind:name`` -> the plug-in's distribution and version, for every method of ``cfg`` that
     is not a built-in (none: an empty mapping)."""
-    named = [("adapter", cfg.transfer.adapter), *(("identifier", m) for m in cfg.identification.methods)]
+    named = [("adapter", cfg.transfer.adapter), *(("identifier", m) for m in cfg.identification.names(comparisons=True))]
     return {f"{kind}:{name}": methods.version(kind, name) for kind, name in named
             if not methods.is_builtin(kind, name)}
 

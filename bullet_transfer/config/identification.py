@@ -35,12 +35,15 @@ class IdentificationConfig:
     """Lower bound of the search std after each generation."""
     eval_episodes: int = field(default=64, metadata=_rng(1, 100_000))
     """Episodes per task scoring each estimate on the curve."""
-    methods: tuple[str, ...] = field(default=("q_pooling", "cem", "online"),
-                                     metadata={"method": "identifier", "max_length": 200})
-    """The identifiers run on every new robot, by name (core/methods.py): q_pooling (q's estimate
-    pooled over probe episodes), cem (a search over z_e), online (the estimator section: z_e from
-    the sensor stream at every step), a plug-in's entry-point name or ``package.module:Class``.
+    methods: tuple[str, ...] = field(default=("online",), metadata={"method": "identifier", "max_length": 200})
+    """The identifiers run on every new robot, by name (core/methods.py): online (the estimator
+    section: z_e from the sensor stream at every step), q_pooling (q's estimate pooled over probe
+    episodes), cem (a search over z_e), a plug-in's entry-point name or ``package.module:Class``.
     Each is a curve of success vs env steps on the robot in the report."""
+    comparisons: tuple[str, ...] = field(default=("q_pooling", "cem"),
+                                         metadata={"method": "identifier", "max_length": 200})
+    """Identifiers run beside ``methods`` only with ``--baselines``: comparisons, not part of the
+    default run (q pooling and CEM were 4.3 of the default run's 8.5 identification seconds)."""
     method_options: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = field(
         default=(), metadata={"method_options": True})
     """Keyword arguments of each identifier's constructor, by name (a mapping of mappings in YAML,
@@ -58,6 +61,11 @@ class IdentificationConfig:
             if method == name:
                 return {k: list(v) if isinstance(v, tuple) else v for k, v in items}
         return {}
+
+    def names(self, comparisons: bool) -> tuple[str, ...]:
+        """The identifiers a run executes, in the report's order: with ``comparisons``
+        (--baselines) first the ``comparisons`` not among ``methods``, then ``methods``."""
+        return (*(c for c in self.comparisons if comparisons and c not in self.methods), *self.methods)
 
     @property
     def online(self) -> bool:
@@ -82,8 +90,10 @@ class EstimatorConfig:
     """The policy acts with a random same-drive pretrained z_e plus N(0, this^2): unrelated to the robot."""
     lr: float = field(default=3e-3, metadata=_rng(1e-7, 1.0))
     """Adam learning rate."""
-    epochs: int = field(default=20, metadata=_rng(1, 1000))
-    """Passes over all data per round."""
+    epochs: int = field(default=5, metadata=_rng(1, 1000))
+    """Passes over all data per round (the estimator is warm-started from the previous round;
+    20 passes fitted the paper's seed 0 no better than 5: R^2 0.969 both, online success within
+    0.004 per task, at a third of the stage's time)."""
     minibatch: int = field(default=256, metadata=_rng(1, 1_000_000))
     """Episodes per gradient step."""
     min_log_std: float = field(default=-3.0, metadata=_rng(-20.0, 20.0))

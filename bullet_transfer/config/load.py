@@ -182,12 +182,13 @@ def _check_methods(cfg: Config, src: str) -> None:
                                                f"(its settings are transfer.* fields)")
     for name, _ in cfg.identification.method_options:
         where = f"identification.method_options.{_show(name)}"
-        if name not in cfg.identification.methods:
-            _fail(src, where, f"not one of identification.methods {list(cfg.identification.methods)}")
+        if name not in cfg.identification.names(comparisons=True):
+            _fail(src, where, f"not one of identification.methods or .comparisons {list(cfg.identification.names(True))}")
         if methods.is_builtin("identifier", name):
             _fail(src, where, f"the built-in identifier {name!r} takes no options (its settings are identification.* fields)")
-    if len(set(cfg.identification.methods)) != len(cfg.identification.methods):
-        _fail(src, "identification.methods", "each identifier at most once")
+    for key, names in (("methods", cfg.identification.methods), ("comparisons", cfg.identification.comparisons)):
+        if len(set(names)) != len(names):
+            _fail(src, f"identification.{key}", "each identifier at most once")
 
 
 def _check_semantics(cfg: Config) -> None:

@@ -248,8 +248,10 @@ class LearnerConfig:
     """Iterations between stopping-rule evaluations."""
     eval_episodes: int = field(default=100, metadata=_rng(1, 100_000))
     """Screening episodes per cell of the stopping rule."""
-    eval_min_train_success: float = field(default=0.8, metadata=_rng(0.0, 1.0))
-    """Skip the evaluation while training success is below this (it costs env steps)."""
+    eval_min_train_success: float = field(default=0.9, metadata=_rng(0.0, 1.0))
+    """Skip the evaluation while training success is below this (each screen costs as much
+    wall time as about 3 iterations: the paper's seed 0 screened 8 times from 0.8, 7 of them
+    failing, and solved at a training success of 0.945)."""
     eval_margin: float = field(default=0.02, metadata=_rng(0.0, 1.0))
     """A cell passes the screen at >= target + margin; cells within the margin get
     eval_confirm_episodes more and pass at >= target + margin / 2 pooled."""

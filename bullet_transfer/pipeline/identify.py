@@ -1,9 +1,9 @@
 """Stage: identification of each new profile without gradient training, as success on every
 task vs env steps spent on the new robot, by every identifier of ``identification.methods``
-(adapt/registry.py): q pooling and CEM (searches over z_e, each estimate scored here on every
-task), online identification from the sensor stream (the estimator stage's estimator; it
-measures its own first and carried-over episodes), and any plug-in; plus the paper's p_rho
-transfer on the same axes."""
+(adapt/registry.py): online identification from the sensor stream (the estimator stage's
+estimator; it measures its own first and carried-over episodes), any plug-in, and with
+--baselines the comparisons q pooling and CEM (searches over z_e, each estimate scored here on
+every task); plus the paper's p_rho transfer on the same axes."""
 
 from __future__ import annotations
 
@@ -26,8 +26,10 @@ from bullet_transfer.pipeline.validate import Expect, read_evaluation_summary, r
 TRANSFER_CURVE = "transfer"  # the p_rho transfer's point beside the identifiers' curves
 
 
-def run_identification(folder: SeedFolder | str | Path, hardware: str | None = None) -> dict[str, Any]:
-    """Writes identification/<hardware>.json; returns it."""
+def run_identification(folder: SeedFolder | str | Path, hardware: str | None = None,
+                       comparisons: bool = False) -> dict[str, Any]:
+    """Writes identification/<hardware>.json; returns it. ``comparisons`` (--baselines): also
+    the comparison identifiers (``identification.comparisons``)."""
     folder = SeedFolder.of(folder)
     model, cfg, seed = load_seed(folder)
     hardware = hardware or cfg.transfer.hardware
@@ -47,7 +49,7 @@ def run_identification(folder: SeedFolder | str | Path, hardware: str | None = N
     result: dict[str, Any] = {"hardware": hardware, "task": task, "curves": {}}
     curves, labels = result["curves"], {}
     try:
-        for identifier in make_identifiers(cfg):
+        for identifier in make_identifiers(cfg, comparisons):
             found = run_identifier(identifier, ctx)
             name, offset = identifier.name, eval_seed_offset(identifier)
             curves[name] = found.curve if found.curve is not None else [

@@ -52,9 +52,10 @@ class Stage:
 
 
 def seed_stages(cfg: Config, run: RunFolder, seed: int, progress: bool, tensorboard: bool = False,
-                callbacks: Sequence[Any] = ()) -> list[Stage]:
+                callbacks: Sequence[Any] = (), comparisons: bool = False) -> list[Stage]:
     """pretrain -> [estimator] -> transfer (every new profile) -> evaluate -> identify (every new
-    profile), for one seed. ``tensorboard`` and ``callbacks`` go to pretraining (pipeline/pretrain.py)."""
+    profile), for one seed. ``tensorboard`` and ``callbacks`` go to pretraining (pipeline/pretrain.py);
+    ``comparisons`` (--baselines) adds the comparison identifiers to identify."""
     sd, ex = run.seed(seed), Expect(cfg, seed)
 
     def evaluated() -> None:
@@ -79,7 +80,8 @@ def seed_stages(cfg: Config, run: RunFolder, seed: int, progress: bool, tensorbo
     out.append(Stage(f"seed_{seed}/evaluate", lambda: [sd.cells], lambda: run_evaluation(sd), seed=seed,
                      check=evaluated, after=(pretrain, *transfers)))
     out += [Stage(f"seed_{seed}/identify/{h}", lambda h=h: [sd.identification(h)],
-                  lambda h=h: run_identification(sd, h), seed=seed, check=lambda h=h: read_identification(sd, h, ex),
+                  lambda h=h: run_identification(sd, h, comparisons), seed=seed,
+                  check=lambda h=h: read_identification(sd, h, ex, comparisons),
                   after=(pretrain, *estimator, f"seed_{seed}/evaluate"))
             for h in cfg.new_hardware]
     return out
@@ -89,7 +91,7 @@ def run_stages(cfg: Config, run: RunFolder, seeds: tuple[int, ...], baselines: b
                progress: bool, report: Callable[[], Any], tensorboard: bool = False,
                callbacks: Sequence[Any] = ()) -> list[Stage]:
     """Every stage of a run: each seed's chain, then the optional stages, then the report."""
-    out = [st for s in seeds for st in seed_stages(cfg, run, s, progress, tensorboard, callbacks)]
+    out = [st for s in seeds for st in seed_stages(cfg, run, s, progress, tensorboard, callbacks, baselines)]
     if baselines:
         first = Expect(cfg, seeds[0])
         out.append(Stage("baselines", lambda: [run.baselines_summary],

@@ -346,17 +346,20 @@ def _curve_ok(points: Any, T: int, scored: bool) -> bool:
     return True
 
 
-def read_identification(folder: SeedFolder, hw: str, ex: Expect) -> dict[str, Any]:
+def read_identification(folder: SeedFolder, hw: str, ex: Expect, comparisons: bool = False) -> dict[str, Any]:
     """identification/<hw>.json: a curve per configured identifier (points scored on every task,
     or measured by the identifier itself), each identifier's own section where it wrote one
-    (online: first and carried-over episodes per task), and its display label."""
+    (online: first and carried-over episodes per task), and its display label. ``comparisons``
+    (a run with --baselines): the comparison identifiers' curves are required too."""
     path = folder.identification(hw)
     doc = read_json_doc(path, f"the identification of {hw} has not run")
     T = len(ex.tasks)
     _field(path, doc, "hardware", lambda v: v == hw, f"{hw!r}")
     _field(path, doc, "task", lambda v: v in ex.tasks, f"one of the tasks {ex.tasks}")
     curves = _field(path, doc, "curves", lambda v: isinstance(v, dict), "an object of curves")
-    missing = [m for m in ex.cfg.identification.methods if m not in curves]
+    missing = [m for m in ex.cfg.identification.names(comparisons) if m not in curves]
+    if missing and not set(missing) & set(ex.cfg.identification.methods):  # a run before --baselines
+        raise Incomplete(f"{path}: no curve of the comparison identifier {missing[0]!r} yet")
     if missing:
         raise ArtifactError(path, f"no curve of the configured identifier {missing[0]!r}")
     for method, points in curves.items():
@@ -365,7 +368,7 @@ def read_identification(folder: SeedFolder, hw: str, ex: Expect) -> dict[str, An
             raise ArtifactError(path, f"curve {method!r} is not a list of scored points")
     _field(path, doc, "labels", lambda v: isinstance(v, dict) and all(isinstance(x, str) for x in v.values()),
            "an object of method labels")
-    for method in ex.cfg.identification.methods:
+    for method in ex.cfg.identification.names(comparisons=True):
         section = doc.get(method)
         if isinstance(section, dict) and "first_successes" in section:  # an episode-measured section (online)
             _field(path, section, "tasks", lambda v: v == ex.tasks, f"the tasks {ex.tasks}")
