@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 import pickle
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -288,3 +290,15 @@ def test_cell_advantage_normalisation_standardises_each_cell(smoke):
         assert np.isfinite(row["policy_loss"]) and np.isfinite(row["value_loss"])
     finally:
         tr.close()
+
+
+def test_seeding_turns_on_deterministic_algorithms_without_importing_the_compiler():
+    """The private switch is torch.use_deterministic_algorithms(True) minus its import of
+    torch._inductor, a second or two of every process's start."""
+    code = ("import sys, torch; from bullet_transfer.core.seeds import seed_everything; "
+            "assert not torch.are_deterministic_algorithms_enabled(); seed_everything(3); "
+            "assert torch.are_deterministic_algorithms_enabled(); "
+            "assert not torch.is_deterministic_algorithms_warn_only_enabled(); "
+            "assert 'torch._inductor' not in sys.modules, 'the compiler was imported'")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
