@@ -82,19 +82,21 @@ def test_rerun_trains_nothing_and_redraws_nothing(finished_run, smoke):
 
 
 def test_comparison_identifiers_run_only_with_baselines_and_join_a_finished_run_later(tmp_path):
+    """Seeds in worker processes (workers=2), which must see --baselines as the parent does."""
     cfg = with_overrides(load_config("smoke"), {"evaluation.episodes_per_cell": 8})
     out = tmp_path / "run"
-    Runner(cfg, out, seeds=(0,), progress=False).run()
-    ident = out / "seed_0" / "identification" / "new.json"
-    assert set(json.loads(ident.read_text())["curves"]) == {"online", "transfer"}
+    Runner(cfg, out, seeds=(0, 1), progress=False, workers=2).run()
+    idents = [out / f"seed_{s}" / "identification" / "new.json" for s in (0, 1)]
+    assert all(set(json.loads(p.read_text())["curves"]) == {"online", "transfer"} for p in idents)
     assert set(json.loads((out / "summary.json").read_text())["identification"]["new"]) == {"online", "online_carried"}
-    trained = (out / "seed_0" / "checkpoint.pt").stat().st_mtime_ns
-    Runner(cfg, out, seeds=(0,), baselines=True, progress=False).run()  # the same folder, now with --baselines
-    assert not list(ident.parent.glob("*.corrupt-*"))  # incomplete, not damaged: nothing moved aside
-    assert set(json.loads(ident.read_text())["curves"]) == {"q_pooling", "cem", "online", "transfer"}
+    trained = [(out / f"seed_{s}" / "checkpoint.pt").stat().st_mtime_ns for s in (0, 1)]
+    Runner(cfg, out, seeds=(0, 1), baselines=True, progress=False, workers=2).run()  # now with --baselines
+    assert all(set(json.loads(p.read_text())["curves"]) == {"q_pooling", "cem", "online", "transfer"} for p in idents)
+    assert not list(idents[0].parent.glob("*.corrupt-*"))  # incomplete, not damaged: nothing moved aside
     assert set(json.loads((out / "summary.json").read_text())["identification"]["new"]) == {
         "q_pooling", "cem", "online", "online_carried"}
-    assert (out / "seed_0" / "checkpoint.pt").stat().st_mtime_ns == trained  # only identification was redone
+    # only identification (and the baselines) were added
+    assert [(out / f"seed_{s}" / "checkpoint.pt").stat().st_mtime_ns for s in (0, 1)] == trained
 
 
 def test_second_process_on_same_folder_is_refused(tmp_path, smoke):

@@ -83,14 +83,15 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return tuple(dict.fromkeys(s for lo, hi in bounds for s in range(lo, hi + 1)))
 
 
-def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int,
-                     names: list[str], tensorboard: bool = False) -> list[tuple[str, float, str]]:
+def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int, names: list[str],
+                     tensorboard: bool = False, baselines: bool = False) -> list[tuple[str, float, str]]:
     """Run the named stages of one seed (in order) in a worker process; returns
     (stage name, seconds, finished at) for each, and sends its progress to the pool's queue
-    (run/progress.py). Top-level so that it pickles by name."""
+    (run/progress.py). Top-level so that it pickles by name. ``baselines``: the parent's flag
+    (its identify stage also runs the comparison identifiers)."""
     queue = progress_queue()
     runner = Runner(config_from_dict(config_dict, source), Path(run_dir), seeds=(seed,), progress=False,
-                    tensorboard=tensorboard)
+                    tensorboard=tensorboard, baselines=baselines)
     runner.pretrain_callbacks = (RowReporter(queue, seed),) if queue is not None else ()
     todo = [stage for stage in runner.stages() if stage.name in names]
     done = []
@@ -213,7 +214,7 @@ class Runner:
         queue, self.seed_lines = SPAWN.Queue(), SeedLines(list(todo), enabled=self.progress)
         with worker_threads(threads), process_pool(min(self.workers, max(1, len(todo))), threads, queue) as pool:
             futures = {pool.submit(_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir),
-                                   seed, names, self.tensorboard): seed for seed, names in todo.items()}
+                                   seed, names, self.tensorboard, self.baselines): seed for seed, names in todo.items()}
             bar.set_description(f"run [seeds {', '.join(map(str, todo))} on {self.workers} workers]")
             pending = set(futures)
             while pending:
@@ -242,7 +243,8 @@ class Runner:
         if self.cfg.learner.max_env_steps < ASIDE_MIN_BUDGET:  # seconds of stages: not worth a spawn
             return None
         return AsideLane(lambda st: (_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir),
-                                     st.seed, [st.name], self.tensorboard), self.cfg.learner.torch_threads)
+                                     st.seed, [st.name], self.tensorboard, self.baselines),
+                         self.cfg.learner.torch_threads)
 
     def run(self, pretrain_only: bool = False) -> dict[str, Any]:
         """Every stage not done yet; with ``pretrain_only`` just the pretrainings (a sweep
