@@ -218,8 +218,10 @@ def test_a_killed_physics_worker_is_one_line_the_stage_is_retried_and_the_number
     the same numbers as an uninterrupted run."""
     import time
 
+    # 256 robots per task for the online evaluation: a stage that keeps the worker busy for a
+    # while, so the kill lands inside it (with 32 the stages after it could be all that was left).
     args = ["run", "smoke", "--quiet", "--sim-workers", "1", "--set", "evaluation.episodes_per_cell=8",
-            "--set", "learner.max_env_steps=1536"]
+            "--set", "learner.max_env_steps=1536", "--set", "identification.online_episodes=256"]
     clean = subprocess.run([*CLI, *args, "--out", str(tmp_path / "clean")], capture_output=True, text=True,
                            timeout=300)
     assert clean.returncode == 0, clean.stderr
@@ -231,7 +233,7 @@ def test_a_killed_physics_worker_is_one_line_the_stage_is_retried_and_the_number
         found = subprocess.run(["pgrep", "-P", str(proc.pid), "-f", "bullet_transfer.sim.parallel import _main"],
                                capture_output=True, text=True).stdout.split()
         if found:
-            time.sleep(1.0)  # mid-stage
+            time.sleep(0.3)  # mid-stage
             os.kill(int(found[0]), 9)
             killed = int(found[0])
         time.sleep(0.1)
