@@ -252,9 +252,12 @@ def test_ctrl_c_with_workers_alive_is_one_line_exit_130_and_leaves_no_process(tm
     import signal
     import time
 
+    # A pretraining that cannot finish before the interrupt (success 1.0 is out of reach in its
+    # budget): the smoke run alone can end within the 2 s waited below.
     proc = subprocess.Popen([*CLI, "run", "smoke", "--out", str(tmp_path / "run"), "--quiet", "--seeds", "0-1",
-                             "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                             "--workers", "2", "--set", "learner.success_target=1.0",
+                             "--set", "learner.max_env_steps=300000"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
 
     def group() -> list[str]:
         return subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()
