@@ -1,8 +1,8 @@
-# The paper's grid with transfer that extrapolates (issue 15): a new robot is identified online
+# The paper's grid with transfer that extrapolates: a new robot is identified online
 # from its sensor stream first; the in-range part of its bias goes to the new embedding p_rho,
 # the out-of-range part into a 2-D reading offset (learn/calibration.py); both are trained on
 # task 0 only if the paper's probe rule fails. Everything shared stays frozen.
-# The acceptance run of issue 15: 9 points spread over [-1, 2]^2 (corners, edge midpoints,
+# The acceptance run: 9 points spread over [-1, 2]^2 (corners, edge midpoints,
 # centre) and two noisier sensors inside the range, 3 seeds, 500 episodes per cell:
 #   bullet-transfer run configs/beyond_range.yaml --seeds 0-2 --out reports/beyond_range
 # Online identification is scored on 200 fresh robots per task here (paper.yaml: 500).

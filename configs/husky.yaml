@@ -1,4 +1,4 @@
-# New hardware out of the mixed-drive grid (issue 17): the pretraining grid of
+# New hardware out of the mixed-drive grid: the pretraining grid of
 # configs/mixed_extended.yaml (4 goals x 3 holonomic + 3 differential sensors, same learner),
 # and three held-out robots whose sensor is diff0's, so only the hardware is new:
 #   husky      pybullet_data's four-wheel skid-steer Husky (~50 kg; README "Your own robot")

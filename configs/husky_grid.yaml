@@ -1,6 +1,6 @@
-# What carries new drives (issue 17). configs/husky.yaml showed that a grid which never varied
+# What carries new drives. configs/husky.yaml showed that a grid which never varied
 # the drive does not: after the paper's transfer on task 0, Husky 0.00 zero-shot on tasks 2-3 and
-# diff_weak 0.06 on task 2 (benchmarks/RESULTS.md, session 7). Here the pretraining varies the
+# diff_weak 0.06 on task 2 (benchmarks/RESULTS.md, "Husky and actuator variants"). Here the pretraining varies the
 # drive as well as the sensor, all differential robots:
 #   diff0-2      the shipped differential robot, biases (0, 0), (1, 0), (0, 1), each episode with a
 #                drive weakened by a random 0-35 % in speed and, independently, in turn rate
@@ -13,7 +13,7 @@
 # The transfer is the calibration adapter (learn/calibration.py): the bias is identified online
 # and mapped to z_e = W bias + b_body, one intercept per body (learn/estimator.BiasToLatent), then
 # probed. With Husky at only (0, 0) and (1, 0) and husky_new at (0, 1), 3 seeds reached Husky
-# task 3 0.821 only (benchmarks/RESULTS.md, session 8).
+# task 3 0.821 only (docs/history.md, "what carries new drives").
 #   bullet-transfer run configs/husky_grid.yaml --seeds 0-2 --out reports/husky_grid
 name: husky_grid
 seeds: [0, 1, 2]

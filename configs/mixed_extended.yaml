@@ -1,5 +1,5 @@
-# The mixed-drive grid (configs/mixed.yaml) with transfer that extrapolates (issue 15,
-# transfer.adapter: calibration): differential robots OUTSIDE the triangle of the three
+# The mixed-drive grid (configs/mixed.yaml) with transfer that extrapolates
+# (transfer.adapter: calibration): differential robots OUTSIDE the triangle of the three
 # pretrained differential sensors and with heading biases the pretraining never had. Each is
 # identified online first (bias, noise covariance, heading bias from the standing first
 # reading); only p_rho and the robot's reading calibration are trained, on task 0.

@@ -1,4 +1,4 @@
-# The paper's grid with transfer that extrapolates (issue 15): a new robot is identified online
+# The paper's grid with transfer that extrapolates: a new robot is identified online
 # from its sensor stream first; the in-range part of its bias goes to the new embedding p_rho,
 # the out-of-range part into a 2-D reading offset (learn/calibration.py); both are trained on
 # task 0 only if the paper's probe rule fails. Everything shared stays frozen.

@@ -52,8 +52,8 @@ class BiasToLatent:
     shared: z_e = W bias + b_body, so a body's sensor it never pretrained with is predicted from
     how the other bodies' embeddings move with the bias (a grid with Husky at (0, 0) and (1, 0),
     seed 0, Husky at (0, 1), 200 episodes: 0.885-1.00 on tasks 0-3 calibrated from W (0, 1) +
-    b_husky, 0.01-0.62 on tasks 1-3 at the paper transfer's z_e; benchmarks/RESULTS.md,
-    session 8). A body none of them has gets the mean intercept.
+    b_husky, 0.01-0.62 on tasks 1-3 at the paper transfer's z_e; docs/history.md, "what carries
+    new drives"). A body none of them has gets the mean intercept.
     With one body per drive this is exactly the single affine fit."""
 
     def __init__(self, model: SkillModel, pretrained: Sequence[HardwareProfile]):

@@ -182,8 +182,8 @@ def _check_methods(cfg: Config, src: str) -> None:
                                                f"(its settings are transfer.* fields)")
     for name, _ in cfg.identification.method_options:
         where = f"identification.method_options.{_show(name)}"
-        if name not in cfg.identification.names(comparisons=True):
-            _fail(src, where, f"not one of identification.methods or .comparisons {list(cfg.identification.names(True))}")
+        if name not in (named := cfg.identification.names(comparisons=True)):
+            _fail(src, where, f"not one of identification.methods or .comparisons {list(named)}")
         if methods.is_builtin("identifier", name):
             _fail(src, where, f"the built-in identifier {name!r} takes no options (its settings are identification.* fields)")
     for key, names in (("methods", cfg.identification.methods), ("comparisons", cfg.identification.comparisons)):

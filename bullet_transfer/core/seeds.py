@@ -39,7 +39,7 @@ def seed_everything(seed: int, torch_threads: int = 1) -> np.random.Generator:
 
 def _deterministic_algorithms() -> None:
     """``torch.use_deterministic_algorithms(True)`` without its import of torch._inductor (to set
-    the compiler's flag; nothing here compiles), which took 1.2-2 s of every process's start:
+    the compiler's flag; nothing here compiles), which took 1.9-2.1 s of every process's start:
     the same C++ switch, so the same kernels and numbers."""
     set_flag = getattr(torch._C, "_set_deterministic_algorithms", None)
     if set_flag is None:  # a torch without the private switch: the public call

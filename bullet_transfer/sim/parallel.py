@@ -159,7 +159,7 @@ def place_worlds(n_worlds: int) -> list[int | None]:
     The clients are shared out evenly, this process taking the larger share: it also runs the
     policy, the sensors and the observation window, but a worker pays for the messages. On the
     2-core VM, 2 + 2 clients of 64 holonomic robots step in 2.1-2.3 ms, 1 + 3 in 3.1 ms, all 4
-    here in 3.5 ms (benchmarks/RESULTS.md, session 7)."""
+    here in 3.5 ms (measured with benchmarks/iteration.py's physics-worker rows)."""
     workers = min(_wanted, n_worlds - 1)
     if workers <= 0:
         return [None] * n_worlds
