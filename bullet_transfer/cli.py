@@ -191,6 +191,47 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0 if res.ok else 1
 
 
+def _bench(args: argparse.Namespace) -> int:
+    out = _out(args.out)
+    from bullet_transfer.bench.suite import load_suite, parse_method
+
+    suite = load_suite(args.suite)  # before torch: a bad suite is a quick error
+    from bullet_transfer.bench.runner import BenchRunner
+    from bullet_transfer.run.runner import parse_seeds
+    from bullet_transfer.run.sweep import RayNotInstalled
+
+    methods = list(suite.methods)
+    if args.methods:
+        wanted = [m.strip() for m in args.methods.split(",") if m.strip()]
+        unknown = [m for m in wanted if m not in [x.name for x in methods]]
+        if unknown:
+            raise ConfigError(f"--methods {','.join(unknown)}: not a method of suite {suite.name}; "
+                              f"its methods: {[m.name for m in suite.methods]} (add others with --add-method)")
+        methods = [m for m in methods if m.name in wanted]
+    for spec in args.add_method or []:
+        kind, _, target = spec.partition(":")
+        if kind not in ("adapter", "identifier") or not target:
+            raise ConfigError(f"--add-method {spec!r}: expected adapter:NAME or identifier:NAME")
+        m = parse_method("--add-method", spec, {"name": f"{target}_{kind}" if any(
+            x.name == target for x in methods) else target, kind: target}, suite.grids)
+        methods.append(m)
+    seeds = parse_seeds(args.seeds) if args.seeds else (0,)
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: must be at least 1")
+    try:
+        res = BenchRunner(suite, out, seeds, methods, backend=args.backend, workers=args.workers,
+                          progress=not args.quiet).run()
+    except RayNotInstalled as exc:
+        print(f"bullet-transfer: error: {exc}", file=sys.stderr)
+        return 2
+    n_cells = sum(len(r["cells"]) for r in res.summary["table"])
+    print(f"bench {suite.name} v{suite.version}: {len(suite.scenarios)} scenarios x {len(methods)} methods "
+          f"({n_cells} cells), seeds {list(seeds)}; table at {out / 'index.html'} ({res.seconds:.0f} s)")
+    for job in res.failed:
+        print(f"  failed: {job}", file=sys.stderr)
+    return 0 if res.ok else 1
+
+
 SIM_WORKERS_ENV = "BULLET_TRANSFER_SIM_WORKERS"
 TENSORBOARD_HELP = ("also write pretraining's metrics as TensorBoard event files to seed_<s>/tensorboard/ "
                     "(pip install 'bullet-transfer[tensorboard]'; view: tensorboard --logdir OUT)")
@@ -247,6 +288,19 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     sw.set_defaults(func=_sweep)
+
+    bn = sub.add_parser("bench", help="a benchmark suite: scenarios x methods on pretrained grids, one table")
+    bn.add_argument("suite", help="suite path or shipped name (standard, smoke; configs/bench/)")
+    bn.add_argument("--out", required=True, help="bench folder (created; a re-run resumes it)")
+    bn.add_argument("--seeds", default=None, help="e.g. 0-2 (default: 0)")
+    bn.add_argument("--methods", default=None, help="comma-separated: only these methods of the suite")
+    bn.add_argument("--add-method", action="append", metavar="KIND:NAME",
+                    help="also run a registered method, e.g. adapter:nearest or identifier:nearest (a plug-in)")
+    bn.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="local process pool (default) or Ray (pip install 'bullet-transfer[ray]')")
+    bn.add_argument("--workers", type=int, default=None, help="parallel jobs (default: CPU count)")
+    bn.add_argument("--quiet", action="store_true", help="no progress bar")
+    bn.set_defaults(func=_bench)
 
     for command in (pt, tr, ev, rn, sw):
         command.add_argument("--sim-workers", type=int, default=None, metavar="N",

@@ -2,7 +2,7 @@
 
 Layers, bottom to top (a module may import its own layer and the ones below):
 
-    core, sim (no project imports) | config | envs | learn | adapt | pipeline | analysis | report | run | api | cli
+    core, sim (no project imports) | config | envs | learn | adapt | pipeline | analysis | report | run | bench | api | cli
 
 Function-level imports count too: hiding an upward import inside a function is still one.
 """
@@ -16,7 +16,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "bullet_transfer"
 RANK = {"core": 0, "sim": 0, "config": 1, "envs": 2, "learn": 3, "adapt": 4, "pipeline": 5, "analysis": 6,
-        "report": 7, "run": 8, "api": 9, "cli": 10}
+        "report": 7, "run": 8, "bench": 9, "api": 10, "cli": 11}
 MAX_MODULE_LINES, MAX_FUNCTION_LINES = 400, 80
 
 

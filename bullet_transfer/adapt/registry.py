@@ -97,6 +97,12 @@ def make_adapter(cfg: Config, name: str | None = None) -> Adapter:
     return _construct("adapter", name, {})
 
 
+def make_method(kind: str, name: str, options: dict[str, Any] | None = None) -> Any:
+    """Method ``name`` of ``kind`` (adapter, identifier) constructed with ``options``, outside any
+    config (the benchmark's columns)."""
+    return _construct(kind, name, dict(options or {}))
+
+
 def make_identifiers(cfg: Config, comparisons: bool = False) -> list[Identifier]:
     """Every identifier of ``identification.methods`` (with ``comparisons``, --baselines: also
     ``identification.comparisons``), constructed with its ``method_options``."""

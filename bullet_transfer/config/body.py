@@ -64,6 +64,9 @@ class BodyConfig:
     """differential: lateral friction of the caster links (0.0 lets the shipped robot creep)."""
     ground_friction: float = field(default=1.0, metadata=_rng(0.0, 10.0))
     """Lateral friction of the ground this body drives on (multiplied with each link's)."""
+    mass_scale: float = field(default=1.0, metadata=_rng(0.05, 20.0))
+    """Every link's mass and inertia times this (a payload or a heavier build); 1.0 leaves the
+    URDF's masses, and such a body's config dict and hash leave the key out."""
 
 
 def sim_body(drive: str, body: BodyConfig | None) -> Body:

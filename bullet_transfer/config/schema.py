@@ -367,6 +367,8 @@ class Config:
         for hw in d["hardware"]:  # the shipped body is left out: the hash of such a config is unchanged
             if hw.get("body") is None:
                 hw.pop("body", None)
+            elif hw["body"].get("mass_scale") == 1.0:  # so is an unscaled mass (configs before the field)
+                hw["body"].pop("mass_scale")
         return d
 
     def hash(self) -> str:

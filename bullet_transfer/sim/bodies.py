@@ -49,6 +49,8 @@ class Body:
     0.05 rad over 10 s at a zero command; >= 0.02 removes it completely."""
     ground_friction: float = 1.0
     """Lateral friction of the ground this body drives on (PyBullet multiplies it with each link's)."""
+    mass_scale: float = 1.0
+    """Every link's mass (and inertia) times this: a payload, or a heavier build of the same robot."""
 
 
 DEFAULT_BODIES = {

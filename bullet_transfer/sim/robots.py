@@ -81,6 +81,17 @@ def _zero_damping(client, body: int) -> None:
         client.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0)
 
 
+def _scale_mass(client, body: int, scale: float) -> None:
+    """Every link's mass and local inertia times ``scale`` (Body.mass_scale; 1.0: untouched)."""
+    if scale == 1.0:
+        return
+    for link in range(-1, client.getNumJoints(body)):
+        info = client.getDynamicsInfo(body, link)
+        mass, inertia = info[0], info[2]
+        if mass > 0.0:
+            client.changeDynamics(body, link, mass=mass * scale, localInertiaDiagonal=[i * scale for i in inertia])
+
+
 def _visual_flag(visual_shapes: bool) -> int:
     """loadURDF flag: without visual shapes when nothing renders. They change no physics, and
     Husky's meshes cost 7.4 MB per robot (a 500-robot online evaluation held 4 GB of them and
@@ -117,6 +128,7 @@ class HolonomicRobot:
         self.motor_joints, self.motor_forces = self._idx, self.max_force  # what command() drives
         self.max_velocity = [client.getJointInfo(self.body, j)[11] for j in self._idx]
         _zero_damping(client, self.body)
+        _scale_mass(client, self.body, body.mass_scale)
         _disable_default_motors(client, self.body, self._idx)
         # Holonomic robots collide with nothing.
         for link in range(-1, client.getNumJoints(self.body)):
@@ -189,6 +201,7 @@ class DifferentialRobot:
 
         # --- dynamics ------------------------------------------------------------------
         _zero_damping(client, self.body)
+        _scale_mass(client, self.body, body.mass_scale)
         _disable_default_motors(client, self.body, self._wheels)
         for w in self._wheels:
             client.changeDynamics(
