@@ -21,11 +21,24 @@ from bullet_transfer.core.io import write_csv, write_json, write_text
 from bullet_transfer.pipeline.provenance import cpu_model, git_state, package_versions
 from bullet_transfer.report.figures import _color, draw_bar_table, save
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 1  # summary.json's schema_version (bench/summary.schema.json)
+SCHEMA_FILE = "summary.schema.json"
 CSV_COLUMNS = ("scenario", "family", "split", "grid", "method", "seed", "task", "task_name", "successes",
                "episodes", "success", "ci_low", "ci_high", "env_steps", "grad_steps", "wall_seconds", "error")
 FIGURES = {"iqm": "figures/bench_iqm.png", "profiles": "figures/bench_profiles.png",
            "steps": "figures/bench_success_vs_env_steps.png"}
+
+
+def validate_bench_summary(doc: Any) -> None:
+    """Raise ``jsonschema.ValidationError`` when a loaded bench summary.json does not fit its schema."""
+    import json
+    from importlib.resources import files
+
+    from jsonschema import Draft202012Validator
+
+    schema = json.loads(files("bullet_transfer.bench").joinpath(SCHEMA_FILE).read_text(encoding="utf-8"))
+    Draft202012Validator.check_schema(schema)
+    Draft202012Validator(schema).validate(doc)
 
 
 def _iqm_figure(families: list[dict[str, Any]], path: Path) -> None:

@@ -150,7 +150,9 @@ class BenchRunner:
         for j in {**grids, **scenarios}:
             self.status[j] = "cached" if j not in todo else "pending"
         waiting = {j: s for j, s in todo.items() if s["kind"] == "scenario"}
-        ready = [j for j, s in todo.items() if s["kind"] == "grid"]
+        # The longest pretrainings first (by budget), so that they do not end the bench alone.
+        ready = sorted((j for j, s in todo.items() if s["kind"] == "grid"),
+                       key=lambda j: -todo[j]["config"]["learner"]["max_env_steps"])
         ready += [j for j, s in waiting.items() if s["after"] not in todo]
         for j in ready:
             waiting.pop(j, None)
@@ -158,31 +160,42 @@ class BenchRunner:
                                self.ray_address, run_bench_job)
         bar = tqdm(total=len(todo), desc=f"bench {self.suite.name}", unit="job", disable=not self.progress,
                    dynamic_ncols=True)
-        inflight: dict[Any, str] = {}
         with backend:
-            while ready or inflight:
-                while ready and len(inflight) < backend.capacity:
-                    j = ready.pop(0)
-                    inflight[backend.submit((todo[j],))] = j
-                for handle in backend.wait(list(inflight)):
-                    j = inflight.pop(handle)
-                    res = backend.result(handle)
-                    self.status[j] = "ok" if res.get("ok") else "failed"
-                    if not res.get("ok"):
-                        self.errors[j] = res.get("error", "unknown error")
-                    elif todo[j]["kind"] == "grid":
-                        spec = todo[j]
-                        write_json(Path(spec["folder"]) / "bench_done.json",
-                                   {"key": _key([spec["config"], spec["variant"], spec["estimator"]]), **res})
-                    for k in [k for k, s in waiting.items() if s["after"] == j]:
-                        spec = waiting.pop(k)
-                        if res.get("ok"):
-                            ready.append(k)
-                        else:
-                            self.status[k], self.errors[k] = "failed", f"its grid {j} failed: {self.errors[j]}"
-                            bar.update(1)
-                    bar.update(1)
+            try:
+                self._loop(backend, todo, ready, waiting, bar)
+            except KeyboardInterrupt:
+                from bullet_transfer.core.processes import kill_children
+
+                kill_children()  # the workers ignore Ctrl-C; the pool's exit would wait for their jobs
+                raise
         bar.close()
+
+    def _loop(self, backend: Any, todo: dict[str, dict], ready: list[str], waiting: dict[str, dict], bar: Any) -> None:
+        inflight: dict[Any, str] = {}
+        while ready or inflight:
+            while ready and len(inflight) < backend.capacity:
+                j = ready.pop(0)
+                inflight[backend.submit((todo[j],))] = j
+            for handle in backend.wait(list(inflight)):
+                j = inflight.pop(handle)
+                self._finished(j, todo[j], backend.result(handle), ready, waiting, bar)
+
+    def _finished(self, j: str, spec: dict, res: dict, ready: list[str], waiting: dict[str, dict], bar: Any) -> None:
+        """Record job ``j``'s result; a finished grid job releases its scenario jobs (a failed one fails them)."""
+        self.status[j] = "ok" if res.get("ok") else "failed"
+        if not res.get("ok"):
+            self.errors[j] = res.get("error", "unknown error")
+        elif spec["kind"] == "grid":
+            write_json(Path(spec["folder"]) / "bench_done.json",
+                       {"key": _key([spec["config"], spec["variant"], spec["estimator"]]), **res})
+        for k in [k for k, s in waiting.items() if s["after"] == j]:
+            waiting.pop(k)
+            if res.get("ok"):
+                ready.append(k)
+            else:
+                self.status[k], self.errors[k] = "failed", f"its grid {j} failed: {self.errors[j]}"
+                bar.update(1)
+        bar.update(1)
 
     def run(self) -> BenchResult:
         from bullet_transfer.bench.report import write_bench_report

@@ -26,6 +26,8 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
 class NavBatchVecEnv(VecEnv):
     """SB3 VecEnv: N robots of one profile, each episode on a random task (one-hot in obs)."""
 
+    render_mode = None  # SB3 reads it from every VecEnv (and warns without it); nothing renders here
+
     def __init__(self, cfg: Config, profile: HardwareProfile, n: int, seed: int):
         self.tasks = list(cfg.pretrain.tasks)
         noise, tasks, _ = seeds.sb3_streams(seed)
