@@ -185,6 +185,21 @@ def test_a_bench_folder_of_another_suite_is_refused(reference, tmp_path):
     assert json.loads((reference / "bench.json").read_text())["suite"] == "smoke"  # untouched
 
 
+def test_pooled_ci_brackets_the_rate_and_widens_with_seed_spread():
+    import numpy as np
+
+    from bullet_transfer.bench.results import pooled_ci
+
+    n = np.full((3, 4), 100.0)
+    alike = np.full((3, 4), 80.0)
+    apart = np.array([[60.0] * 4, [80.0] * 4, [100.0] * 4])
+    rate, lo, hi = pooled_ci(alike, n, np.random.default_rng(0))
+    assert rate == 0.8 and lo < 0.8 < hi and hi - lo < 0.1
+    rate2, lo2, hi2 = pooled_ci(apart, n, np.random.default_rng(0))
+    assert rate2 == 0.8 and hi2 - lo2 > 2 * (hi - lo)  # the seeds disagree: a wider interval
+    assert pooled_ci(np.full((1, 2), 100.0), np.full((1, 2), 100.0), np.random.default_rng(0))[1] < 1.0  # Wilson
+
+
 # ----------------------------------------------------------------------------- split
 def test_hull_and_split_follow_what_the_grid_spans():
     triangle = [(0, 0), (1, 0), (0, 1)]

@@ -75,7 +75,7 @@ def pooled_ci(counts: np.ndarray, n: np.ndarray, rng: np.random.Generator) -> tu
         return (rate, *wilson_interval(int(counts.sum()), int(n.sum())))
     S = counts.shape[0]
     idx = rng.integers(0, S, size=(BOOTSTRAP_REPS, S))
-    draws = rng.binomial(n[idx], counts[idx] / n[idx])             # (reps, S, tasks)
+    draws = rng.binomial(n[idx].astype(np.int64), counts[idx] / n[idx])   # (reps, S, tasks)
     samples = draws.sum((1, 2)) / n[idx].sum((1, 2))
     lo, hi = np.percentile(samples, [2.5, 97.5])
     return rate, float(lo), float(hi)
