@@ -112,7 +112,7 @@ def _html(suite: Suite, methods: Sequence[str], seeds: Sequence[int], cells, fam
         + "".join(_cell_html(r["cells"].get(m)) for m in methods) + "</tr>" for r in cells)
     fam_rows = "".join(
         f"<tr><td>{html.escape(f['family'])}</td><td>{f['split']}</td><td>{len(f['scenarios'])}</td>"
-        f"<td><b>{html.escape(str(f['winner']))}</b></td>"
+        f"<td><b>{html.escape(f['winner'] or 'none')}</b></td>"
         + "".join(f"<td>{v['iqm']:.3f} [{v['iqm_low']:.3f}, {v['iqm_high']:.3f}]<br><small>{v['env_steps']:,.0f} st"
                   f"</small></td>" if (v := f["methods"].get(m)) else "<td class=na>-</td>" for m in methods)
         + "</tr>" for f in families)

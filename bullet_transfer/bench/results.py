@@ -110,8 +110,8 @@ def table(suite: Suite, methods: Sequence[BenchMethod], table_rows: list[dict[st
                              "wall_seconds": float(np.median([r["wall_seconds"] for r in per_seed.values()]))}
         scored = {name: c["success"] for name, c in cells.items() if "success" in c}
         best = max(scored.values()) if scored else None
-        for name, c in cells.items():
-            c["best"] = best is not None and c.get("success") == best
+        for name, c in cells.items():  # a row where nothing succeeds has no best
+            c["best"] = bool(best) and c.get("success") == best
         out.append({"scenario": sc.name, "family": sc.family, "split": sc.split, "grid": sc.grid,
                     "beyond": list(sc.beyond), "cells": cells})
     return out
@@ -121,8 +121,10 @@ def family_aggregates(suite: Suite, methods: Sequence[BenchMethod], seeds: Seque
                       table_rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (family, split), per method: mean and IQM over the (seeds x scenario-task) success
     matrix with stratified-bootstrap CIs, the performance profile, and its median env steps.
-    A method enters with the scenarios it finished in every seed."""
+    A method enters with the scenarios it finished in every seed; the winner is the highest IQM
+    among the methods that finished all of them, the oracle excluded (ties: fewer env steps)."""
     rng = np.random.default_rng(1)
+    upper_bounds = {m.name for m in methods if m.kind == "variant" and m.target == "oracle"}
     groups = sorted({(sc.family, sc.split) for sc in suite.scenarios}, key=lambda g: (list(suite.families).index(g[0]), g[1]))
     out = []
     for family, split in groups:
@@ -141,6 +143,10 @@ def family_aggregates(suite: Suite, methods: Sequence[BenchMethod], seeds: Seque
             steps = [r["env_steps"] for r in rs if r["scenario"] in done]
             per_method[m.name] = {**agg, "scenarios": len(done), "env_steps": float(np.median(steps)),
                                   "profile": [float((score > tau).mean()) for tau in PROFILE_TAUS]}
-        winner = max(per_method, key=lambda k: (per_method[k]["iqm"], -per_method[k]["env_steps"]), default=None)
+        # The winner is a fair competitor that ran every scenario of the group: not the oracle (an
+        # upper bound), not a column limited to some grids; and none where nothing succeeds.
+        fair = [k for k, v in per_method.items()
+                if v["scenarios"] == len(names) and k not in upper_bounds and v["iqm"] > 0]
+        winner = max(fair, key=lambda k: (per_method[k]["iqm"], -per_method[k]["env_steps"]), default=None)
         out.append({"family": family, "split": split, "scenarios": names, "methods": per_method, "winner": winner})
     return out
