@@ -42,11 +42,11 @@ def main() -> None:
     print("\n| family | split | scenarios | winner | its IQM [95% CI] | its env steps | p_rho IQM | p_rho env steps |")
     print("|---|---|---:|---|---|---:|---:|---:|")
     for f in s["families"]:
-        w = f["methods"].get(f["winner"], {})
+        w = f["methods"].get(f["winner"]) if f["winner"] else None
         pr = f["methods"].get("p_rho")
-        print(f"| {f['family']} | {f['split'][:6]} | {len(f['scenarios'])} | {f['winner']} | "
-              f"{w.get('iqm', float('nan')):.3f} [{w.get('iqm_low', float('nan')):.3f}, {w.get('iqm_high', float('nan')):.3f}] | "
-              f"{w.get('env_steps', float('nan')):,.0f} | "
+        won = (f"{f['winner']} | {w['iqm']:.3f} [{w['iqm_low']:.3f}, {w['iqm_high']:.3f}] | {w['env_steps']:,.0f}"
+               if w else "none: nothing succeeds | - | -")
+        print(f"| {f['family']} | {f['split'][:6]} | {len(f['scenarios'])} | {won} | "
               + (f"{pr['iqm']:.3f} | {pr['env_steps']:,.0f} |" if pr else "- | - |"))
     print("\n| method | scenarios run | mean success | cells >= 0.95 | median env steps | median gradient steps | failed |")
     print("|---|---:|---:|---:|---:|---:|---:|")

@@ -168,14 +168,15 @@ def test_a_bad_suite_is_one_line_and_exit_2(tmp_path, old, new, message):
     assert not (tmp_path / "out").exists()  # nothing written
 
 
-def test_cli_method_selection_errors_are_one_line(tmp_path):
+def test_cli_method_selection_errors_are_one_line(tmp_path, capsys):
     for args, message in ((["--methods", "p_rho,nope"], "--methods nope: not a method of suite smoke"),
                           (["--add-method", "adapterr:nearest"], "expected adapter:NAME or identifier:NAME"),
                           (["--add-method", "adapter:nopenope"], "unknown adapter 'nopenope'"),
                           (["--workers", "0"], "--workers 0: must be at least 1")):
-        res = subprocess.run(_cmd("smoke", "--out", str(tmp_path / "o"), *args), capture_output=True, text=True,
-                             timeout=120)
-        assert res.returncode == 2 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+        assert main(["bench", "smoke", "--out", str(tmp_path / "o"), *args]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o").exists()
 
 
 def test_a_bench_folder_of_another_suite_is_refused(reference, tmp_path):
@@ -239,7 +240,7 @@ def test_mass_scale_changes_the_differential_robots_motion_and_no_old_hash():
     data = cfg.to_dict()
     heavy = {**data["hardware"][3], "name": "heavy", "body": {"urdf": "differential.urdf", "mass_scale": 8.0}}
     plain = {**data["hardware"][3], "name": "plain", "body": {"urdf": "differential.urdf"}}
-    data["hardware"] += [heavy, plain]
+    data["hardware"] = [*data["hardware"], heavy, plain]
     cfg2 = config_from_dict(data)
     assert "mass_scale" not in cfg2.to_dict()["hardware"][-1]["body"]  # 1.0 leaves the key (and hash) out
     paths = {}
