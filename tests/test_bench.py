@@ -20,8 +20,8 @@ from bullet_transfer.bench.suite import load_suite
 from bullet_transfer.cli import main
 from bullet_transfer.config import load_config
 
-SMOKE = ["smoke", "--methods", "p_rho,online,no_hardware", "--add-method", "adapter:nearest", "--quiet",
-         "--workers", "2"]
+# The variant and SB3 columns of the smoke suite run in .ci/run's `bench smoke`; here one pretraining per bench.
+SMOKE = ["smoke", "--methods", "p_rho,online", "--add-method", "adapter:nearest", "--quiet", "--workers", "2"]
 NUMBERS = ("scenario", "method", "seed", "task", "successes", "episodes", "env_steps", "grad_steps", "error")
 
 
@@ -44,7 +44,7 @@ def test_smoke_bench_writes_table_rows_and_figures_with_a_plugin_column(referenc
     summary = json.loads((reference / "summary.json").read_text())
     validate_bench_summary(summary)
     methods = [m["name"] for m in summary["methods"]]
-    assert methods == ["p_rho", "online", "no_hardware", "nearest"]  # the entry-point plug-in is a column
+    assert methods == ["p_rho", "online", "nearest"]  # the entry-point plug-in is a column
     suite = load_suite("smoke")
     assert len(summary["rows"]) == len(suite.scenarios) * len(methods) * 2  # 2 tasks, 1 seed, no failure
     assert all(r["error"] is None for r in summary["rows"])

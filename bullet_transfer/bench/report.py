@@ -66,14 +66,14 @@ def _profile_figure(families: list[dict[str, Any]], methods: Sequence[str], path
         ax.set_xlabel("success threshold tau", fontsize=8)
         ax.set_ylabel("fraction of runs > tau", fontsize=8)
         ax.set_ylim(-0.02, 1.02)
-    if families:
-        fig.axes[0].legend(fontsize=6, loc="lower left")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 0.86, 1))
+    handles = {h.get_label(): h for ax in fig.axes for h in ax.get_lines()}  # one legend for every panel
+    fig.legend(list(handles.values()), list(handles), loc="center right", fontsize=8)
     save(fig, path)
 
 
 def _steps_figure(cells: list[dict[str, Any]], methods: Sequence[str], path: Path) -> None:
-    fig = Figure(figsize=(7, 4.5))
+    fig = Figure(figsize=(9, 4.5))
     ax = fig.add_subplot(1, 1, 1)
     for i, m in enumerate(methods):
         pts = [(max(1.0, c["cells"][m]["env_steps"]), c["cells"][m]["success"]) for c in cells
@@ -88,8 +88,8 @@ def _steps_figure(cells: list[dict[str, Any]], methods: Sequence[str], path: Pat
     ax.axhline(TARGET, color="crimson", lw=0.8, ls="--")
     ax.set_xlabel("env steps on the new robot (median over seeds; 1 = none)")
     ax.set_ylabel("success, every task pooled")
-    ax.set_title("Success vs env steps on the new robot, per method (small: one scenario)")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title("Success vs env steps on the new robot (small: one scenario)", fontsize=10)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     save(fig, path)
 
