@@ -215,6 +215,12 @@ def _bench(args: argparse.Namespace) -> int:
         m = parse_method("--add-method", spec, {"name": f"{target}_{kind}" if any(
             x.name == target for x in methods) else target, kind: target}, suite.grids)
         methods.append(m)
+    if any(m.kind == "baseline" for m in methods):
+        try:
+            import stable_baselines3  # noqa: F401
+        except ImportError:
+            raise ConfigError("the method sb3_scratch needs Stable-Baselines3: pip install 'bullet-transfer[sb3]', "
+                              "or leave it out with --methods") from None
     seeds = parse_seeds(args.seeds) if args.seeds else (0,)
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers {args.workers}: must be at least 1")

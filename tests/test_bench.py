@@ -179,6 +179,13 @@ def test_cli_method_selection_errors_are_one_line(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_the_sb3_column_without_stable_baselines3_is_one_line_before_anything_runs(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import stable_baselines3 -> ImportError
+    assert main(["bench", "smoke", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "pip install 'bullet-transfer[sb3]'" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_a_bench_folder_of_another_suite_is_refused(reference, tmp_path):
     suite = _suite(tmp_path, "episodes: 17", "episodes: 16")
     code = main(["bench", str(suite), "--out", str(reference), "--quiet"])
