@@ -98,10 +98,9 @@ def table(suite: Suite, methods: Sequence[BenchMethod], table_rows: list[dict[st
                 continue
             seeds = sorted({r["seed"] for r in rs})
             tasks = sorted({r["task"] for r in rs})
-            k = np.array([[next(r["successes"] for r in rs if r["seed"] == s and r["task"] == t) for t in tasks]
-                          for s in seeds], dtype=float)
-            n = np.array([[next(r["episodes"] for r in rs if r["seed"] == s and r["task"] == t) for t in tasks]
-                          for s in seeds], dtype=float)
+            at = {(r["seed"], r["task"]): r for r in rs}
+            k, n = (np.array([[at[s, t][key] for t in tasks] for s in seeds], dtype=float)
+                    for key in ("successes", "episodes"))
             rate, lo, hi = pooled_ci(k, n, rng)
             per_seed = {s: next(r for r in rs if r["seed"] == s) for s in seeds}
             cells[m.name] = {"success": rate, "ci_low": lo, "ci_high": hi, "worst_task": float((k.sum(0) / n.sum(0)).min()),
@@ -132,8 +131,8 @@ def family_aggregates(suite: Suite, methods: Sequence[BenchMethod], seeds: Seque
         per_method = {}
         for m in methods:
             rs = [r for r in table_rows if r["scenario"] in names and r["method"] == m.name]
-            done = [s for s in names if rs and all(r["error"] is None for r in rs if r["scenario"] == s)
-                    and any(r["scenario"] == s for r in rs)]
+            failed = {r["scenario"] for r in rs if r["error"] is not None}
+            done = [s for s in names if s not in failed and any(r["scenario"] == s for r in rs)]
             if not done:
                 continue
             cols = sorted({(r["scenario"], r["task"]) for r in rs if r["scenario"] in done})

@@ -31,6 +31,7 @@ from bullet_transfer.core import methods as method_names
 from bullet_transfer.core.io import OutputError, write_json
 from bullet_transfer.core.processes import available_cpus
 from bullet_transfer.run.backends import make_backend
+from bullet_transfer.run.claim import read_record
 
 BENCH_FORMAT = 1
 
@@ -42,6 +43,11 @@ def run_bench_job(spec: dict[str, Any]) -> dict[str, Any]:
 
 def _key(data: Any) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _grid_key(spec: dict[str, Any]) -> str:
+    """What a finished grid job's bench_done.json records: its config, variant and estimator flag."""
+    return _key([spec["config"], spec["variant"], spec["estimator"]])
 
 
 def _needs_estimator(method: BenchMethod) -> bool:
@@ -83,13 +89,10 @@ class BenchRunner:
     def claim(self) -> None:
         """Refuse a folder that holds another suite (or another version of this one)."""
         path = self.record_path()
-        if path.exists():
-            try:
-                found = json.loads(path.read_text())
-            except (OSError, ValueError) as exc:
-                raise OutputError(f"{path}: unreadable bench record ({exc}); move the folder aside") from None
-            if not isinstance(found, dict) or found.get("suite_digest") != self.suite.digest:
-                raise ConfigError(f"{self.out} holds a bench of another suite (digest {found.get('suite_digest') if isinstance(found, dict) else '?'}, "
+        found = read_record(path, kind="bench")
+        if found is not None:
+            if found.get("suite_digest") != self.suite.digest:
+                raise ConfigError(f"{self.out} holds a bench of another suite (digest {found.get('suite_digest')}, "
                                   f"{self.suite.name} v{self.suite.version} is {self.suite.digest}); choose another --out")
         elif self.out.exists() and any(p.name not in (".lock",) for p in self.out.iterdir()):
             raise OutputError(f"{self.out} exists and is not a bench folder; choose another --out (nothing was written)")
@@ -139,7 +142,7 @@ class BenchRunner:
             found = json.loads(path.read_text())
         except (OSError, ValueError):
             return False
-        want = job["key"] if job["kind"] == "scenario" else _key([job["config"], job["variant"], job["estimator"]])
+        want = job["key"] if job["kind"] == "scenario" else _grid_key(job)
         return isinstance(found, dict) and found.get("key") == want
 
     def execute(self, grids: dict[str, dict], scenarios: dict[str, dict]) -> None:
@@ -187,7 +190,7 @@ class BenchRunner:
             self.errors[j] = res.get("error", "unknown error")
         elif spec["kind"] == "grid":
             write_json(Path(spec["folder"]) / "bench_done.json",
-                       {"key": _key([spec["config"], spec["variant"], spec["estimator"]]), **res})
+                       {"key": _grid_key(spec), **res})
         for k in [k for k, s in waiting.items() if s["after"] == j]:
             waiting.pop(k)
             if res.get("ok"):

@@ -205,9 +205,7 @@ def _scenario(src: str, key: str, raw: Any, grids: dict[str, Config], families: 
 def suite_path(name_or_path: str | Path) -> Path:
     """A path, or the name of a shipped suite ('standard' -> configs/bench/standard.yaml)."""
     p = Path(name_or_path)
-    if p.suffix in (".yaml", ".yml") or p.exists():
-        return p
-    return resolve_config_path("paper").parent / "bench" / f"{name_or_path}.yaml"
+    return resolve_config_path(p if p.suffix in (".yaml", ".yml") or p.exists() else f"bench/{name_or_path}")
 
 
 def load_suite(name_or_path: str | Path) -> Suite:
