@@ -9,6 +9,7 @@ z_e). ``train_estimator`` fits the estimator after pretraining, every pretrained
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -20,6 +21,7 @@ from bullet_transfer.core import seeds
 from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
 from bullet_transfer.adapt.estimator import (BiasToLatent, GaussianPosterior, HardwareEstimator, centroid_prior,
                                              jittered, new_estimator, posterior_nll)
+from bullet_transfer.adapt.sensor_fit import RunningNoise, heading_bias_at_start, pretrained_covariance
 from bullet_transfer.envs.correction import CommandOdometry, CorrectionFilter, ObservationCorrection
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.latents import task_latent
@@ -35,37 +37,90 @@ class OnlineRollout:
     env_steps: int
 
 
+class StandingHeading:
+    """Online reading of each slot's heading bias (descriptor): a differential robot whose first
+    heading reading is more than ``stand_z`` pretrained heading-noise stds from 0 stands (action
+    0) for ``stand_steps`` steps, reading its sensor at the known start (heading 0); the others
+    drive on with their one standing reading. ``bias()`` after those steps: ``base`` plus each
+    slot's estimate (adapt/sensor_fit.py's heading_bias_at_start, ``heading_z``). One reading
+    alone, always applied, put a 0.05 rad noise draw into every later heading: 0.99 -> 0.925 on
+    the mixed grid's diff_new, seed 0."""
+
+    def __init__(self, batch: NavBatch, base, stand_steps: int, stand_z: float, heading_z: float):
+        pre = [p.sensor.heading_std for p in batch.cfg.pretrain_profiles if p.drive == "differential"]
+        self.noise_std, self.z, self.steps, self.base = float(np.mean(pre or [0.0])), heading_z, stand_steps, base
+        self.holonomic = batch.holonomic
+        self.readings = [batch.reading[:, 2] - base]
+        self.stands = ~self.holonomic & (np.abs(np.angle(np.exp(1j * self.readings[0]))) > stand_z * self.noise_std)
+
+    def hold(self, t: int, action: np.ndarray) -> np.ndarray:
+        """The action with every standing robot's replaced by 0 while it stands."""
+        return np.where(self.stands[:, None], 0.0, action).astype(action.dtype) if t < self.steps else action
+
+    def read(self, t: int, batch: NavBatch) -> None:
+        """After the env step of step ``t``."""
+        if t < self.steps:
+            self.readings.append(batch.reading[:, 2] - self.base)
+
+    def bias(self) -> np.ndarray:
+        stood = self.stands if self.steps else ~self.holonomic
+        h = np.stack(self.readings)
+        own = np.where(stood, heading_bias_at_start(h, stood, self.noise_std, self.z),
+                       heading_bias_at_start(h[:1], ~self.holonomic, self.noise_std, self.z))
+        return self.base + own
+
+
 @torch.no_grad()
 def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task: torch.Tensor,
                estimator: HardwareEstimator, to_latent: BiasToLatent, prior: GaussianPosterior,
                diff_accel_limit: float, acting_z_e: torch.Tensor | None = None,
                correction: ObservationCorrection | None = None, deterministic: bool = True,
-               seed: list[int] | None = None, calibrate: bool = False) -> OnlineRollout:
+               seed: list[int] | None = None, calibrate: bool = False,
+               heading_from_start: bool = False, stand_steps: int = 0, heading_z: float = 3.0,
+               noise_prior_weight: float | None = None, stand_z: float = 0.0) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
     ``correction``: what the POLICY sees is corrected by it (envs/correction.py; its heading bias
     also moves the headings the odometry reads); the estimator always reads the raw sensor.
     ``calibrate``: an offset that follows the estimate, at every step: the part of the bias
-    estimate outside the pretrained range (transfer.adapter: calibration, without training)."""
+    estimate outside the pretrained range (transfer.adapter: calibration, without training).
+    ``heading_from_start`` (with ``stand_steps``, ``stand_z``, ``heading_z``): each slot's
+    heading bias is read at the start (:class:`StandingHeading`) and taken off the headings the
+    policy and the odometry see from then on, on top of ``correction``'s.
+    ``noise_prior_weight``: each slot's noise covariance is estimated from its residuals so far
+    (adapt/sensor_fit.py's RunningNoise) and matched to the pretrained one at every step (the
+    calibration adapter's gain; None: no noise matching)."""
     T, B = batch.episode_length, batch.n
     kinds = [(p.drive, p.body) for p in batch.profiles]  # z_e = W bias + b_body (BiasToLatent)
     groups = {k: torch.tensor([i for i, x in enumerate(kinds) if x == k]) for k in dict.fromkeys(kinds)}
     odometry = CommandOdometry(batch, diff_accel_limit)
     posterior = prior.clone()
     obs_np = batch.reset(task_ids, seed=seed)
-    view = CorrectionFilter(correction or ObservationCorrection(), batch)
+    correction = correction or ObservationCorrection()
+    heading = StandingHeading(batch, correction.heading_bias, stand_steps, stand_z, heading_z) \
+        if heading_from_start else None
+    noise = None
+    if noise_prior_weight is not None:
+        if correction.gain is None:  # a tracking filter, whose gain is retuned at every step
+            correction = dataclasses.replace(correction, gain=np.eye(2), bias=np.zeros(2),
+                                             diff_accel_limit=diff_accel_limit)
+        pre = [pretrained_covariance(batch.cfg.pretrain_profiles, p.drive) for p in batch.profiles]
+        noise = RunningNoise(np.stack(pre), noise_prior_weight)
+    view = CorrectionFilter(correction, batch)
     view.start(batch)
-    heading_bias = view.heading_bias
-    odometry.start(batch.reading[:, 2] - heading_bias)
+    odometry.start(batch.reading[:, 2] - view.heading_bias)
     features = torch.empty(T + 1, B, 4)
     estimate = torch.empty(T + 1, B, model.spec.z_hw_dim)
 
     outside = torch.zeros(B, 2)  # calibrate: the estimate's part outside the pretrained range
 
     def absorb(t: int) -> None:
-        features[t] = estimator.features(batch.reading[:, :2] - odometry.xy, t / T, batch.holonomic)
+        residual = batch.reading[:, :2] - odometry.xy
+        features[t] = estimator.features(residual, t / T, batch.holonomic)
         posterior.update(*estimator(features[t]))
+        if noise is not None:
+            noise.add(residual)
         mean = posterior.mean
         for (d, body), idx in groups.items():
             estimate[t, idx] = to_latent(mean[idx], d, body)
@@ -74,14 +129,24 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     absorb(0)
     info: dict = {}
     for t in range(T):
+        if heading is not None and t == stand_steps:  # the standing readings are in
+            view.reheading(heading.bias(), batch)
+            odometry.reheading(batch.reading[:, 2] - view.heading_bias)
         obs = view.apply(torch.from_numpy(obs_np), outside if calibrate else None)
         z_e = estimate[t] if acting_z_e is None else acting_z_e
         dist = model.action_dist(obs, torch.cat([z_task, z_e], -1))
         action = (dist.mean if deterministic else dist.sample()).numpy()
+        if heading is not None:
+            action = heading.hold(t, action)
         obs_np, _, _, info = batch.step(action)
-        view.step(action, batch)
-        odometry.step(action, batch.reading[:, 2] - heading_bias)
+        odometry.step(action, batch.reading[:, 2] - view.heading_bias)
+        if heading is not None:
+            heading.read(t, batch)
         absorb(t + 1)
+        if noise is not None:
+            tc = batch.cfg.transfer
+            view.retune(noise.gains(tc.noise_tolerance, tc.noise_max_gain), posterior.mean.double().numpy())
+        view.step(action, batch)  # the newest frame's correction, with the gain of every reading so far
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B)
 
 
@@ -156,28 +221,36 @@ class OnlineResult:
 
 
 def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
-                    episodes: int, seed: int, carry: bool = True, calibrate: bool = False) -> OnlineResult:
+                    episodes: int, seed: int, carry: bool = True, calibrate: bool = False,
+                    heading_from_start: bool = False, stand_steps: int = 0,
+                    heading_z: float = 3.0, noise_prior_weight: float | None = None,
+                    stand_z: float = 0.0) -> OnlineResult:
     """Every episode is a fresh robot starting from the same-drive centroid prior; with
     ``calibrate`` (the run's adapter calibrates the readings: ``calibrates_online``) the
     estimate's out-of-range part is also taken off the readings the policy sees, at every step
     (``run_online(calibrate=True)``). Carry-over (``carry``; else ``carried`` stays all False):
-    episode 1 on the transfer task, then episode 2 on each task from episode 1's posterior."""
+    episode 1 on the transfer task, then episode 2 on each task from episode 1's posterior.
+    ``heading_from_start``, ``stand_steps``, ``stand_z``, ``heading_z``, ``noise_prior_weight``:
+    run_online's, in every episode (each robot reads its
+    own heading bias)."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
     to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
     prior = centroid_prior(list(cfg.pretrain_profiles), [profile.drive] * episodes, ec.prior_std_scale)
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)
+    mode = {"calibrate": calibrate, "heading_from_start": heading_from_start, "stand_steps": stand_steps,
+            "heading_z": heading_z, "noise_prior_weight": noise_prior_weight, "stand_z": stand_z}
     try:
         warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
                           task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
-                          ec.diff_accel_limit, calibrate=calibrate) if carry else None
+                          ec.diff_accel_limit, **mode) if carry else None
         for i, t in enumerate(tasks):
             z_task = task_latent(model, cfg, t, episodes)
             first[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent, prior,
-                                  ec.diff_accel_limit, calibrate=calibrate).success
+                                  ec.diff_accel_limit, **mode).success
             if warm is not None:
                 carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
-                                        warm.posterior, ec.diff_accel_limit, calibrate=calibrate).success
+                                        warm.posterior, ec.diff_accel_limit, **mode).success
     finally:
         batch.close()
     T = cfg.episode_length
@@ -214,19 +287,23 @@ class OnlineIdentifier:
     (nothing trained, no reward). Success is measured here, in the first episode and with the
     estimate carried into a second (z_e changes within an episode, so no single estimate is
     scored by the stage); its estimate is the carried posterior's z_e, mean and spread over
-    the fresh robots."""
+    the fresh robots. The out-of-range part of the bias estimate is taken off the readings
+    where the run's adapter calibrates (``calibrates_online``)."""
 
     needs_estimator = True
     eval_seed_offset = None
     label = "online"
 
-    def identify(self, ctx: AdaptContext) -> Identification:
+    def modes(self, ctx: AdaptContext) -> dict:
+        """evaluate_online's keyword arguments for this method."""
         from bullet_transfer.adapt.registry import make_adapter
 
+        return {"calibrate": bool(getattr(make_adapter(ctx.cfg), "calibrates_online", False))}
+
+    def identify(self, ctx: AdaptContext) -> Identification:
         cfg = ctx.cfg
-        calibrate = bool(getattr(make_adapter(cfg), "calibrates_online", False))
         res = evaluate_online(ctx.model, cfg, ctx.estimator(), ctx.profile, cfg.identification.online_episodes,
-                              ctx.seed, calibrate=calibrate)
+                              ctx.seed, **self.modes(ctx))
         details = {"tasks": res.tasks, "episodes": int(res.first.shape[1]),
                    "first_successes": res.first.sum(1).tolist(), "carried_successes": res.carried.sum(1).tolist(),
                    "first_env_steps": res.first_env_steps, "carried_env_steps": res.carried_env_steps}
@@ -235,3 +312,23 @@ class OnlineIdentifier:
         estimates = [] if res.warm_estimate is None else [
             Estimate(res.first_env_steps, res.warm_estimate.mean(0), res.warm_estimate.std(0, unbiased=False))]
         return Identification(estimates, curve=curve, details={**details, "curve": curve})
+
+
+class DescriptorIdentifier(OnlineIdentifier):
+    """Identifier ``descriptor``: online identification of more of the hardware descriptor than
+    the sensor bias, still in the first episode with nothing trained (``identification.descriptor``
+    sets it):
+    - a differential robot whose first heading reading is off by more than ``stand_z`` times
+      the pretrained heading noise stands for ``stand_steps`` steps and reads its heading bias
+      (applied where ``heading_z`` standard errors from 0);
+    - each robot's noise covariance is estimated as it drives (``noise_weight`` pseudo-readings
+      of the pretrained one) and matched to the pretrained noise at every step;
+    - a bias outside the pretrained range is taken off the readings at every step, whatever
+      the run's adapter."""
+
+    label = "descriptor"
+
+    def modes(self, ctx: AdaptContext) -> dict:
+        dc = ctx.cfg.identification.descriptor
+        return {"calibrate": True, "heading_from_start": True, "stand_steps": dc.stand_steps,
+                "stand_z": dc.stand_z, "heading_z": dc.heading_z, "noise_prior_weight": dc.noise_weight}

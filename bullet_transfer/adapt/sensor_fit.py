@@ -43,6 +43,21 @@ def heading_bias_estimate(first_headings: np.ndarray, z: float = 4.0) -> float:
     return mean if abs(mean) > z * stderr else 0.0
 
 
+def heading_bias_at_start(standing_headings: np.ndarray, stood: np.ndarray, noise_std: float = 0.0,
+                          z: float = 3.0) -> np.ndarray:
+    """Each slot's heading bias from its own readings while it stood at the start, (n, B) or
+    (B,): every episode starts at heading 0, so their circular mean is the bias plus the mean of
+    n draws of the heading noise. It is 0 where within ``z`` standard errors (``noise_std`` /
+    sqrt(n), the pretrained sensors' heading noise) of 0, and where the slot did not stand
+    (``stood`` False: a holonomic robot reads no heading). Online identification's estimate, one
+    robot per slot. (Correcting every robot by its noisy mean cost the unbiased ones 0.947 ->
+    0.933 on the mixed grid's diff_new, 3 seeds.)"""
+    h = np.asarray(standing_headings, dtype=float).reshape(-1, len(stood))
+    mean = np.arctan2(np.sin(h).mean(0), np.cos(h).mean(0))
+    significant = np.abs(mean) > z * noise_std / np.sqrt(h.shape[0])
+    return np.where(significant & np.asarray(stood, dtype=bool), mean, 0.0)
+
+
 def _sqrt_psd(cov: np.ndarray, inverse: bool = False) -> np.ndarray:
     w, v = np.linalg.eigh(cov)
     w = np.clip(w, 1e-12, None)
@@ -85,3 +100,36 @@ def noise_gain(new_cov: np.ndarray, pre_cov: np.ndarray, tolerance: float,
         return None
     shrink = 1.0 / np.sqrt(np.maximum(ratios, 1.0))
     return _sqrt_psd(pre_cov) @ (basis * shrink) @ basis.T @ white
+
+
+class RunningNoise:
+    """Each slot's noise covariance from its own residuals (reading - odometry) so far, shrunk
+    toward the pretrained covariance: S_t = (w S_pre + sum (r - mean)(r - mean)^T) / (w + n - 1)
+    with ``prior_weight`` w pseudo-readings (Welford's update per slot). Early in an episode
+    S_t is S_pre (no correction); it moves to the robot's own noise as readings come in."""
+
+    def __init__(self, pretrained_cov: np.ndarray, prior_weight: float):
+        self.pre = np.asarray(pretrained_cov, dtype=float)        # (B, 2, 2)
+        self.weight = float(prior_weight)
+        self.n = 0
+        self.mean = np.zeros(self.pre.shape[:2])
+        self.m2 = np.zeros_like(self.pre)
+
+    def add(self, residual: np.ndarray) -> None:
+        self.n += 1
+        delta = residual - self.mean
+        self.mean = self.mean + delta / self.n
+        self.m2 = self.m2 + delta[:, :, None] * (residual - self.mean)[:, None, :]
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return (self.weight * self.pre + self.m2) / (self.weight + max(self.n - 1, 0))
+
+    def gains(self, tolerance: float, max_gain: float) -> np.ndarray:
+        """(B, 2, 2) noise-matching gain of every slot (the identity where none is needed)."""
+        out = np.tile(np.eye(2), (len(self.pre), 1, 1))
+        for i, (cov, pre) in enumerate(zip(self.covariance, self.pre)):
+            k = noise_gain(cov, pre, tolerance, max_gain)
+            if k is not None:
+                out[i] = k
+        return out

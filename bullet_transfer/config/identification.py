@@ -12,6 +12,23 @@ def _rng(lo: float | None, hi: float | None) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
+class DescriptorConfig:
+    """The ``descriptor`` identifier (adapt/online.py): online identification that also reads a
+    differential robot's heading bias while it stands, and each robot's noise level as it
+    drives. Part of a config's hash only where ``descriptor`` is among the identifiers run."""
+
+    stand_steps: int = field(default=2, metadata=_rng(0, 10))
+    """Steps a differential robot stands at the start to read its heading (part of the episode)."""
+    stand_z: float = field(default=1.0, metadata=_rng(0.0, 10.0))
+    """... only when its first heading reading is more than this many pretrained heading-noise
+    stds from 0 (0: every differential robot stands)."""
+    heading_z: float = field(default=3.0, metadata=_rng(0.0, 10.0))
+    """The heading bias read while standing is applied where this many standard errors from 0."""
+    noise_weight: float = field(default=10.0, metadata=_rng(1.0, 10_000.0))
+    """Pseudo-readings of the pretrained noise covariance in each robot's running estimate."""
+
+
+@dataclass(frozen=True)
 class IdentificationConfig:
     """Identification of a new robot without gradient training (report section)."""
 
@@ -54,6 +71,8 @@ class IdentificationConfig:
     """Episodes per (profile, wrong z_e) pair of the no-shortcut test."""
     shortcut_min_r2: float = field(default=0.8, metadata=_rng(-1e6, 1.0))
     """Claim: the estimate's R^2 against the true profile at the last step is at least this."""
+    descriptor: DescriptorConfig = DescriptorConfig()
+    """Settings of the ``descriptor`` identifier."""
 
     def options_of(self, name: str) -> dict[str, Any]:
         """The options of identifier ``name`` (lists for tuples), {} when it has none."""

@@ -384,7 +384,7 @@ def load_config(name_or_path: str | Path) -> Config:
 
 def with_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
     """Return a copy with dotted keys replaced (``learner.lr=3e-4``), re-validated."""
-    data = cfg.to_dict()
+    data = cfg.to_dict(complete=True)
     for dotted, value in overrides.items():
         node = data
         parts = dotted.split(".")

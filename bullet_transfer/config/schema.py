@@ -359,11 +359,16 @@ class Config:
     def episode_length(self) -> int:
         return self.tasks[0].episode_length
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self, complete: bool = False) -> dict[str, Any]:
+        """The config as plain data (config.yaml, the hash). Settings a config does not use are
+        left out, so folders written before they existed still match (``complete``: kept, for
+        overriding them)."""
         d = dataclasses.asdict(self)
         d.pop("source")
         d["transfer"]["adapter_options"] = options_dict(self.transfer.adapter_options)
         d["identification"]["method_options"] = {m: options_dict(o) for m, o in self.identification.method_options}
+        if not complete and "descriptor" not in (*self.identification.methods, *self.identification.comparisons):
+            d["identification"].pop("descriptor")  # unused settings: the hash of every config before them
         for hw in d["hardware"]:  # the shipped body is left out: the hash of such a config is unchanged
             if hw.get("body") is None:
                 hw.pop("body", None)

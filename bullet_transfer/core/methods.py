@@ -29,6 +29,7 @@ BUILTIN: dict[str, dict[str, str]] = {
         "q_pooling": "bullet_transfer.adapt.search:QPoolingIdentifier",
         "cem": "bullet_transfer.adapt.search:CEMIdentifier",
         "online": "bullet_transfer.adapt.online:OnlineIdentifier",
+        "descriptor": "bullet_transfer.adapt.online:DescriptorIdentifier",
     },
 }
 

@@ -9,7 +9,8 @@ A correction has up to three parts, each found by an adapter (adapt/calibration.
 - ``gain`` K (2, 2) with the identified bias ``bias``: every reading r_t becomes
   r_t + (K - I)(r_t - odometry_t - bias), so a noisier sensor carries the pretrained noise
   (adapt/sensor_fit.py says why); the odometry is dead reckoning from the robot's own commands;
-- ``heading_bias``: subtracted from every heading (cos, sin of each frame rotated).
+- ``heading_bias``: subtracted from every heading (cos, sin of each frame rotated); a number,
+  or one per slot (B,) where each slot is a robot identified on its own (online identification).
 
 The odometry (:class:`CommandOdometry`) is also what online identification reads the sensor
 residual against.
@@ -54,6 +55,11 @@ class CommandOdometry:
         self.v[:] = 0.0
         self.heading = np.asarray(observed_heading, dtype=float).copy()
 
+    def reheading(self, observed_heading: np.ndarray) -> None:
+        """The headings are read with another bias from now on: the next step moves along the
+        midpoint of this one and the next (its position so far is kept)."""
+        self.heading = np.asarray(observed_heading, dtype=float).copy()
+
     def step(self, action: np.ndarray, observed_heading: np.ndarray) -> np.ndarray:
         cmd = np.clip(action, -1.0, 1.0) * self.scale
         self.v = self.v + np.clip(cmd[:, 0] - self.v, -self.accel_step, self.accel_step)
@@ -86,7 +92,7 @@ class ObservationCorrection:
     offset: Any = None               # (2,) or per slot (B, 2), float32 numpy or torch; None: no shift
     gain: np.ndarray | None = None   # (2, 2) K; None: no innovation filter (nor odometry)
     bias: np.ndarray | None = None   # (2,) the identified bias b_hat the innovation is taken around
-    heading_bias: float = 0.0
+    heading_bias: Any = 0.0          # radians, or per slot (B,) (not stored: to_payload takes a number)
     diff_accel_limit: float = 5.0    # of the odometry (identification.estimator.diff_accel_limit)
 
     def with_offset(self, offset: Any) -> "ObservationCorrection":
@@ -94,7 +100,7 @@ class ObservationCorrection:
 
     @property
     def is_identity(self) -> bool:
-        return self.offset is None and self.gain is None and not self.heading_bias
+        return self.offset is None and self.gain is None and not np.any(self.heading_bias)
 
     def arrays(self) -> list[np.ndarray]:
         """Every number of the correction (for the finiteness check of a plug-in's result)."""
@@ -109,11 +115,11 @@ class ObservationCorrection:
         if self.offset is not None:
             out["reading_offset"] = torch.as_tensor(self.offset).reshape(2).tolist()
         reading = None
-        if self.gain is not None or self.heading_bias:
+        if self.gain is not None or np.any(self.heading_bias):
             gain = np.eye(2) if self.gain is None else self.gain
             bias = np.zeros(2) if self.bias is None else self.bias
             reading = {"gain": np.asarray(gain).tolist(), "bias": np.asarray(bias).tolist(),
-                       "diff_accel_limit": self.diff_accel_limit, "heading_bias": self.heading_bias}
+                       "diff_accel_limit": self.diff_accel_limit, "heading_bias": float(self.heading_bias)}
         out["reading_correction"] = reading
         return out
 
@@ -143,12 +149,13 @@ class CorrectionFilter:
             torch.as_tensor(correction.offset, dtype=torch.float32).reshape(-1, 2).expand(batch.n, 2)
         self.window = batch.window
         self.heading_bias = correction.heading_bias
+        self.turns = bool(np.any(self.heading_bias))
         gain = correction.gain
         # The innovation filter (with its odometry) only runs when K differs from I, or when a
         # heading bias moves the odometry's headings.
         self.delta = None if gain is None else torch.as_tensor(np.asarray(gain) - np.eye(2), dtype=torch.float64)
         self.filter_noise = self.delta is not None and bool(torch.any(self.delta != 0))
-        self.tracks = gain is not None or bool(self.heading_bias)
+        self.tracks = gain is not None or self.turns
         if self.tracks:
             self.bias = np.zeros(2) if correction.bias is None else correction.bias
             self.delta = torch.zeros(2, 2, dtype=torch.float64) if self.delta is None else self.delta
@@ -158,13 +165,33 @@ class CorrectionFilter:
 
     def _correction(self, reading: np.ndarray) -> torch.Tensor:
         innovation = torch.from_numpy(reading[:, :2] - self.odometry.xy - self.bias)
+        if self.delta.dim() == 3:  # one gain per slot (retune)
+            return torch.einsum("bij,bj->bi", self.delta, innovation)
         return innovation @ self.delta.T
+
+    def retune(self, gain: np.ndarray, bias: np.ndarray) -> None:
+        """One noise-matching gain (B, 2, 2) and bias (B, 2) per slot from now on (online
+        identification refines them at every step); the frames already in the window keep
+        their corrections. Needs a filter that tracks (made with a gain, the identity will do)."""
+        if not self.tracks:
+            raise ValueError("retune needs a CorrectionFilter made with a gain")
+        self.delta = torch.as_tensor(np.asarray(gain, dtype=float) - np.eye(2), dtype=torch.float64)
+        self.bias = np.asarray(bias, dtype=float)
+        self.filter_noise = bool(torch.any(self.delta != 0))
 
     def start(self, batch: NavBatch) -> None:
         """After ``batch.reset``: every frame of the window is the first reading."""
         if self.tracks:
             self.odometry.start(batch.reading[:, 2] - self.heading_bias)
             self.history[:] = self._correction(batch.reading)[:, None]
+
+    def reheading(self, heading_bias: Any, batch: NavBatch) -> None:
+        """Take ``heading_bias`` off every heading from now on (online identification reads it
+        after the episode has begun); the odometry and the innovation window carry on."""
+        self.heading_bias = heading_bias
+        self.turns = bool(np.any(heading_bias))
+        if self.tracks:
+            self.odometry.reheading(batch.reading[:, 2] - heading_bias)
 
     def step(self, action: np.ndarray, batch: NavBatch) -> None:
         """After ``batch.step(action)``: the newest frame's correction enters the window."""
@@ -182,6 +209,6 @@ class CorrectionFilter:
             shift_positions(obs, moving_offset, self.window)
         if self.filter_noise:
             obs[:, self.cols] += self.history.reshape(len(obs), -1).to(obs.dtype)
-        if self.heading_bias:
+        if self.turns:
             rotate_headings(obs, self.heading_bias, self.window)
         return obs

@@ -1,0 +1,230 @@
+"""The ``descriptor`` identifier (adapt/online.py): online identification that also reads a
+differential robot's heading bias while it stands at the start, on real PyBullet bodies, with
+nothing trained on the robot; the ``online`` identifier's defaults are unchanged by it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from torch.optim.optimizer import register_optimizer_step_post_hook
+
+from bullet_transfer.adapt.estimator import BiasToLatent, centroid_prior, new_estimator
+from bullet_transfer.adapt.online import DescriptorIdentifier, OnlineIdentifier, evaluate_online, run_online
+from bullet_transfer.adapt.sensor_fit import heading_bias_at_start
+from bullet_transfer.config import load_config
+from bullet_transfer.envs.correction import CorrectionFilter, ObservationCorrection
+from bullet_transfer.envs.nav_batch import FRAME, NavBatch
+from bullet_transfer.learn.ppo import pretraining_model
+
+
+def _diff(cfg, heading_bias: float):
+    base = cfg.profile("diff_new")
+    return dataclasses.replace(base, name="probe", sensor=dataclasses.replace(base.sensor, heading_bias=heading_bias))
+
+
+def test_heading_bias_at_start_is_the_circular_mean_where_significant():
+    stood = np.array([True, True, True, False])
+    standing = np.array([[0.31, np.pi - 0.01, 0.01, 0.0],
+                         [0.29, -np.pi + 0.03, -0.01, 0.0],
+                         [0.30, np.pi - 0.02, 0.02, 0.0]])
+    got = heading_bias_at_start(standing, stood, noise_std=0.05, z=3.0)
+    # slot 0: clearly biased; slot 1: the mean across the +-pi seam; slot 2: within 3 standard
+    # errors (0.087) of 0, so left alone; slot 3: did not stand (a holonomic robot reads no heading).
+    np.testing.assert_allclose(got, [0.30, np.pi, 0.0, 0.0], atol=0.011)
+    assert got[2] == 0.0 and got[3] == 0.0
+    # Without heading noise in pretraining every nonzero mean counts; one reading is (B,).
+    np.testing.assert_allclose(heading_bias_at_start(np.array([0.01, 0.2]), np.array([True, True])), [0.01, 0.2])
+
+
+def test_a_per_slot_heading_bias_rotates_each_slot_by_its_own_angle():
+    cfg = load_config("mixed")
+    batch = NavBatch(cfg, [_diff(cfg, 0.0)] * 3, rng=np.random.default_rng(0))
+    try:
+        batch.reset(np.zeros(3, dtype=int))
+        angles = np.array([0.0, 0.2, -0.4])
+        view = CorrectionFilter(ObservationCorrection(heading_bias=angles), batch)
+        view.start(batch)
+        raw = torch.from_numpy(batch.observation()).double()
+        seen = view.apply(raw.clone())
+        before = torch.atan2(raw[:, 3::FRAME][:, :batch.window], raw[:, 2::FRAME][:, :batch.window])
+        after = torch.atan2(seen[:, 3::FRAME][:, :batch.window], seen[:, 2::FRAME][:, :batch.window])
+        want = torch.atan2(torch.sin(before - torch.tensor(angles)[:, None]), torch.cos(before - torch.tensor(angles)[:, None]))
+        torch.testing.assert_close(after, want)
+        assert not ObservationCorrection(heading_bias=angles).is_identity
+        assert ObservationCorrection(heading_bias=np.zeros(3)).is_identity
+    finally:
+        batch.close()
+
+
+@pytest.mark.parametrize("heading_bias", [-0.3, 0.15])
+def test_a_standing_differential_robot_reads_its_heading_bias(heading_bias):
+    """Real differential bodies: the 3 standing readings (heading noise 0.05) give each robot's
+    bias within 4 standard errors, and the robots do not move while they stand."""
+    cfg = load_config("mixed")
+    batch = NavBatch(cfg, [_diff(cfg, heading_bias)] * 32, rng=np.random.default_rng(5))
+    try:
+        batch.reset(np.zeros(32, dtype=int))
+        standing = [batch.reading[:, 2].copy()]
+        for _ in range(2):
+            batch.step(np.zeros((32, 2)))
+            standing.append(batch.reading[:, 2].copy())
+        moved = np.linalg.norm(batch.true_pose[:, :2], axis=1).max()
+        got = heading_bias_at_start(np.stack(standing), ~batch.holonomic, 0.05, 3.0)
+    finally:
+        batch.close()
+    assert moved < 1e-3, moved
+    assert np.all(np.abs(got - heading_bias) < 4 * 0.05 / np.sqrt(3)), got
+
+
+def _online_run(identifier_options: dict, heading_bias: float, episodes: int = 6):
+    cfg = load_config("mixed")
+    torch.manual_seed(0)
+    model = pretraining_model(cfg)
+    estimator = new_estimator(cfg.estimator, model.spec.position_scale)
+    before = {k: v.clone() for k, v in [*model.state_dict().items(),
+                                        *(("est." + k, v) for k, v in estimator.state_dict().items())]}
+    steps = []
+    handle = register_optimizer_step_post_hook(lambda *_: steps.append(1))
+    try:
+        res = evaluate_online(model, cfg, estimator, _diff(cfg, heading_bias), episodes, seed=0, carry=False,
+                              calibrate=True, **identifier_options)
+    finally:
+        handle.remove()
+    after = {k: v for k, v in [*model.state_dict().items(), *(("est." + k, v) for k, v in estimator.state_dict().items())]}
+    return res, before, after, steps
+
+
+def test_the_descriptor_trains_nothing_on_the_robot_bit_for_bit():
+    modes = DescriptorIdentifier().modes(type("Ctx", (), {"cfg": load_config("mixed")})())
+    res, before, after, steps = _online_run({k: v for k, v in modes.items() if k != "calibrate"}, heading_bias=-0.3)
+    assert steps == [], "an optimizer stepped during online identification"
+    assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)
+    assert res.first.shape == (4, 6) and res.first_env_steps == load_config("mixed").episode_length
+
+
+def test_the_standing_steps_are_part_of_the_first_episode_and_only_a_robot_reading_a_bias_stands():
+    """With ``stand_z`` 1, a differential robot stands for the 2 steps exactly when its first
+    heading reading is more than 1 pretrained heading-noise std (0.05) from 0; a holonomic
+    robot never stands; the episode is still ``episode_length`` env steps."""
+    cfg = load_config("mixed")
+    torch.manual_seed(0)
+    model = pretraining_model(cfg)
+    est = new_estimator(cfg.estimator, model.spec.position_scale)
+    profiles = [_diff(cfg, 0.2), *[_diff(cfg, 0.0)] * 6, cfg.profile("holo_new")]
+    n = len(profiles)
+    batch = NavBatch(cfg, profiles, rng=np.random.default_rng(1))
+    pretrained = list(cfg.pretrain_profiles)
+    moves, first = [], []
+    real_step, real_reset = batch.step, batch.reset
+
+    def recording_step(action):
+        moves.append(np.abs(action).sum(1))
+        return real_step(action)
+
+    def recording_reset(*args, **kwargs):
+        obs = real_reset(*args, **kwargs)
+        first.append(batch.reading[:, 2].copy())
+        return obs
+
+    batch.step, batch.reset = recording_step, recording_reset
+    try:
+        z_task = model.task_embedding.mean.detach()[[0] * n]
+        ro = run_online(model, batch, np.zeros(n, dtype=int), z_task, est, BiasToLatent(model, pretrained),
+                        centroid_prior(pretrained, [p.drive for p in profiles], cfg.estimator.prior_std_scale),
+                        cfg.estimator.diff_accel_limit, heading_from_start=True, stand_steps=2, stand_z=1.0)
+    finally:
+        batch.close()
+    moves = np.array(moves)
+    assert ro.env_steps == n * cfg.episode_length and len(moves) == cfg.episode_length
+    should_stand = np.array([p.drive == "differential" for p in profiles]) & (np.abs(first[0]) > 0.05)
+    stood = np.all(moves[:2] == 0.0, axis=0)
+    np.testing.assert_array_equal(stood, should_stand)
+    assert stood[0] and not stood[-1] and not stood[1:-1].all()  # the biased one stood; not every unbiased one
+
+
+def test_the_descriptors_settings_are_config_fields_hashed_only_where_it_runs():
+    from bullet_transfer.config import with_overrides
+
+    cfg = load_config("mixed")
+    ctx = type("Ctx", (), {"cfg": cfg})()
+    assert DescriptorIdentifier().modes(ctx) == {"calibrate": True, "heading_from_start": True, "stand_steps": 2,
+                                                 "stand_z": 1.0, "heading_z": 3.0, "noise_prior_weight": 10.0}
+    assert OnlineIdentifier().modes(ctx) == {"calibrate": False}  # mixed's adapter is the paper's p_rho
+    # Unused, the settings are not part of the experiment: every earlier config keeps its hash.
+    assert "descriptor" not in cfg.to_dict()["identification"]
+    changed = with_overrides(cfg, {"identification.descriptor.stand_z": 2.0})
+    assert changed.hash() == cfg.hash()
+    used = with_overrides(cfg, {"identification.methods": ["online", "descriptor"]})
+    assert used.to_dict()["identification"]["descriptor"]["stand_steps"] == 2
+    assert with_overrides(used, {"identification.descriptor.stand_z": 2.0}).hash() != used.hash()
+    # A bad value names the key and the range.
+    from bullet_transfer.config import ConfigError
+    with pytest.raises(ConfigError, match=r"identification\.descriptor\.stand_steps.*10"):
+        with_overrides(cfg, {"identification.descriptor.stand_steps": 11})
+
+
+def test_a_holonomic_robot_is_identified_exactly_as_by_online():
+    """No heading to read, so nothing stands and nothing turns: the descriptor's rollout of
+    holonomic robots is the calibrated online rollout, estimate for estimate."""
+    cfg = load_config("mixed")
+    torch.manual_seed(0)
+    model = pretraining_model(cfg)
+    est = new_estimator(cfg.estimator, model.spec.position_scale)
+    pretrained = list(cfg.pretrain_profiles)
+    outs = []
+    for mode in ({}, {"heading_from_start": True, "stand_steps": 2}):
+        batch = NavBatch(cfg, [cfg.profile("holo_new")] * 4, rng=np.random.default_rng(2))
+        try:
+            outs.append(run_online(model, batch, np.arange(4) % 4, model.task_embedding.mean.detach()[np.arange(4) % 4],
+                                   est, BiasToLatent(model, pretrained),
+                                   centroid_prior(pretrained, ["holonomic"] * 4, cfg.estimator.prior_std_scale),
+                                   cfg.estimator.diff_accel_limit, calibrate=True, **mode))
+        finally:
+            batch.close()
+    torch.testing.assert_close(outs[0].estimate, outs[1].estimate, rtol=0, atol=0)
+    torch.testing.assert_close(outs[0].features, outs[1].features, rtol=0, atol=0)
+
+
+def test_running_noise_starts_at_the_pretrained_covariance_and_converges_to_the_robots():
+    from bullet_transfer.adapt.sensor_fit import RunningNoise
+
+    pre = np.tile(np.diag([0.5, 0.5]), (2, 1, 1))
+    rn = RunningNoise(pre, prior_weight=10.0)
+    rn.add(np.array([[3.0, -1.0], [0.0, 0.0]]))  # one reading: no spread yet
+    np.testing.assert_allclose(rn.covariance, pre)
+    np.testing.assert_allclose(rn.gains(0.25, 2.0), np.tile(np.eye(2), (2, 1, 1)))
+    rng = np.random.default_rng(0)
+    true = np.array([[1.0, 0.0], [0.0, 1.0]])
+    for _ in range(4000):  # slot 0: noisier than pretrained, around a bias; slot 1: as pretrained
+        rn.add(np.stack([np.array([3.0, -1.0]) + rng.multivariate_normal([0, 0], true),
+                         rng.multivariate_normal([0, 0], pre[1])]))
+    np.testing.assert_allclose(rn.covariance[0], true, atol=0.06)
+    gains = rn.gains(0.25, 2.0)
+    np.testing.assert_allclose(gains[0], np.sqrt(0.5) * np.eye(2), atol=0.03)  # K S K^T = S_pre
+    np.testing.assert_allclose(gains[1], np.eye(2))
+
+
+def test_a_retuned_filter_applies_each_slots_own_gain():
+    cfg = load_config("paper")
+    batch = NavBatch(cfg, [cfg.profile("sensor4")] * 2, rng=np.random.default_rng(0))
+    try:
+        view = CorrectionFilter(ObservationCorrection(gain=np.eye(2), bias=np.zeros(2)), batch)
+        batch.reset(np.zeros(2, dtype=int))
+        view.start(batch)
+        gains = np.stack([0.5 * np.eye(2), np.array([[1.0, 0.2], [0.0, 0.8]])])
+        bias = np.array([[0.1, 0.2], [0.3, -0.1]])
+        view.retune(gains, bias)
+        action = np.full((2, 2), 0.3)
+        batch.step(action)
+        view.step(action, batch)
+        innovation = batch.reading[:, :2] - view.odometry.xy - bias
+        want = np.stack([(gains[i] - np.eye(2)) @ innovation[i] for i in range(2)])
+        np.testing.assert_allclose(view.history[:, -1].numpy(), want, atol=1e-12)
+        untracked = CorrectionFilter(ObservationCorrection(), batch)
+        with pytest.raises(ValueError, match="made with a gain"):
+            untracked.retune(gains, bias)
+    finally:
+        batch.close()
