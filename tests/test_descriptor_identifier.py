@@ -151,7 +151,8 @@ def test_the_descriptors_settings_are_config_fields_hashed_only_where_it_runs():
     cfg = load_config("mixed")
     ctx = type("Ctx", (), {"cfg": cfg})()
     assert DescriptorIdentifier().modes(ctx) == {"calibrate": True, "heading_from_start": True, "stand_steps": 2,
-                                                 "stand_z": 1.0, "heading_z": 3.0, "noise_prior_weight": 10.0}
+                                                 "stand_z": 1.0, "heading_z": 3.0, "noise_prior_weight": 10.0,
+                                                 "noise_differential": False}
     assert OnlineIdentifier().modes(ctx) == {"calibrate": False}  # mixed's adapter is the paper's p_rho
     # Unused, the settings are not part of the experiment: every earlier config keeps its hash.
     assert "descriptor" not in cfg.to_dict()["identification"]

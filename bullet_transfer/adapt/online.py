@@ -35,6 +35,8 @@ class OnlineRollout:
     estimate: torch.Tensor       # (T + 1, B, z_hw_dim) z_e estimate after the reading of step t
     posterior: GaussianPosterior  # after the last reading: carry it into the next episode
     env_steps: int
+    heading_bias: np.ndarray | None = None      # (B,) identified (heading_from_start), else None
+    noise_covariance: np.ndarray | None = None  # (B, 2, 2) at the last reading (noise matching)
 
 
 class StandingHeading:
@@ -77,7 +79,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                correction: ObservationCorrection | None = None, deterministic: bool = True,
                seed: list[int] | None = None, calibrate: bool = False,
                heading_from_start: bool = False, stand_steps: int = 0, heading_z: float = 3.0,
-               noise_prior_weight: float | None = None, stand_z: float = 0.0) -> OnlineRollout:
+               noise_prior_weight: float | None = None, stand_z: float = 0.0,
+               noise_differential: bool = True) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
@@ -90,7 +93,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     policy and the odometry see from then on, on top of ``correction``'s.
     ``noise_prior_weight``: each slot's noise covariance is estimated from its residuals so far
     (adapt/sensor_fit.py's RunningNoise) and matched to the pretrained one at every step (the
-    calibration adapter's gain; None: no noise matching)."""
+    calibration adapter's gain; None: no noise matching; ``noise_differential`` False: on
+    holonomic robots only)."""
     T, B = batch.episode_length, batch.n
     kinds = [(p.drive, p.body) for p in batch.profiles]  # z_e = W bias + b_body (BiasToLatent)
     groups = {k: torch.tensor([i for i, x in enumerate(kinds) if x == k]) for k in dict.fromkeys(kinds)}
@@ -145,9 +149,14 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         absorb(t + 1)
         if noise is not None:
             tc = batch.cfg.transfer
-            view.retune(noise.gains(tc.noise_tolerance, tc.noise_max_gain), posterior.mean.double().numpy())
+            gains = noise.gains(tc.noise_tolerance, tc.noise_max_gain)
+            if not noise_differential:
+                gains[~batch.holonomic] = np.eye(2)
+            view.retune(gains, posterior.mean.double().numpy())
         view.step(action, batch)  # the newest frame's correction, with the gain of every reading so far
-    return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B)
+    return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B,
+                         None if heading is None else np.broadcast_to(view.heading_bias, (B,)).copy(),
+                         None if noise is None else noise.covariance)
 
 
 def train_estimator(model: SkillModel, cfg: Config, seed: int) -> tuple[HardwareEstimator, list[dict]]:
@@ -224,14 +233,14 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
                     episodes: int, seed: int, carry: bool = True, calibrate: bool = False,
                     heading_from_start: bool = False, stand_steps: int = 0,
                     heading_z: float = 3.0, noise_prior_weight: float | None = None,
-                    stand_z: float = 0.0) -> OnlineResult:
+                    stand_z: float = 0.0, noise_differential: bool = True) -> OnlineResult:
     """Every episode is a fresh robot starting from the same-drive centroid prior; with
     ``calibrate`` (the run's adapter calibrates the readings: ``calibrates_online``) the
     estimate's out-of-range part is also taken off the readings the policy sees, at every step
     (``run_online(calibrate=True)``). Carry-over (``carry``; else ``carried`` stays all False):
     episode 1 on the transfer task, then episode 2 on each task from episode 1's posterior.
-    ``heading_from_start``, ``stand_steps``, ``stand_z``, ``heading_z``, ``noise_prior_weight``:
-    run_online's, in every episode (each robot reads its
+    ``heading_from_start``, ``stand_steps``, ``stand_z``, ``heading_z``, ``noise_prior_weight``,
+    ``noise_differential``: run_online's, in every episode (each robot reads its
     own heading bias)."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
     to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
@@ -239,7 +248,8 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)
     mode = {"calibrate": calibrate, "heading_from_start": heading_from_start, "stand_steps": stand_steps,
-            "heading_z": heading_z, "noise_prior_weight": noise_prior_weight, "stand_z": stand_z}
+            "heading_z": heading_z, "noise_prior_weight": noise_prior_weight, "stand_z": stand_z,
+            "noise_differential": noise_differential}
     try:
         warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
                           task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
@@ -321,8 +331,9 @@ class DescriptorIdentifier(OnlineIdentifier):
     - a differential robot whose first heading reading is off by more than ``stand_z`` times
       the pretrained heading noise stands for ``stand_steps`` steps and reads its heading bias
       (applied where ``heading_z`` standard errors from 0);
-    - each robot's noise covariance is estimated as it drives (``noise_weight`` pseudo-readings
-      of the pretrained one) and matched to the pretrained noise at every step;
+    - each holonomic robot's noise covariance is estimated as it drives (``noise_weight``
+      pseudo-readings of the pretrained one) and matched to the pretrained noise at every step
+      (``match_differential_noise``: differential robots too);
     - a bias outside the pretrained range is taken off the readings at every step, whatever
       the run's adapter."""
 
@@ -331,4 +342,5 @@ class DescriptorIdentifier(OnlineIdentifier):
     def modes(self, ctx: AdaptContext) -> dict:
         dc = ctx.cfg.identification.descriptor
         return {"calibrate": True, "heading_from_start": True, "stand_steps": dc.stand_steps,
-                "stand_z": dc.stand_z, "heading_z": dc.heading_z, "noise_prior_weight": dc.noise_weight}
+                "stand_z": dc.stand_z, "heading_z": dc.heading_z, "noise_prior_weight": dc.noise_weight,
+                "noise_differential": dc.match_differential_noise}

@@ -26,6 +26,9 @@ class DescriptorConfig:
     """The heading bias read while standing is applied where this many standard errors from 0."""
     noise_weight: float = field(default=10.0, metadata=_rng(1.0, 10_000.0))
     """Pseudo-readings of the pretrained noise covariance in each robot's running estimate."""
+    match_differential_noise: bool = False
+    """Noise matching on differential robots too. Off: their residual also carries the command
+    odometry's error (measured on mixed_extended's diff_new, 3 seeds: 0.957 without, 0.948 with)."""
 
 
 @dataclass(frozen=True)

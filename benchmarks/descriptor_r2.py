@@ -1,0 +1,98 @@
+"""How well the ``descriptor`` identifier reads the hardware descriptor, acting with a WRONG z_e
+(the no-shortcut condition): R^2 of each identified component against the true one.
+
+Every slot is a fresh robot of the seed folder's grid with its own random descriptor: sensor
+bias uniform over [--bias-low, --bias-high]^2, noise covariance s * I with s uniform over
+[--noise-low, --noise-high], and (differential robots) heading bias uniform over
+[-heading, heading]. The policy acts with the z_e of a random same-drive pretrained profile,
+plus noise, so the action cannot reveal the robot. After the first episode (40 env steps on
+the paper grids, nothing trained) it prints R^2 of the bias (the posterior mean), the heading
+bias (read while standing) and the noise variance (the running estimate's mean eigenvalue).
+
+    python benchmarks/descriptor_r2.py RUN/seed_0 [RUN/seed_1 ...] --robots 256
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import numpy as np
+import torch
+
+from bullet_transfer.adapt.estimator import BiasToLatent, GaussianPosterior, load_estimator
+from bullet_transfer.adapt.online import run_online
+from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.pipeline.artifacts import load_seed
+from bullet_transfer.pipeline.layout import SeedFolder
+
+
+def r2(estimate: np.ndarray, truth: np.ndarray) -> float:
+    return float(1.0 - ((estimate - truth) ** 2).sum() / max(((truth - truth.mean(0)) ** 2).sum(), 1e-12))
+
+
+def robots(cfg, drive: str, n: int, rng: np.random.Generator, args) -> list:
+    base = next(p for p in cfg.pretrain_profiles if p.drive == drive)
+    out = []
+    for i in range(n):
+        bias = tuple(rng.uniform(args.bias_low, args.bias_high, 2))
+        s = rng.uniform(args.noise_low, args.noise_high)
+        heading = rng.uniform(-args.heading, args.heading) if drive == "differential" else 0.0
+        sensor = dataclasses.replace(base.sensor, bias=bias, covariance=((s, 0.0), (0.0, s)), heading_bias=heading)
+        out.append(dataclasses.replace(base, name=f"r{i}", sensor=sensor))
+    return out
+
+
+def measure(folder: SeedFolder, drive: str, args) -> dict[str, float]:
+    model, cfg, seed = load_seed(folder)
+    estimator, _ = load_estimator(folder.estimator)
+    dc, profiles = cfg.identification.descriptor, list(cfg.pretrain_profiles)
+    rng = np.random.default_rng(args.seed)
+    bots = robots(cfg, drive, args.robots, rng, args)
+    same = [i for i, p in enumerate(profiles) if p.drive == drive]
+    hw_means = model.hw_embedding.mean.detach()
+    acting = hw_means[rng.choice(same, args.robots)] + 0.5 * torch.randn(args.robots, hw_means.shape[1])
+    tasks = np.asarray(cfg.pretrain.tasks)[rng.integers(0, len(cfg.pretrain.tasks), args.robots)]
+    grid_tasks = [list(cfg.pretrain.tasks).index(int(t)) for t in tasks]
+    flat = GaussianPosterior.from_moments(torch.zeros(args.robots, 2), torch.full((args.robots, 2), 1e3))
+    batch = NavBatch(cfg, bots, rng=rng)
+    try:
+        ro = run_online(model, batch, tasks, model.task_embedding.mean.detach()[grid_tasks], estimator,
+                        BiasToLatent(model, profiles), flat, cfg.estimator.diff_accel_limit, acting_z_e=acting,
+                        calibrate=True, heading_from_start=True, stand_steps=dc.stand_steps, stand_z=dc.stand_z,
+                        heading_z=dc.heading_z, noise_prior_weight=dc.noise_weight, noise_differential=dc.match_differential_noise)
+    finally:
+        batch.close()
+    true_bias = np.array([p.sensor.bias for p in bots])
+    true_noise = np.array([p.sensor.covariance[0][0] for p in bots])
+    out = {"bias": r2(ro.posterior.mean.numpy(), true_bias),
+           "noise variance": r2(np.linalg.eigvalsh(ro.noise_covariance).mean(1), true_noise)}
+    if drive == "differential":
+        out["heading bias"] = r2(ro.heading_bias, np.array([p.sensor.heading_bias for p in bots]))
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("seed_dirs", nargs="+")
+    ap.add_argument("--robots", type=int, default=256)
+    ap.add_argument("--bias-low", type=float, default=-0.5)
+    ap.add_argument("--bias-high", type=float, default=1.5)
+    ap.add_argument("--noise-low", type=float, default=0.25)
+    ap.add_argument("--noise-high", type=float, default=1.5)
+    ap.add_argument("--heading", type=float, default=0.4)
+    ap.add_argument("--seed", type=int, default=12345)
+    args = ap.parse_args(argv)
+    print("| seed folder | drive | R^2 bias | R^2 heading bias | R^2 noise variance |")
+    print("|---|---|---:|---:|---:|")
+    for d in args.seed_dirs:
+        folder = SeedFolder(d)
+        _, cfg, _ = load_seed(folder)
+        for drive in dict.fromkeys(p.drive for p in cfg.pretrain_profiles):
+            got = measure(folder, drive, args)
+            print(f"| {d} | {drive} | {got['bias']:.3f} | {got.get('heading bias', float('nan')):.3f} | "
+                  f"{got['noise variance']:.3f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,79 @@
+"""Online identification on a config's new robots, today's ``online`` against ``descriptor``,
+side by side: success per task in the first episode (40 env steps on the paper grids, nothing
+trained, no reward) and carried over into a second, per seed, pooled with Wilson 95 % CIs, and
+the acceptance of the issue on online identification for every robot (first episode >= 0.95
+pooled on every task and >= 0.9 in every seed-task cell; carried over >= 0.97 pooled).
+
+The seed folders must be pretrained on the config's grid (a run or bench folder of it, e.g.
+``bench standard``'s grids/paper/separate/seed_S for configs/paper.yaml and beyond_range.yaml,
+which pretrain the same grid); the check is that the pretrained profiles match.
+
+    python benchmarks/descriptor_robots.py configs/beyond_range.yaml DIR/seed_0 DIR/seed_1 DIR/seed_2 --episodes 500
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from bullet_transfer.adapt.estimator import load_estimator
+from bullet_transfer.adapt.online import DescriptorIdentifier, OnlineIdentifier, evaluate_online
+from bullet_transfer.core.stats import wilson_interval
+from bullet_transfer.config import load_config
+from bullet_transfer.pipeline.artifacts import load_seed
+from bullet_transfer.pipeline.layout import SeedFolder
+
+
+class _Ctx:  # what the identifiers' modes() read
+    def __init__(self, cfg):
+        self.cfg = cfg
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("config")
+    ap.add_argument("seed_dirs", nargs="+")
+    ap.add_argument("--episodes", type=int, default=500)
+    ap.add_argument("--robots", default="", help="comma-separated names (default: every new robot)")
+    args = ap.parse_args(argv)
+    cfg = load_config(args.config)
+    pretrained = [p.name for p in cfg.pretrain_profiles]
+    names = args.robots.split(",") if args.robots else [p.name for p in cfg.hardware if p.name not in pretrained]
+    methods = {"online": OnlineIdentifier(), "descriptor": DescriptorIdentifier()}
+    # counts[robot][method] = (first (seeds, tasks), carried (seeds, tasks))
+    counts: dict = {n: {m: ([], []) for m in methods} for n in names}
+    for d in args.seed_dirs:
+        folder = SeedFolder(d)
+        model, grid_cfg, seed = load_seed(folder)
+        if [p.name for p in grid_cfg.pretrain_profiles] != pretrained or \
+                [p.sensor for p in grid_cfg.pretrain_profiles] != [p.sensor for p in cfg.pretrain_profiles]:
+            raise SystemExit(f"{d}: not pretrained on {args.config}'s grid")
+        estimator, _ = load_estimator(folder.estimator)
+        for name in names:
+            for m, ident in methods.items():
+                res = evaluate_online(model, cfg, estimator, cfg.profile(name), args.episodes, seed,
+                                      **ident.modes(_Ctx(cfg)))
+                counts[name][m][0].append(res.first.sum(1))
+                counts[name][m][1].append(res.carried.sum(1))
+                print(f"seed {seed} {name:14s} {m:10s} first {np.round(res.first.mean(1), 3)} "
+                      f"carried {np.round(res.carried.mean(1), 3)}", flush=True)
+    n = args.episodes
+    print("\n| robot | method | first episode, tasks 0-3 (pooled) | worst seed-task cell | carried over (pooled) | accepted |")
+    print("|---|---|---|---:|---|---|")
+    for name in names:
+        for m in methods:
+            first, carried = np.array(counts[name][m][0]), np.array(counts[name][m][1])
+            seeds = len(first)
+            pooled = first.sum(0) / (seeds * n)
+            cis = [wilson_interval(int(k), seeds * n) for k in first.sum(0)]
+            worst = float((first / n).min())
+            carried_pooled = carried.sum(0) / (seeds * n)
+            ok = bool(pooled.min() >= 0.95 and worst >= 0.9 and carried_pooled.min() >= 0.97)
+            cells = " / ".join(f"{p:.3f} [{lo:.2f}, {hi:.2f}]" for p, (lo, hi) in zip(pooled, cis))
+            print(f"| {name} | {m} | {cells} | {worst:.3f} | {' / '.join(f'{p:.3f}' for p in carried_pooled)} | "
+                  f"{'yes' if ok else 'no'} |")
+
+
+if __name__ == "__main__":
+    main()
