@@ -229,3 +229,23 @@ def test_a_retuned_filter_applies_each_slots_own_gain():
             untracked.retune(gains, bias)
     finally:
         batch.close()
+
+
+def test_a_run_with_the_descriptor_reports_it_beside_online(tmp_path):
+    """The user's path: a run that lists it gets its first-episode and carried-over rows in
+    summary.json and the report, and its settings in the stored config."""
+    import json
+
+    import yaml
+
+    from bullet_transfer.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "smoke", "--out", str(out), "--quiet", "--set", "identification.methods=[online, descriptor]",
+                 "--set", "evaluation.episodes_per_cell=8", "--set", "identification.online_episodes=8"]) == 0
+    rows = json.loads((out / "summary.json").read_text())["identification"]["new"]
+    assert {"online", "online_carried", "descriptor", "descriptor_carried"} <= set(rows)
+    assert rows["descriptor"]["episodes"] == 8 and rows["descriptor"]["env_steps"] == [12]
+    stored = yaml.safe_load((out / "config.yaml").read_text().split("\n", 1)[1])
+    assert stored["identification"]["descriptor"]["stand_steps"] == 2
+    assert "descriptor" in (out / "index.html").read_text()
