@@ -149,9 +149,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         absorb(t + 1)
         if noise is not None:
             tc = batch.cfg.transfer
-            gains = noise.gains(tc.noise_tolerance, tc.noise_max_gain)
-            if not noise_differential:
-                gains[~batch.holonomic] = np.eye(2)
+            gains = noise.gains(tc.noise_tolerance, tc.noise_max_gain, None if noise_differential else batch.holonomic)
             view.retune(gains, posterior.mean.double().numpy())
         view.step(action, batch)  # the newest frame's correction, with the gain of every reading so far
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B,
