@@ -192,18 +192,21 @@ def test_a_holonomic_robot_is_identified_exactly_as_by_online():
 def test_running_noise_starts_at_the_pretrained_covariance_and_converges_to_the_robots():
     from bullet_transfer.adapt.sensor_fit import RunningNoise
 
+    TC = load_config("paper").transfer  # tolerance 0.25, largest gain 2
+    assert (TC.noise_tolerance, TC.noise_max_gain) == (0.25, 2.0)
+
     pre = np.tile(np.diag([0.5, 0.5]), (2, 1, 1))
     rn = RunningNoise(pre, prior_weight=10.0)
     rn.add(np.array([[3.0, -1.0], [0.0, 0.0]]))  # one reading: no spread yet
     np.testing.assert_allclose(rn.covariance, pre)
-    np.testing.assert_allclose(rn.gains(0.25, 2.0), np.tile(np.eye(2), (2, 1, 1)))
+    np.testing.assert_allclose(rn.gains(TC), np.tile(np.eye(2), (2, 1, 1)))
     rng = np.random.default_rng(0)
     true = np.array([[1.0, 0.0], [0.0, 1.0]])
     for _ in range(4000):  # slot 0: noisier than pretrained, around a bias; slot 1: as pretrained
         rn.add(np.stack([np.array([3.0, -1.0]) + rng.multivariate_normal([0, 0], true),
                          rng.multivariate_normal([0, 0], pre[1])]))
     np.testing.assert_allclose(rn.covariance[0], true, atol=0.06)
-    gains = rn.gains(0.25, 2.0)
+    gains = rn.gains(TC)
     np.testing.assert_allclose(gains[0], np.sqrt(0.5) * np.eye(2), atol=0.03)  # K S K^T = S_pre
     np.testing.assert_allclose(gains[1], np.eye(2))
 

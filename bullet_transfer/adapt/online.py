@@ -72,6 +72,18 @@ class StandingHeading:
         return self.base + own
 
 
+def _noise_matching(batch: NavBatch, correction: ObservationCorrection, weight: float | None,
+                    diff_accel_limit: float) -> tuple[ObservationCorrection, RunningNoise | None]:
+    """run_online's noise matching: a tracking correction (its gain retuned at every step) and
+    each slot's running noise estimate; the correction unchanged and None without ``weight``."""
+    if weight is None:
+        return correction, None
+    if correction.gain is None:
+        correction = dataclasses.replace(correction, gain=np.eye(2), bias=np.zeros(2), diff_accel_limit=diff_accel_limit)
+    pre = [pretrained_covariance(batch.cfg.pretrain_profiles, p.drive) for p in batch.profiles]
+    return correction, RunningNoise(np.stack(pre), weight)
+
+
 @torch.no_grad()
 def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task: torch.Tensor,
                estimator: HardwareEstimator, to_latent: BiasToLatent, prior: GaussianPosterior,
@@ -104,13 +116,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     correction = correction or ObservationCorrection()
     heading = StandingHeading(batch, correction.heading_bias, stand_steps, stand_z, heading_z) \
         if heading_from_start else None
-    noise = None
-    if noise_prior_weight is not None:
-        if correction.gain is None:  # a tracking filter, whose gain is retuned at every step
-            correction = dataclasses.replace(correction, gain=np.eye(2), bias=np.zeros(2),
-                                             diff_accel_limit=diff_accel_limit)
-        pre = [pretrained_covariance(batch.cfg.pretrain_profiles, p.drive) for p in batch.profiles]
-        noise = RunningNoise(np.stack(pre), noise_prior_weight)
+    correction, noise = _noise_matching(batch, correction, noise_prior_weight, diff_accel_limit)
     view = CorrectionFilter(correction, batch)
     view.start(batch)
     odometry.start(batch.reading[:, 2] - view.heading_bias)
@@ -148,9 +154,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
             heading.read(t, batch)
         absorb(t + 1)
         if noise is not None:
-            tc = batch.cfg.transfer
-            gains = noise.gains(tc.noise_tolerance, tc.noise_max_gain, None if noise_differential else batch.holonomic)
-            view.retune(gains, posterior.mean.double().numpy())
+            view.retune(noise.gains(batch.cfg.transfer, None if noise_differential else batch.holonomic),
+                        posterior.mean.double().numpy())
         view.step(action, batch)  # the newest frame's correction, with the gain of every reading so far
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B,
                          None if heading is None else np.broadcast_to(view.heading_bias, (B,)).copy(),

@@ -125,13 +125,14 @@ class RunningNoise:
     def covariance(self) -> np.ndarray:
         return (self.weight * self.pre + self.m2) / (self.weight + max(self.n - 1, 0))
 
-    def gains(self, tolerance: float, max_gain: float, slots: np.ndarray | None = None) -> np.ndarray:
+    def gains(self, transfer, slots: np.ndarray | None = None) -> np.ndarray:
         """(B, 2, 2) noise-matching gain of every slot, or of ``slots`` (a mask) only (the identity
-        where none is needed, and outside ``slots``)."""
+        where none is needed, and outside ``slots``), with the calibration adapter's tolerance and
+        largest gain (``transfer``: the config's TransferConfig)."""
         out = np.tile(np.eye(2), (len(self.pre), 1, 1))
         cov = self.covariance
         for i in np.flatnonzero(np.ones(len(out), bool) if slots is None else slots):
-            k = noise_gain(cov[i], self.pre[i], tolerance, max_gain)
+            k = noise_gain(cov[i], self.pre[i], transfer.noise_tolerance, transfer.noise_max_gain)
             if k is not None:
                 out[i] = k
         return out
