@@ -1,23 +1,45 @@
-"""The descriptor's heading threshold on the mixed grid's robots (a scratch measurement kept with
-its result in benchmarks/RESULTS.md): first-episode success per task over the 3 seeds of a bench
-folder's mixed grid, 100 robots per task and seed, for one ``heading_z`` and number of standing
-steps.
+"""The descriptor's heading threshold on the mixed grid's robots: first-episode success per task
+over the 3 seeds of a bench folder's mixed grid, 100 robots per task and seed, with
+``identification.descriptor.heading_z`` (and ``stand_steps``) set as given, every other setting
+the descriptor's own (benchmarks/RESULTS.md, "Identification").
 
-    python benchmarks/descriptor_heading_z.py HEADING_Z ROBOT [STAND_STEPS] [BENCH_DIR]
+    python benchmarks/descriptor_heading_z.py HEADING_Z ROBOT [--stand-steps 2] [--bench DIR]
 """
 
-import sys, numpy as np
+from __future__ import annotations
+
+import argparse
 from pathlib import Path
-from bullet_transfer.pipeline.artifacts import load_seed
+
+import numpy as np
+
 from bullet_transfer.adapt.estimator import load_estimator
-from bullet_transfer.config import load_config
-import bullet_transfer.adapt.online as O
-hz=float(sys.argv[1]); robot=sys.argv[2]; steps=int(sys.argv[3]) if len(sys.argv)>3 else 2
-bench=sys.argv[4] if len(sys.argv)>4 else '/work/runs/bench_desc'
-cfg=load_config("mixed_extended"); tot=[]
-for s in (0,1,2):
-    folder=Path(bench)/'grids'/'mixed'/'separate'/f'seed_{s}'
-    model,_,seed=load_seed(folder); est,_=load_estimator(folder/'estimator.pt')
-    res=O.evaluate_online(model,cfg,est,cfg.profile(robot),100,seed,carry=False,calibrate=True,heading_from_start=True,stand_steps=steps,stand_z=1.0,heading_z=hz,noise_prior_weight=10.0,noise_differential=False)
-    tot.append(res.first.mean(1))
-print('heading_z',hz,'stand',steps,robot,np.round(np.mean(tot,0),3), round(float(np.mean(tot)),3))
+from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online
+from bullet_transfer.config import load_config, with_overrides
+from bullet_transfer.pipeline.artifacts import load_seed
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("heading_z", type=float)
+    ap.add_argument("robot")
+    ap.add_argument("--stand-steps", type=int, default=2)
+    ap.add_argument("--bench", default="/work/runs/bench_desc")
+    ap.add_argument("--episodes", type=int, default=100)
+    args = ap.parse_args(argv)
+    cfg = with_overrides(load_config("mixed_extended"), {"identification.descriptor.heading_z": args.heading_z,
+                                                         "identification.descriptor.stand_steps": args.stand_steps})
+    rates = []
+    for s in (0, 1, 2):
+        folder = Path(args.bench) / "grids" / "mixed" / "separate" / f"seed_{s}"
+        model, _, seed = load_seed(folder)
+        estimator, _ = load_estimator(folder / "estimator.pt")
+        res = evaluate_online(model, cfg, estimator, cfg.profile(args.robot), args.episodes, seed, carry=False,
+                              **DescriptorIdentifier().modes(cfg))
+        rates.append(res.first.mean(1))
+    print(f"heading_z {args.heading_z} stand {args.stand_steps} {args.robot} {np.round(np.mean(rates, 0), 3)} "
+          f"{float(np.mean(rates)):.3f}")
+
+
+if __name__ == "__main__":
+    main()

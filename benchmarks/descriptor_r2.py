@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from bullet_transfer.adapt.estimator import BiasToLatent, GaussianPosterior, load_estimator
-from bullet_transfer.adapt.online import run_online
+from bullet_transfer.adapt.online import DescriptorIdentifier, run_online
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
@@ -46,12 +46,13 @@ def robots(cfg, drive: str, n: int, rng: np.random.Generator, args) -> list:
 def measure(folder: SeedFolder, drive: str, args) -> dict[str, float]:
     model, cfg, seed = load_seed(folder)
     estimator, _ = load_estimator(folder.estimator)
-    dc, profiles = cfg.identification.descriptor, list(cfg.pretrain_profiles)
+    profiles = list(cfg.pretrain_profiles)
     rng = np.random.default_rng(args.seed)
     bots = robots(cfg, drive, args.robots, rng, args)
     same = [i for i, p in enumerate(profiles) if p.drive == drive]
     hw_means = model.hw_embedding.mean.detach()
-    acting = hw_means[rng.choice(same, args.robots)] + 0.5 * torch.randn(args.robots, hw_means.shape[1])
+    noise = torch.randn(args.robots, hw_means.shape[1], generator=torch.Generator().manual_seed(args.seed))
+    acting = hw_means[rng.choice(same, args.robots)] + 0.5 * noise
     tasks = np.asarray(cfg.pretrain.tasks)[rng.integers(0, len(cfg.pretrain.tasks), args.robots)]
     grid_tasks = [list(cfg.pretrain.tasks).index(int(t)) for t in tasks]
     flat = GaussianPosterior.from_moments(torch.zeros(args.robots, 2), torch.full((args.robots, 2), 1e3))
@@ -59,8 +60,7 @@ def measure(folder: SeedFolder, drive: str, args) -> dict[str, float]:
     try:
         ro = run_online(model, batch, tasks, model.task_embedding.mean.detach()[grid_tasks], estimator,
                         BiasToLatent(model, profiles), flat, cfg.estimator.diff_accel_limit, acting_z_e=acting,
-                        calibrate=True, heading_from_start=True, stand_steps=dc.stand_steps, stand_z=dc.stand_z,
-                        heading_z=dc.heading_z, noise_prior_weight=dc.noise_weight, noise_differential=dc.match_differential_noise)
+                        **DescriptorIdentifier().modes(cfg))
     finally:
         batch.close()
     true_bias = np.array([p.sensor.bias for p in bots])

@@ -25,11 +25,6 @@ from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
 
 
-class _Ctx:  # what the identifiers' modes() read
-    def __init__(self, cfg):
-        self.cfg = cfg
-
-
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("config")
@@ -53,7 +48,7 @@ def main(argv: list[str] | None = None) -> None:
         for name in names:
             for m, ident in methods.items():
                 res = evaluate_online(model, cfg, estimator, cfg.profile(name), args.episodes, seed,
-                                      **ident.modes(_Ctx(cfg)))
+                                      **ident.modes(cfg))
                 counts[name][m][0].append(res.first.sum(1))
                 counts[name][m][1].append(res.carried.sum(1))
                 print(f"seed {seed} {name:14s} {m:10s} first {np.round(res.first.mean(1), 3)} "

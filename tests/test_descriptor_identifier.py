@@ -98,7 +98,7 @@ def _online_run(identifier_options: dict, heading_bias: float, episodes: int = 6
 
 
 def test_the_descriptor_trains_nothing_on_the_robot_bit_for_bit():
-    modes = DescriptorIdentifier().modes(type("Ctx", (), {"cfg": load_config("mixed")})())
+    modes = DescriptorIdentifier().modes(load_config("mixed"))
     res, before, after, steps = _online_run({k: v for k, v in modes.items() if k != "calibrate"}, heading_bias=-0.3)
     assert steps == [], "an optimizer stepped during online identification"
     assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)
@@ -149,11 +149,10 @@ def test_the_descriptors_settings_are_config_fields_hashed_only_where_it_runs():
     from bullet_transfer.config import with_overrides
 
     cfg = load_config("mixed")
-    ctx = type("Ctx", (), {"cfg": cfg})()
-    assert DescriptorIdentifier().modes(ctx) == {"calibrate": True, "heading_from_start": True, "stand_steps": 2,
+    assert DescriptorIdentifier().modes(cfg) == {"calibrate": True, "heading_from_start": True, "stand_steps": 2,
                                                  "stand_z": 1.0, "heading_z": 3.0, "noise_prior_weight": 10.0,
                                                  "noise_differential": False}
-    assert OnlineIdentifier().modes(ctx) == {"calibrate": False}  # mixed's adapter is the paper's p_rho
+    assert OnlineIdentifier().modes(cfg) == {"calibrate": False}  # mixed's adapter is the paper's p_rho
     # Unused, the settings are not part of the experiment: every earlier config keeps its hash.
     assert "descriptor" not in cfg.to_dict()["identification"]
     changed = with_overrides(cfg, {"identification.descriptor.stand_z": 2.0})

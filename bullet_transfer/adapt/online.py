@@ -21,7 +21,7 @@ from bullet_transfer.core import seeds
 from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
 from bullet_transfer.adapt.estimator import (BiasToLatent, GaussianPosterior, HardwareEstimator, centroid_prior,
                                              jittered, new_estimator, posterior_nll)
-from bullet_transfer.adapt.sensor_fit import RunningNoise, heading_bias_at_start, pretrained_covariance
+from bullet_transfer.adapt.sensor_fit import RunningNoise, heading_bias_at_start, pretrained_covariance, wrap_angle
 from bullet_transfer.envs.correction import CommandOdometry, CorrectionFilter, ObservationCorrection
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.latents import task_latent
@@ -53,7 +53,7 @@ class StandingHeading:
         self.noise_std, self.z, self.steps, self.base = float(np.mean(pre or [0.0])), heading_z, stand_steps, base
         self.holonomic = batch.holonomic
         self.readings = [batch.reading[:, 2] - base]
-        self.stands = ~self.holonomic & (np.abs(np.angle(np.exp(1j * self.readings[0]))) > stand_z * self.noise_std)
+        self.stands = ~self.holonomic & (np.abs(wrap_angle(self.readings[0])) > stand_z * self.noise_std)
 
     def hold(self, t: int, action: np.ndarray) -> np.ndarray:
         """The action with every standing robot's replaced by 0 while it stands."""
@@ -65,11 +65,10 @@ class StandingHeading:
             self.readings.append(batch.reading[:, 2] - self.base)
 
     def bias(self) -> np.ndarray:
-        stood = self.stands if self.steps else ~self.holonomic
-        h = np.stack(self.readings)
-        own = np.where(stood, heading_bias_at_start(h, stood, self.noise_std, self.z),
-                       heading_bias_at_start(h[:1], ~self.holonomic, self.noise_std, self.z))
-        return self.base + own
+        h = np.stack(self.readings)  # the robots that stood read all of it, the others their first row
+        stood = heading_bias_at_start(h, self.stands, self.noise_std, self.z)
+        drove = heading_bias_at_start(h[:1], ~self.holonomic & ~self.stands, self.noise_std, self.z)
+        return self.base + stood + drove
 
 
 def _noise_matching(batch: NavBatch, correction: ObservationCorrection, weight: float | None,
@@ -233,37 +232,30 @@ class OnlineResult:
 
 
 def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
-                    episodes: int, seed: int, carry: bool = True, calibrate: bool = False,
-                    heading_from_start: bool = False, stand_steps: int = 0,
-                    heading_z: float = 3.0, noise_prior_weight: float | None = None,
-                    stand_z: float = 0.0, noise_differential: bool = True) -> OnlineResult:
+                    episodes: int, seed: int, carry: bool = True, **modes) -> OnlineResult:
     """Every episode is a fresh robot starting from the same-drive centroid prior; with
     ``calibrate`` (the run's adapter calibrates the readings: ``calibrates_online``) the
     estimate's out-of-range part is also taken off the readings the policy sees, at every step
     (``run_online(calibrate=True)``). Carry-over (``carry``; else ``carried`` stays all False):
     episode 1 on the transfer task, then episode 2 on each task from episode 1's posterior.
-    ``heading_from_start``, ``stand_steps``, ``stand_z``, ``heading_z``, ``noise_prior_weight``,
-    ``noise_differential``: run_online's, in every episode (each robot reads its
-    own heading bias)."""
+    ``modes``: run_online's keyword arguments (``calibrate``, ``heading_from_start``, ...), in
+    every episode (each robot reads its own heading bias); an identifier's ``modes(cfg)``."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
     to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
     prior = centroid_prior(list(cfg.pretrain_profiles), [profile.drive] * episodes, ec.prior_std_scale)
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)
-    mode = {"calibrate": calibrate, "heading_from_start": heading_from_start, "stand_steps": stand_steps,
-            "heading_z": heading_z, "noise_prior_weight": noise_prior_weight, "stand_z": stand_z,
-            "noise_differential": noise_differential}
     try:
         warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
                           task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
-                          ec.diff_accel_limit, **mode) if carry else None
+                          ec.diff_accel_limit, **modes) if carry else None
         for i, t in enumerate(tasks):
             z_task = task_latent(model, cfg, t, episodes)
             first[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent, prior,
-                                  ec.diff_accel_limit, **mode).success
+                                  ec.diff_accel_limit, **modes).success
             if warm is not None:
                 carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
-                                        warm.posterior, ec.diff_accel_limit, **mode).success
+                                        warm.posterior, ec.diff_accel_limit, **modes).success
     finally:
         batch.close()
     T = cfg.episode_length
@@ -307,16 +299,16 @@ class OnlineIdentifier:
     eval_seed_offset = None
     label = "online"
 
-    def modes(self, ctx: AdaptContext) -> dict:
-        """evaluate_online's keyword arguments for this method."""
+    def modes(self, cfg: Config) -> dict:
+        """run_online's (and evaluate_online's) keyword arguments for this method on ``cfg``."""
         from bullet_transfer.adapt.registry import make_adapter
 
-        return {"calibrate": bool(getattr(make_adapter(ctx.cfg), "calibrates_online", False))}
+        return {"calibrate": bool(getattr(make_adapter(cfg), "calibrates_online", False))}
 
     def identify(self, ctx: AdaptContext) -> Identification:
         cfg = ctx.cfg
         res = evaluate_online(ctx.model, cfg, ctx.estimator(), ctx.profile, cfg.identification.online_episodes,
-                              ctx.seed, **self.modes(ctx))
+                              ctx.seed, **self.modes(cfg))
         details = {"tasks": res.tasks, "episodes": int(res.first.shape[1]),
                    "first_successes": res.first.sum(1).tolist(), "carried_successes": res.carried.sum(1).tolist(),
                    "first_env_steps": res.first_env_steps, "carried_env_steps": res.carried_env_steps}
@@ -342,8 +334,8 @@ class DescriptorIdentifier(OnlineIdentifier):
 
     label = "descriptor"
 
-    def modes(self, ctx: AdaptContext) -> dict:
-        dc = ctx.cfg.identification.descriptor
+    def modes(self, cfg: Config) -> dict:
+        dc = cfg.identification.descriptor
         return {"calibrate": True, "heading_from_start": True, "stand_steps": dc.stand_steps,
                 "stand_z": dc.stand_z, "heading_z": dc.heading_z, "noise_prior_weight": dc.noise_weight,
                 "noise_differential": dc.match_differential_noise}

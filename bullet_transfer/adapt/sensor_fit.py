@@ -34,11 +34,20 @@ import numpy as np
 from bullet_transfer.config import HardwareProfile
 
 
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped into (-pi, pi]."""
+    return np.angle(np.exp(1j * np.asarray(angle)))
+
+
+def circular_mean(angles: np.ndarray, axis: int | None = None) -> np.ndarray:
+    return np.arctan2(np.sin(angles).mean(axis), np.cos(angles).mean(axis))
+
+
 def heading_bias_estimate(first_headings: np.ndarray, z: float = 4.0) -> float:
     """The heading bias from the first readings of episodes that all start at heading 0 (their
     circular mean), or 0.0 when it is within ``z`` standard errors of 0."""
-    mean = float(np.arctan2(np.sin(first_headings).mean(), np.cos(first_headings).mean()))
-    spread = np.angle(np.exp(1j * (first_headings - mean)))
+    mean = float(circular_mean(first_headings))
+    spread = wrap_angle(first_headings - mean)
     stderr = float(spread.std()) / np.sqrt(max(len(first_headings), 1))
     return mean if abs(mean) > z * stderr else 0.0
 
@@ -53,7 +62,7 @@ def heading_bias_at_start(standing_headings: np.ndarray, stood: np.ndarray, nois
     robot per slot. (Correcting every robot by its noisy mean cost the unbiased ones 0.947 ->
     0.933 on the mixed grid's diff_new, 3 seeds.)"""
     h = np.asarray(standing_headings, dtype=float).reshape(-1, len(stood))
-    mean = np.arctan2(np.sin(h).mean(0), np.cos(h).mean(0))
+    mean = circular_mean(h, 0)
     significant = np.abs(mean) > z * noise_std / np.sqrt(h.shape[0])
     return np.where(significant & np.asarray(stood, dtype=bool), mean, 0.0)
 
