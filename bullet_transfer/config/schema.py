@@ -238,6 +238,9 @@ class LearnerConfig:
     """Initial std of every embedding Gaussian."""
     max_grad_norm: float = field(default=0.5, metadata=_rng(1e-3, 1e3))
     """Gradient-norm clip of the PPO step."""
+    policy_lag: int = field(default=0, metadata=_rng(0, 1))
+    """1: iteration k + 1 is rolled out with the weights before iteration k's update, beside that
+    update (learn/lagged.py). 0: the paper's loop, each rollout with the newest weights."""
     torch_threads: int = field(default=1, metadata=_rng(1, 64))
     """Torch threads; results are bit-identical per CPU type and thread count."""
     max_env_steps: int = field(default=3_000_000, metadata=_rng(1, None))
@@ -369,6 +372,8 @@ class Config:
         d["identification"]["method_options"] = {m: options_dict(o) for m, o in self.identification.method_options}
         if not complete and "descriptor" not in (*self.identification.methods, *self.identification.comparisons):
             d["identification"].pop("descriptor")  # unused settings: the hash of every config before them
+        if not complete and self.learner.policy_lag == 0:
+            d["learner"].pop("policy_lag")  # the on-policy loop: the hash of every config before the field
         for hw in d["hardware"]:  # the shipped body is left out: the hash of such a config is unchanged
             if hw.get("body") is None:
                 hw.pop("body", None)

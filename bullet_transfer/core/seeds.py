@@ -75,6 +75,12 @@ def stopping_screen(seed: int, iteration: int) -> int:
     return seed * _STOP + iteration
 
 
+def lagged_rollouts(seed: int) -> int:
+    """The torch stream (latents and actions) of a lagged pretraining's rollouts (learn/lagged.py),
+    apart from the update's, so that the numbers do not depend on where the rollout runs."""
+    return seed * _STOP + _STOP - 1  # above every iteration's screen of this seed
+
+
 def cell_subset(seed: int, profile_index: int) -> int:
     """An evaluation of some cells of one profile (the stopping rule's confirmation)."""
     return seed * _POINT + profile_index

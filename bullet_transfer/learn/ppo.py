@@ -20,7 +20,11 @@ Reads top to bottom:
    deterministic actions, stop when every cell reaches the target) always runs first, then
    the caller's (e.g. the pipeline's metrics and checkpoint writer).
 
-Who owns what: :class:`TrainingGrid` is the batch layout (slot -> cell, ids, one-hots, env);
+With ``learner.policy_lag: 1`` step 2 gives the rollout acted with the weights before the last
+update, while the next one starts beside this update (learn/lagged.py), and steps 4-5 clip
+against the policy as the update starts, weighted by pi_proximal / pi_behaviour (decoupled PPO).
+
+Who owns what: :class:`TrainingGrid` (learn/grid.py) is the batch layout (slot -> cell, ids, one-hots, env);
 :class:`Trainer` holds model and optimizers and performs the three updates; :func:`train` is
 the loop. The fine-tuning baseline (adapt/finetune.py) is a Trainer with another model and a
 one-cell grid.
@@ -30,18 +34,19 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from bullet_transfer.config import Config, HardwareProfile
+from bullet_transfer.config import Config
 from bullet_transfer.core import seeds
-from bullet_transfer.envs.nav_batch import NavBatch, observation_size
+from bullet_transfer.envs.nav_batch import observation_size
 from bullet_transfer.learn.evaluate import BatchPool, ProfileJob, evaluate_cells, evaluate_jobs
-from bullet_transfer.learn.latents import cell_latents, fix_oracle_embedding, embedding_ids, spec_for_variant
+from bullet_transfer.learn.grid import TrainingGrid, grid_slots
+from bullet_transfer.learn.lagged import LaggedRollouts, proximal
+from bullet_transfer.learn.latents import cell_latents, fix_oracle_embedding, spec_for_variant
 from bullet_transfer.learn.losses import (NonFiniteError, check_finite, clipped_surrogate, embedding_loss, gae,
                                           normalise_within_groups, r_squared, sample_latents)
 from bullet_transfer.learn.metrics import iteration_row
@@ -74,50 +79,6 @@ def pretraining_model(cfg: Config) -> SkillModel:
     return model
 
 
-def grid_slots(n_tasks: int, n_hw: int, episodes: int) -> tuple[np.ndarray, np.ndarray]:
-    """Slot -> (task index, hardware index), every cell the same number of times."""
-    cells = n_tasks * n_hw
-    per_cell = max(1, -(-episodes // cells))
-    slot = np.arange(cells * per_cell)
-    return (slot // n_hw) % n_tasks, slot % n_hw
-
-
-@dataclass
-class TrainingGrid:
-    """The batch one iteration rolls out: each slot's grid cell, embedding ids and one-hots,
-    and the PyBullet env holding one robot per slot."""
-
-    grid_task: torch.Tensor   # (B,) position of the slot's task in the grid
-    grid_hw: torch.Tensor     # (B,) position of the slot's hardware in the grid
-    task_idx: torch.Tensor    # (B,) task embedding id
-    hw_idx: torch.Tensor      # (B,) hardware embedding id
-    cell: torch.Tensor        # (B,) cell number, task-major
-    env_task_ids: np.ndarray  # (B,) config task index handed to the env
-    task_onehot: torch.Tensor
-    hw_onehot: torch.Tensor
-    batch: NavBatch
-
-    @classmethod
-    def build(cls, cfg: Config, spec: ModelSpec, rng: np.random.Generator, grid_task: np.ndarray,
-              grid_hw: np.ndarray, cell: np.ndarray, profiles: Sequence[HardwareProfile]) -> "TrainingGrid":
-        """Slots at grid positions (``grid_task``, ``grid_hw``), grouped by ``cell`` for the
-        per-cell normalisations, robots ``profiles`` (one per slot)."""
-        gt, gh = torch.from_numpy(np.asarray(grid_task)), torch.from_numpy(np.asarray(grid_hw))
-        task_idx, hw_idx = embedding_ids(spec, gt, gh)
-        return cls(gt, gh, task_idx, hw_idx, torch.from_numpy(np.asarray(cell)),
-                   np.array(cfg.pretrain.tasks)[np.asarray(grid_task)],
-                   nn.functional.one_hot(gt, spec.grid_tasks).float(),
-                   nn.functional.one_hot(gh, spec.grid_hardware).float(),
-                   NavBatch(cfg, list(profiles), rng=rng))
-
-    @classmethod
-    def pretraining(cls, cfg: Config, spec: ModelSpec, rng: np.random.Generator) -> "TrainingGrid":
-        """The config's whole grid, balanced: ``learner.episodes_per_iter`` slots or a few more."""
-        n_hw = len(cfg.pretrain.hardware)
-        tasks, hws = grid_slots(len(cfg.pretrain.tasks), n_hw, cfg.learner.episodes_per_iter)
-        return cls.build(cfg, spec, rng, tasks, hws, tasks * n_hw + hws, [cfg.pretrain_profiles[h] for h in hws])
-
-
 class Trainer:
     """State of one training run; ``iterate()`` performs one iteration.
 
@@ -135,6 +96,8 @@ class Trainer:
         self.emb_opt = torch.optim.Adam(emb_params, lr=L.embedding_lr)
         self.q_opt = torch.optim.Adam(m.inference.parameters(), lr=L.inference_lr)
         self.grid = grid if grid is not None else TrainingGrid.pretraining(cfg, m.spec, rng)
+        # Pretraining only: the fine-tuning baseline's one-cell grid stays on-policy.
+        self.lag = LaggedRollouts(cfg, m.spec, seed, self.grid) if L.policy_lag and grid is None else None
         self.eval_pool: BatchPool | None = None  # made on the first stopping-rule evaluation
         self.iteration = self.env_steps = 0
         self.eval_env_steps = 0  # spent by the stopping rule's evaluations (not training)
@@ -145,7 +108,8 @@ class Trainer:
                                "inference": self.q_opt.state_dict()},
                 "iteration": self.iteration, "env_steps": self.env_steps, "eval_env_steps": self.eval_env_steps,
                 "wall_seconds": self.wall_seconds,
-                "rng": {"numpy": self.rng.bit_generator.state, "torch": torch.get_rng_state()}}
+                "rng": {"numpy": self.rng.bit_generator.state, "torch": torch.get_rng_state()},
+                **({"lagged_rollout": self.lag.state()} if self.lag is not None else {})}
 
     def load_state(self, payload: dict[str, Any]) -> None:
         self.model.load_state_dict(payload["model"])
@@ -157,6 +121,8 @@ class Trainer:
         self.wall_seconds = payload["wall_seconds"]
         self.rng.bit_generator.state = payload["rng"]["numpy"]
         torch.set_rng_state(payload["rng"]["torch"])
+        if self.lag is not None:
+            self.lag.load_state(payload.get("lagged_rollout"))
 
     # ------------------------------------------------------------------ one iteration
     def iterate(self) -> dict[str, Any]:
@@ -166,8 +132,14 @@ class Trainer:
         # Parameters first: a NaN weight would otherwise surface as a ValueError from
         # torch.distributions' argument checks instead of this guard's message.
         check_finite(self.iteration, **{f"parameter {k}": p.detach() for k, p in m.named_parameters()})
-        z, z_logp_old = sample_latents(m.task_embedding, m.hw_embedding, g.task_idx, g.hw_idx)
-        ro = run_episodes(m, g.batch, g.env_task_ids, z)
+        step_weight = z_weight = None  # on-policy: no importance weights
+        if self.lag is None:
+            z, z_logp_old = sample_latents(m.task_embedding, m.hw_embedding, g.task_idx, g.hw_idx)
+            ro = run_episodes(m, g.batch, g.env_task_ids, z)
+        else:  # acted with the weights before the last update; the next one acts beside this update
+            lagged = self.lag.take(m)
+            self.lag.launch(m)
+            z, (ro, step_weight, z_logp_old, z_weight) = lagged.z, proximal(m, lagged, g.task_idx, g.hw_idx)
         self.env_steps += ro.env_steps
         check_finite(self.iteration, observation=ro.obs, reward=ro.rewards)
         t_update = time.perf_counter()
@@ -191,9 +163,9 @@ class Trainer:
         progress = min(1.0, self.env_steps / L.max_env_steps)
         for group in self.opt.param_groups:  # linear annealing (constant when the fraction is 1)
             group["lr"] = L.lr * (1.0 - (1.0 - L.lr_final_fraction) * progress)
-        stats = self._ppo_update(ro, z_steps, crit_in, adv, returns)
+        stats = self._ppo_update(ro, z_steps, crit_in, adv, returns, step_weight)
         stats["lr"] = self.opt.param_groups[0]["lr"]
-        stats.update(self._embedding_update(z, z_logp_old, shaped.sum(0)))
+        stats.update(self._embedding_update(z, z_logp_old, shaped.sum(0), z_weight))
         stats.update(self._inference_update(ro, z_steps))
         check_finite(self.iteration, **{k: v for k, v in stats.items() if k.endswith("loss")})
 
@@ -201,7 +173,7 @@ class Trainer:
         self.wall_seconds += done - start
         return iteration_row(self, ro, stats, sim=ro.sim_seconds + ro.policy_seconds, update=done - t_update)
 
-    def _ppo_update(self, ro: Rollout, z, crit_in, adv, returns) -> dict[str, float]:
+    def _ppo_update(self, ro: Rollout, z, crit_in, adv, returns, weight=None) -> dict[str, float]:
         L, m = self.cfg.learner, self.model
         flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731
         obs, act, logp_old, zf, cin = flat(ro.obs), flat(ro.actions), flat(ro.logp), flat(z), flat(crit_in)
@@ -216,7 +188,10 @@ class Trainer:
                 if L.advantage_norm == "batch":
                     a = (a - a.mean()) / (a.std() + 1e-8)
                 ratio = torch.exp(logp - logp_old[idx])
-                pg_loss = -clipped_surrogate(ratio, a, L.clip).mean()
+                surrogate = clipped_surrogate(ratio, a, L.clip)
+                if weight is not None:  # a lagged rollout: pi_proximal / pi_behaviour, truncated
+                    surrogate = surrogate * weight.reshape(-1)[idx]
+                pg_loss = -surrogate.mean()
                 v_loss = ((m.value(cin[idx]) - retf[idx]) ** 2).mean()
                 entropy = dist.entropy().sum(-1).mean()
                 loss = pg_loss + L.value_coef * v_loss - L.alpha3 * entropy
@@ -229,9 +204,11 @@ class Trainer:
         return {"policy_loss": pg_loss.item(), "value_loss": v_loss.item(), "policy_entropy": entropy.item(),
                 "policy_std": m.policy_log_std.exp().mean().item()}
 
-    def _embedding_update(self, z, z_logp_old, episode_return) -> dict[str, float]:
+    def _embedding_update(self, z, z_logp_old, episode_return, weight=None) -> dict[str, float]:
         L, m = self.cfg.learner, self.model
         adv = normalise_within_groups(episode_return, self.grid.cell)
+        if weight is not None:  # a lagged rollout's latents: p_proximal / p_behaviour, truncated
+            adv = adv * weight
         for _ in range(L.epochs):
             loss = embedding_loss(m.task_embedding, m.hw_embedding, self.grid.task_idx, self.grid.hw_idx, z,
                                   z_logp_old, adv, L.clip, L.alpha1)
@@ -286,6 +263,8 @@ class Trainer:
         return self.eval_pool
 
     def close(self) -> None:
+        if self.lag is not None:
+            self.lag.close()
         self.grid.batch.close()
         if self.eval_pool is not None:
             self.eval_pool.close()
