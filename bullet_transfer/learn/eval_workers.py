@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future
 from typing import Any
 
-__all__ = ["eval_workers", "local_lane", "prewarm", "set_eval_workers", "shutdown", "split", "submit"]
+__all__ = ["eval_workers", "executor", "local_lane", "prewarm", "set_eval_workers", "shutdown", "split", "submit"]
 
 _wanted = 0
 
@@ -53,7 +53,9 @@ def split(n_jobs: int, env_steps: int = SPAWN_MIN_ENV_STEPS) -> list[int]:
     return list(range(1, n_jobs, 2))
 
 
-def _executor() -> Any:
+def executor() -> Any:
+    """The helper process (core/processes.py) at this process's torch thread count; also runs
+    pretraining's lagged rollouts (learn/lagged.py)."""
     import torch
 
     from bullet_transfer.core.processes import helper_pool
@@ -64,7 +66,7 @@ def _executor() -> Any:
 def prewarm() -> None:
     """Start the worker now (importing torch takes seconds), so the first evaluation does not wait."""
     if _wanted > 0:
-        _executor()
+        executor()
 
 
 def submit(run: Callable[..., list], model: Any, cfg: Any, jobs: Sequence[Any]) -> tuple[list[int], Future | None]:
@@ -76,7 +78,7 @@ def submit(run: Callable[..., list], model: Any, cfg: Any, jobs: Sequence[Any]) 
     if not picked:
         return [], None
     state = {k: v.detach().numpy() for k, v in model.state_dict().items()}
-    return picked, _executor().submit(run, cfg, model.spec, state, [jobs[i] for i in picked])
+    return picked, executor().submit(run, cfg, model.spec, state, [jobs[i] for i in picked])
 
 
 @contextlib.contextmanager

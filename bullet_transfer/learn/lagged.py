@@ -32,7 +32,7 @@ from bullet_transfer.config import Config
 from bullet_transfer.core import seeds
 from bullet_transfer.learn import eval_workers
 from bullet_transfer.learn.grid import TrainingGrid
-from bullet_transfer.learn.losses import sample_latents
+from bullet_transfer.learn.losses import latent_log_prob, sample_latents
 from bullet_transfer.learn.networks import ModelSpec, SkillModel
 from bullet_transfer.learn.rollout import Rollout, run_episodes
 
@@ -105,9 +105,7 @@ def proximal(model: SkillModel, res: LaggedResult, task_idx: torch.Tensor,
     with torch.no_grad():
         z_steps = res.z.expand(ro.obs.shape[0], -1, -1)
         logp = model.action_dist(ro.obs, z_steps).log_prob(ro.actions).sum(-1)
-        zt, ze = res.z[:, :model.spec.z_task_dim], res.z[:, model.spec.z_task_dim:]
-        z_logp = (model.task_embedding.dist(task_idx).log_prob(zt).sum(-1)
-                  + model.hw_embedding.dist(hw_idx).log_prob(ze).sum(-1))
+        z_logp = latent_log_prob(model.task_embedding, model.hw_embedding, task_idx, hw_idx, res.z)
     return (dataclasses.replace(ro, logp=logp), torch.exp(logp - ro.logp).clamp(max=1.0), z_logp,
             torch.exp(z_logp - res.z_logp).clamp(max=1.0))
 
@@ -166,10 +164,7 @@ class LaggedRollouts:
 
     def _start(self, job: RolloutJob) -> None:
         if eval_workers.eval_workers() > 0:
-            from bullet_transfer.core.processes import helper_pool
-
-            future = helper_pool(torch.get_num_threads()).submit(_act_in_worker, self.cfg, self.spec, job)
-            self._pending = (job, future)
+            self._pending = (job, eval_workers.executor().submit(_act_in_worker, self.cfg, self.spec, job))
             return
         if self._behaviour is None:
             with torch.random.fork_rng(devices=[]):  # its initial weights are overwritten: draw none of ours

@@ -39,14 +39,22 @@ def embedding_loss(task_emb: GaussianEmbedding | None, hw_emb: GaussianEmbedding
     """Clipped episode-level policy gradient on z plus alpha1 * analytic entropy of the
     embeddings being trained (``task_emb=None``: only the hardware embedding learns, e.g. the
     new p_rho during transfer; the frozen task embedding's log-prob is a constant then)."""
-    cut = z.shape[1] - hw_emb.mean.shape[1]
-    zt, ze = z[:, :cut], z[:, cut:]
-    logp = hw_emb.dist(hw_idx).log_prob(ze).sum(-1)
+    logp = latent_log_prob(task_emb, hw_emb, task_idx, hw_idx, z)
     entropy = hw_emb.entropy().mean()
     if task_emb is not None:
-        logp = logp + task_emb.dist(task_idx).log_prob(zt).sum(-1)
         entropy = entropy + task_emb.entropy().mean()
     return -clipped_surrogate(torch.exp(logp - old_logp), advantage, clip).mean() - alpha1 * entropy
+
+
+def latent_log_prob(task_emb: GaussianEmbedding | None, hw_emb: GaussianEmbedding, task_idx: torch.Tensor,
+                    hw_idx: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """log p(z | t, e) of latents z = [z_t ; z_e] under the embeddings (``task_emb=None``: the
+    hardware part only)."""
+    cut = z.shape[1] - hw_emb.mean.shape[1]
+    logp = hw_emb.dist(hw_idx).log_prob(z[:, cut:]).sum(-1)
+    if task_emb is not None:
+        logp = logp + task_emb.dist(task_idx).log_prob(z[:, :cut]).sum(-1)
+    return logp
 
 
 def clipped_surrogate(ratio: torch.Tensor, advantage: torch.Tensor, clip: float) -> torch.Tensor:
