@@ -22,6 +22,7 @@ from bullet_transfer.pipeline.pretrain import pretrain_run
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.provenance import provenance
 from bullet_transfer.report.build import FIGURES, build_report
+from bullet_transfer.report.figure_cache import ENV as FIGURE_CACHE_ENV
 
 EVIL = "<script>alert(1)</script>"
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
@@ -54,8 +55,15 @@ def run_dir(tmp_path_factory) -> Path:
     (root / "transfer_map" / "summary.json").write_text(transfer_map_doc(cfg, [[1.0, 0.5]]))
     (root / "run.json").write_text(json.dumps({"config_hash": cfg.hash(),  # validated on read (pipeline/validate.py)
                                                "stages": {"pretrain": {"seconds": 12.5}, EVIL: {"seconds": 1.0}}}))
-    build_report(root)
+    with pytest.MonkeyPatch.context() as mp:  # every figure drawn here, none copied from the session's cache
+        mp.delenv(FIGURE_CACHE_ENV, raising=False)
+        build_report(root)
     return root
+
+
+@pytest.fixture
+def no_figure_cache(monkeypatch):
+    monkeypatch.delenv(FIGURE_CACHE_ENV, raising=False)
 
 
 class _Refs(HTMLParser):
@@ -193,7 +201,7 @@ def test_changed_input_rerenders_only_that_figure(run_dir, tmp_path):
     assert changed == {"transfer_map.png"}
 
 
-def test_figures_reused_from_another_report_only_when_inputs_match(run_dir, tmp_path):
+def test_figures_reused_from_another_report_only_when_inputs_match(run_dir, tmp_path, no_figure_cache):
     from bullet_transfer.report import build as B
 
     copy = tmp_path / "copy"
@@ -215,6 +223,47 @@ def test_figures_reused_from_another_report_only_when_inputs_match(run_dir, tmp_
     finally:
         (tmp_path / "moved.png").rename(png)
     assert set(drawn) == {"transfer_map.png", "fig3_task_embedding.png"}
+
+
+def test_the_figure_cache_gives_a_second_folder_every_figure_drawn_for_the_same_inputs(run_dir, tmp_path,
+                                                                                     monkeypatch):
+    from bullet_transfer.report import build as B
+
+    monkeypatch.setenv(FIGURE_CACHE_ENV, str(tmp_path / "cache"))
+    first, second = tmp_path / "first", tmp_path / "second"
+    for folder in (first, second):
+        shutil.copytree(run_dir, folder)
+        shutil.rmtree(folder / "figures")
+    d = B.collect(first)
+    present, drawn = B.render_figures(first, d)
+    assert drawn == present and len(list((tmp_path / "cache").iterdir())) == len(present)
+    present, drawn = B.render_figures(second, B.collect(second))
+    assert drawn == []  # every one copied from the cache
+    for name in present:
+        assert (second / "figures" / name).read_bytes() == (first / "figures" / name).read_bytes()
+    # An entry that does not decode is not used: that figure is drawn again, and the entry rewritten.
+    entry = next(p for p in (tmp_path / "cache").iterdir() if p.name.endswith("fig3_task_embedding.png"))
+    entry.write_bytes(entry.read_bytes()[:100])
+    shutil.rmtree(second / "figures")
+    _, drawn = B.render_figures(second, B.collect(second))
+    assert drawn == ["fig3_task_embedding.png"]
+    assert entry.read_bytes() == (first / "figures" / "fig3_task_embedding.png").read_bytes()
+
+
+def test_a_figure_cache_that_cannot_be_used_costs_a_line_never_the_report(run_dir, tmp_path, monkeypatch, capsys):
+    not_a_folder = tmp_path / "cache"
+    not_a_folder.write_text("a file, not a folder")
+    monkeypatch.setenv(FIGURE_CACHE_ENV, str(not_a_folder))
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    shutil.rmtree(copy / "figures")
+    build_report(copy)
+    err = capsys.readouterr().err
+    assert err.count("figure cache") == 1 and str(not_a_folder) in err and "Traceback" not in err
+    assert not_a_folder.read_text() == "a file, not a folder"
+    for name in (run_dir / "figures").iterdir():
+        if not name.name.startswith("."):
+            assert (copy / "figures" / name.name).read_bytes() == name.read_bytes()
 
 
 def _browser_available() -> bool:

@@ -32,6 +32,7 @@ from bullet_transfer.pipeline.provenance import git_commit, package_versions
 from bullet_transfer.pipeline.validate import image_decodes
 from bullet_transfer.report import figures as F
 from bullet_transfer.report.collect import ReportData, collect, read_json
+from bullet_transfer.report.figure_cache import FigureCache
 from bullet_transfer.report.html import render_page
 from bullet_transfer.report.specs import FIGURES, figure_captions, figure_specs, input_hash
 from bullet_transfer.report.summary import summary_rows, write_summary
@@ -47,8 +48,10 @@ def _figure_hashes(run: RunFolder) -> dict[str, str]:
 def render_figures(run_dir: Path, data: ReportData, reuse_from: Sequence[Path] = ()) -> tuple[list[str], list[str]]:
     """Write the figures whose inputs changed; returns (figure names present, names redrawn).
     A figure that another report folder in ``reuse_from`` already drew from the same inputs
-    (same input hash, drawing code included) is copied from there instead of redrawn."""
+    (same input hash, drawing code included) is copied from there instead of redrawn, and so
+    is one the figure cache holds ($BULLET_TRANSFER_FIGURE_CACHE, report/figure_cache.py)."""
     run = RunFolder(run_dir)
+    cache = FigureCache.from_env()
     old = _figure_hashes(run)
     others: list[tuple[RunFolder, dict[str, str]]] | None = None  # read on the first figure to redraw
     new, present, drawn = {}, [], []
@@ -60,14 +63,15 @@ def render_figures(run_dir: Path, data: ReportData, reuse_from: Sequence[Path] =
                 others = [(other, _figure_hashes(other)) for other in map(RunFolder, reuse_from)]
             src = next((o.figures_dir / name for o, hashes in others
                         if hashes.get(name) == h and (o.figures_dir / name).is_file()), None)
-            if src is not None:
-                png = src.read_bytes()
-                atomic_write(target, lambda fh: fh.write(png))
+            found = src.read_bytes() if src is not None else cache.fetch(name, h)
+            if found is not None:
+                atomic_write(target, lambda fh: fh.write(found))
             else:
                 if spec.write is not None:
                     spec.write(target)
                 else:
                     F.save(spec.draw(), target)
+                cache.store(name, h, target)
                 drawn.append(name)
         new[name] = h
         present.append(name)
