@@ -15,7 +15,7 @@ os.environ.setdefault("BULLET_TRANSFER_SIM_WORKERS", "0")
 
 
 @pytest.fixture(scope="session", autouse=True)
-def shared_figure_cache(request, tmp_path_factory):
+def shared_figure_cache(request, tmp_path_factory) -> None:
     """One figure cache (report/figure_cache.py) for the whole session, both xdist workers and
     the commands they start: the many smoke runs share most of their figures, which are then
     drawn once (tests/test_report.py checks the drawing itself with the cache off). A cache entry
@@ -23,5 +23,4 @@ def shared_figure_cache(request, tmp_path_factory):
     base = tmp_path_factory.getbasetemp()
     under_xdist = hasattr(request.config, "workerinput")  # each worker's basetemp is a subfolder of one
     folder = (base.parent if under_xdist else base) / "figure-cache"
-    os.environ.setdefault(FIGURE_CACHE_ENV, str(folder))
-    yield folder
+    os.environ.setdefault(FIGURE_CACHE_ENV, str(folder))  # a session's temp folder: nothing to undo
