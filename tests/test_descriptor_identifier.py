@@ -15,6 +15,7 @@ from bullet_transfer.adapt.estimator import BiasToLatent, centroid_prior, new_es
 from bullet_transfer.adapt.online import DescriptorIdentifier, OnlineIdentifier, evaluate_online, run_online
 from bullet_transfer.adapt.sensor_fit import heading_bias_at_start
 from bullet_transfer.config import load_config
+from bullet_transfer.config.identification import DriveFitConfig
 from bullet_transfer.envs.correction import CorrectionFilter, ObservationCorrection
 from bullet_transfer.envs.nav_batch import FRAME, NavBatch
 from bullet_transfer.learn.ppo import pretraining_model
@@ -151,7 +152,8 @@ def test_the_descriptors_settings_are_config_fields_hashed_only_where_it_runs():
     cfg = load_config("mixed")
     assert DescriptorIdentifier().modes(cfg) == {"calibrate": True, "heading_from_start": True, "stand_steps": 2,
                                                  "stand_z": 1.0, "heading_z": 3.0, "noise_prior_weight": 10.0,
-                                                 "noise_differential": False}
+                                                 "noise_differential": False,
+                                                 "drive": DriveFitConfig()}
     assert OnlineIdentifier().modes(cfg) == {"calibrate": False}  # mixed's adapter is the paper's p_rho
     # Unused, the settings are not part of the experiment: every earlier config keeps its hash.
     assert "descriptor" not in cfg.to_dict()["identification"]

@@ -21,7 +21,9 @@ from bullet_transfer.core import seeds
 from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
 from bullet_transfer.adapt.estimator import (BiasToLatent, GaussianPosterior, HardwareEstimator, centroid_prior,
                                              jittered, new_estimator, posterior_nll)
-from bullet_transfer.adapt.sensor_fit import RunningNoise, heading_bias_at_start, pretrained_covariance, wrap_angle
+from bullet_transfer.adapt.drive_fit import DriveFit, FittedOdometry
+from bullet_transfer.adapt.sensor_fit import (RunningNoise, heading_bias_at_start, pretrained_covariance,
+                                              pretrained_heading_std, wrap_angle)
 from bullet_transfer.envs.correction import CommandOdometry, CorrectionFilter, ObservationCorrection
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.latents import task_latent
@@ -37,6 +39,7 @@ class OnlineRollout:
     env_steps: int
     heading_bias: np.ndarray | None = None      # (B,) identified (heading_from_start), else None
     noise_covariance: np.ndarray | None = None  # (B, 2, 2) at the last reading (noise matching)
+    drive_gain: np.ndarray | None = None        # (B,) fitted drive gain at the last reading, NaN where not fitted
 
 
 class StandingHeading:
@@ -49,8 +52,8 @@ class StandingHeading:
     the mixed grid's diff_new, seed 0."""
 
     def __init__(self, batch: NavBatch, base, stand_steps: int, stand_z: float, heading_z: float):
-        pre = [p.sensor.heading_std for p in batch.cfg.pretrain_profiles if p.drive == "differential"]
-        self.noise_std, self.z, self.steps, self.base = float(np.mean(pre or [0.0])), heading_z, stand_steps, base
+        self.noise_std, self.z = pretrained_heading_std(batch.cfg.pretrain_profiles), heading_z
+        self.steps, self.base = stand_steps, base
         self.holonomic = batch.holonomic
         self.readings = [batch.reading[:, 2] - base]
         self.stands = ~self.holonomic & (np.abs(wrap_angle(self.readings[0])) > stand_z * self.noise_std)
@@ -91,7 +94,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                seed: list[int] | None = None, calibrate: bool = False,
                heading_from_start: bool = False, stand_steps: int = 0, heading_z: float = 3.0,
                noise_prior_weight: float | None = None, stand_z: float = 0.0,
-               noise_differential: bool = True) -> OnlineRollout:
+               noise_differential: bool = True, drive_fit: DriveFit | None = None) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
@@ -103,13 +106,14 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     heading bias is read at the start (:class:`StandingHeading`) and taken off the headings the
     policy and the odometry see from then on, on top of ``correction``'s.
     ``noise_prior_weight``: each slot's noise covariance is estimated from its residuals so far
-    (adapt/sensor_fit.py's RunningNoise) and matched to the pretrained one at every step (the
-    calibration adapter's gain; None: no noise matching; ``noise_differential`` False: on
-    holonomic robots only)."""
+    (sensor_fit.RunningNoise) and matched to the pretrained one at every step (the calibration
+    adapter's gain; None: none; ``noise_differential`` False: on holonomic robots only).
+    ``drive_fit`` (adapt/drive_fit.py, on ``batch``): the differential robots' drive gain fitted
+    from their headings; the odometry drives at it, a stronger drive gets scaled-down commands."""
     T, B = batch.episode_length, batch.n
     kinds = [(p.drive, p.body) for p in batch.profiles]  # z_e = W bias + b_body (BiasToLatent)
     groups = {k: torch.tensor([i for i, x in enumerate(kinds) if x == k]) for k in dict.fromkeys(kinds)}
-    odometry = CommandOdometry(batch, diff_accel_limit)
+    odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
     posterior = prior.clone()
     obs_np = batch.reset(task_ids, seed=seed)
     correction = correction or ObservationCorrection()
@@ -121,13 +125,15 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     odometry.start(batch.reading[:, 2] - view.heading_bias)
     features = torch.empty(T + 1, B, 4)
     estimate = torch.empty(T + 1, B, model.spec.z_hw_dim)
-
     outside = torch.zeros(B, 2)  # calibrate: the estimate's part outside the pretrained range
 
     def absorb(t: int) -> None:
         residual = batch.reading[:, :2] - odometry.xy
         features[t] = estimator.features(residual, t / T, batch.holonomic)
-        posterior.update(*estimator(features[t]))
+        if drive_fit is None:
+            posterior.update(*estimator(features[t]))
+        else:  # every reading so far again, against the odometry at the drive gain fitted now
+            odometry.rebuild(posterior, prior, features, t, estimator)
         if noise is not None:
             noise.add(residual)
         mean = posterior.mean
@@ -147,6 +153,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         action = (dist.mean if deterministic else dist.sample()).numpy()
         if heading is not None:
             action = heading.hold(t, action)
+        if drive_fit is not None:
+            action = drive_fit.compensate(action)  # what the robot is sent, and what the odometry reads
         obs_np, _, _, info = batch.step(action)
         odometry.step(action, batch.reading[:, 2] - view.heading_bias)
         if heading is not None:
@@ -158,7 +166,15 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         view.step(action, batch)  # the newest frame's correction, with the gain of every reading so far
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B,
                          None if heading is None else np.broadcast_to(view.heading_bias, (B,)).copy(),
-                         None if noise is None else noise.covariance)
+                         None if noise is None else noise.covariance, _fitted_gains(drive_fit, B))
+
+
+def _fitted_gains(drive_fit: DriveFit | None, n: int) -> np.ndarray | None:
+    if drive_fit is None:
+        return None
+    out = np.full(n, np.nan)
+    out[drive_fit.slots] = drive_fit.gain()
+    return out
 
 
 def train_estimator(model: SkillModel, cfg: Config, seed: int) -> tuple[HardwareEstimator, list[dict]]:
@@ -239,13 +255,19 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     (``run_online(calibrate=True)``). Carry-over (``carry``; else ``carried`` stays all False):
     episode 1 on the transfer task, then episode 2 on each task from episode 1's posterior.
     ``modes``: run_online's keyword arguments (``calibrate``, ``heading_from_start``, ...), in
-    every episode (each robot reads its own heading bias); an identifier's ``modes(cfg)``."""
+    every episode (each robot reads its own heading bias); an identifier's ``modes(cfg)``.
+    ``drive`` among them (a DriveFitConfig; no gains: no fit): one DriveFit on the batch, fitted
+    anew in every episode, the carried one included."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
     to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
     prior = centroid_prior(list(cfg.pretrain_profiles), [profile.drive] * episodes, ec.prior_std_scale)
+    drive = modes.pop("drive", None)
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)
     try:
+        if drive is not None and drive.gains:
+            modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
+                                          drive.prior_std, drive.compensation_quantile)
         warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
                           task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
                           ec.diff_accel_limit, **modes) if carry else None
@@ -257,6 +279,8 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
                 carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
                                         warm.posterior, ec.diff_accel_limit, **modes).success
     finally:
+        if modes.get("drive_fit") is not None:
+            modes["drive_fit"].close()
         batch.close()
     T = cfg.episode_length
     final = None if warm is None else warm.estimate[-1]
@@ -338,4 +362,4 @@ class DescriptorIdentifier(OnlineIdentifier):
         dc = cfg.identification.descriptor
         return {"calibrate": True, "heading_from_start": True, "stand_steps": dc.stand_steps,
                 "stand_z": dc.stand_z, "heading_z": dc.heading_z, "noise_prior_weight": dc.noise_weight,
-                "noise_differential": dc.match_differential_noise}
+                "noise_differential": dc.match_differential_noise, "drive": dc.drive}

@@ -82,6 +82,11 @@ def residual_covariance(residuals: np.ndarray) -> np.ndarray:
     return flat.T @ flat / dof
 
 
+def pretrained_heading_std(pretrained: Sequence[HardwareProfile]) -> float:
+    """The mean heading-noise std of the pretrained differential robots (0.0 if none)."""
+    return float(np.mean([p.sensor.heading_std for p in pretrained if p.drive == "differential"] or [0.0]))
+
+
 def pretrained_covariance(pretrained: Sequence[HardwareProfile], drive: str) -> np.ndarray:
     """The mean noise covariance of the pretrained sensors of ``drive`` (all of them if none)."""
     same = [p for p in pretrained if p.drive == drive] or list(pretrained)

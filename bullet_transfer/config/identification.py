@@ -12,6 +12,24 @@ def _rng(lo: float | None, hi: float | None) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
+class DriveFitConfig:
+    """The descriptor's drive fit (adapt/drive_fit.py): a differential robot's drive gain fitted
+    from its headings as it drives, by one shadow body per candidate gain; the command odometry
+    then drives at the fitted gain, and a stronger drive than the pretrained one is sent
+    scaled-down commands. Left out of the config's dict and hash while ``gains`` is empty."""
+
+    gains: tuple[float, ...] = field(default=(), metadata=_rng(0.05, 5.0))
+    """Candidate drive gains (empty: no fit; the odometry assumes the robot's configured drive)."""
+    prior_std: float = field(default=0.25, metadata=_rng(0.01, 10.0))
+    """Std of the log-normal prior over the gain, around the pretrained gain 1.0."""
+    compensation_quantile: float = field(default=0.5, metadata=_rng(0.01, 0.99))
+    """Commands are scaled down by the gain at this quantile of the posterior. Mixed grid, 3 seeds
+    x 100 robots, first episode, mean of 4 tasks (gain 1.4 / diff_new / heading bias 0.15):
+    0.4 0.807 / 0.952 / 0.903; 0.5 0.823 / 0.950 / 0.899; 0.6 0.837 / 0.943 / 0.878; without the
+    fit 0.105 / 0.957 / 0.911 (benchmarks/RESULTS.md, "Identification")."""
+
+
+@dataclass(frozen=True)
 class DescriptorConfig:
     """The ``descriptor`` identifier (adapt/online.py): online identification that also reads a
     differential robot's heading bias while it stands, and each robot's noise level as it
@@ -29,6 +47,8 @@ class DescriptorConfig:
     match_differential_noise: bool = False
     """Noise matching on differential robots too. Off: their residual also carries the command
     odometry's error (measured on mixed_extended's diff_new, 3 seeds: 0.957 without, 0.948 with)."""
+    drive: DriveFitConfig = DriveFitConfig()
+    """The drive fit of a differential robot (off while ``drive.gains`` is empty)."""
 
 
 @dataclass(frozen=True)
@@ -126,3 +146,13 @@ class EstimatorConfig:
     """Online prior: the same-drive centroid of the pretrained biases, their spread times this."""
     diff_accel_limit: float = field(default=5.0, metadata=_rng(1e-3, 1000.0))
     """m/s^2: differential odometry lets the forward speed follow the command this fast."""
+
+
+def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) -> None:
+    """Leave settings a config does not use out of ``d`` (``ident`` as a dict, for the hash):
+    the descriptor's where it is not run, its drive fit's while it has no gains. The hash of every
+    config written before them stays."""
+    if "descriptor" not in (*ident.methods, *ident.comparisons):
+        d.pop("descriptor")
+    elif not ident.descriptor.drive.gains:
+        d["descriptor"].pop("drive")

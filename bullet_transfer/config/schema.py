@@ -18,7 +18,7 @@ from typing import Any
 
 from .body import BodyConfig
 from .hashing import body_files, plugin_versions
-from .identification import EstimatorConfig, IdentificationConfig, _rng
+from .identification import EstimatorConfig, IdentificationConfig, _rng, prune_unused_identification
 
 DRIVES = ("holonomic", "differential")
 VARIANTS = ("separate", "combined", "no_hardware", "oracle")
@@ -370,8 +370,8 @@ class Config:
         d.pop("source")
         d["transfer"]["adapter_options"] = options_dict(self.transfer.adapter_options)
         d["identification"]["method_options"] = {m: options_dict(o) for m, o in self.identification.method_options}
-        if not complete and "descriptor" not in (*self.identification.methods, *self.identification.comparisons):
-            d["identification"].pop("descriptor")  # unused settings: the hash of every config before them
+        if not complete:
+            prune_unused_identification(d["identification"], self.identification)
         if not complete and self.learner.policy_lag == 0:
             d["learner"].pop("policy_lag")  # the on-policy loop: the hash of every config before the field
         for hw in d["hardware"]:  # the shipped body is left out: the hash of such a config is unchanged

@@ -1,0 +1,222 @@
+"""Online fit of a differential robot's drive (identification.descriptor.drive): which drive
+gain it has, read off its heading as it drives, and what follows from it, in the first episode
+with nothing trained.
+
+The robot's spec sheet (its config's ``max_speed`` and ``max_turn_rate``) and its body are known;
+its drive gain (``ActuatorConfig.gain``: a weaker or stronger drive) is not. Friction-limited
+wheels make the response to a command far from linear (on the mixed grid's body a command turns
+the robot at 0.58 of the commanded rate at gain 1.0 and 0.63 at gain 1.4), so no hand model of
+it is fitted. Instead each robot has shadow copies of its own body in a PyBullet world of their
+own, one per candidate gain, all starting where it starts (every episode starts at the origin,
+heading 0) and sent the same commands. The robot's heading readings score each shadow's heading:
+a Gaussian likelihood with the pretrained heading noise, about a constant offset fitted per
+shadow, so a heading bias does not enter. The shadow of the right gain replays the robot's
+motion exactly (measured: 0.0 m apart after 20 steps; the gain within 0.05-0.12 after 10 steps
+of random commands). The posterior over the candidates gives
+
+- the gain estimate (posterior mean, under a log-normal prior around the pretrained gain 1.0);
+- the command odometry's drive: the spec sheet times the estimate, instead of the robot's
+  configured gain (which an identifier must not read). At every step the episode's odometry is
+  replayed at the gain fitted now (:class:`ReplayableOdometry`) and the hardware estimator's
+  posterior rebuilt from its residuals, so the first steps, read before the gain was known,
+  do not keep a wrong bias in it. The shadows' own positions are exact, but the estimator was
+  trained on the command odometry's residuals, and fed exact ones it lost 31 points on a
+  gain-0.7 robot's task 1 (mixed grid, seed 0, 100 robots);
+- the command compensation: a drive stronger than the pretrained one is sent every command
+  scaled down to the pretrained drive (per axis, never up: a weaker drive would need commands
+  beyond the limit the policy saturates at), by the gain at a quantile of the posterior
+  (``compensation_quantile``: lower ones slow a stronger drive's first turns, higher ones let an
+  early over-estimate slow a robot with the pretrained drive). With the TRUE gain, the mixed
+  grid's diff_new at gain 1.4 (3 seeds, 100 robots) gets exactly the nominal robot's success.
+
+Holonomic robots are not fitted: their command odometry (exact for a known drive) still reads
+the configured gain.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+
+from bullet_transfer.config import HardwareProfile
+from bullet_transfer.config.identification import DriveFitConfig
+from bullet_transfer.envs.correction import CommandOdometry
+from bullet_transfer.envs.nav_batch import NavBatch
+
+
+def _shadow(profile: HardwareProfile, gain: float) -> HardwareProfile:
+    """``profile``'s body and spec sheet at drive ``gain``, with no per-episode drive draw (its
+    sensor's readings are never used)."""
+    actuator = dataclasses.replace(profile.actuator, gain=float(gain), speed_jitter=0.0, turn_jitter=0.0)
+    return dataclasses.replace(profile, name=f"{profile.name}@{gain:g}", actuator=actuator)
+
+
+def spec_scale(profile: HardwareProfile) -> np.ndarray:
+    """Command units per unit action on the spec sheet (gain 1): (speed, speed) holonomic,
+    (speed, turn rate) differential."""
+    a = profile.actuator
+    return np.array([a.max_speed, a.max_speed if profile.drive == "holonomic" else a.max_turn_rate])
+
+
+def pretrained_scale(pretrained: Sequence[HardwareProfile], profile: HardwareProfile) -> np.ndarray:
+    """The mean drive (spec times gain) of the pretrained robots of ``profile``'s drive and body
+    (of its drive alone where no pretrained robot has its body): the drive the policy knows."""
+    same = [p for p in pretrained if (p.drive, p.body) == (profile.drive, profile.body)] or \
+        [p for p in pretrained if p.drive == profile.drive]
+    if not same:
+        raise ValueError(f"no pretrained {profile.drive} robot to compare {profile.name!r}'s drive with")
+    return np.mean([spec_scale(p) * p.actuator.gain for p in same], axis=0)
+
+
+class DriveFit:
+    """The fit for every differential slot of ``batch`` (see the module docstring). ``start``
+    after each ``batch.reset``; ``compensate`` the policy's action before ``batch.step``;
+    ``step`` with that sent action after it; ``gain`` and ``odometry_scale`` are the fit so far."""
+
+    def __init__(self, batch: NavBatch, gains: Sequence[float], heading_std: float,
+                 prior_std: float = DriveFitConfig.prior_std,
+                 compensation_quantile: float = DriveFitConfig.compensation_quantile):
+        self.slots = np.flatnonzero(~batch.holonomic)
+        self.gains = np.asarray(sorted(set(float(g) for g in gains)), dtype=float)
+        self.K = len(self.gains)
+        self.sigma = max(float(heading_std), 0.01)  # a noiseless heading still leaves the physics' own spread
+        self.log_prior = -0.5 * (np.log(self.gains) / prior_std) ** 2
+        self.quantile = float(compensation_quantile)
+        profiles = [batch.profiles[s] for s in self.slots]
+        self.reference = np.array([pretrained_scale(batch.cfg.pretrain_profiles, p) for p in profiles]).reshape(-1, 2)
+        self.spec = np.array([spec_scale(p) for p in profiles]).reshape(-1, 2)
+        self.shadow = NavBatch(batch.cfg, [_shadow(p, g) for p in profiles for g in self.gains],
+                               tasks=batch.tasks, rng=np.random.default_rng(0)) if len(self.slots) else None
+        n = len(self.slots)
+        self.sum_e, self.sum_e2, self.count = np.zeros((n, self.K)), np.zeros((n, self.K)), 0
+        self.first_heading = np.zeros(n)
+
+    def start(self, batch: NavBatch) -> None:
+        """A new episode in every slot (after ``batch.reset``)."""
+        if self.shadow is None:
+            return
+        self.shadow.reset(np.repeat(batch.task_ids[self.slots], self.K))
+        self.first_heading = batch.reading[self.slots, 2].copy()
+        self.sum_e[:], self.sum_e2[:], self.count = 0.0, 0.0, 0
+
+    def posterior(self) -> np.ndarray:
+        """(n, K) weights over the candidate gains, from the headings read so far."""
+        n = max(self.count, 1)
+        rss = self.sum_e2 - self.sum_e ** 2 / n  # about each shadow's own constant offset
+        logp = self.log_prior - 0.5 * rss / self.sigma ** 2
+        w = np.exp(logp - logp.max(1, keepdims=True))
+        return w / w.sum(1, keepdims=True)
+
+    def gain(self) -> np.ndarray:
+        """(n,) the posterior-mean gain of each differential slot."""
+        return self.posterior() @ self.gains
+
+    def compensation(self) -> np.ndarray:
+        """(n, 2) factor on each differential slot's action: the pretrained drive over the drive
+        at the posterior's ``compensation_quantile`` gain, where that is below 1."""
+        at = np.argmax(np.cumsum(self.posterior(), 1) >= self.quantile - 1e-12, axis=1)
+        return np.minimum(1.0, self.reference / (self.spec * self.gains[at][:, None]))
+
+    def compensate(self, action: np.ndarray) -> np.ndarray:
+        """The action the robot is sent: ``action`` clipped to the policy's range, scaled by each
+        differential slot's compensation (holonomic slots unchanged)."""
+        if self.shadow is None:
+            return action
+        sent = np.array(action, dtype=np.float64)
+        sent[self.slots] = np.clip(sent[self.slots], -1.0, 1.0) * self.compensation()
+        return sent.astype(np.asarray(action).dtype)
+
+    def step(self, sent: np.ndarray, batch: NavBatch) -> None:
+        """After ``batch.step(sent)``: the shadows take the same commands, and the robot's new
+        heading reading scores them."""
+        if self.shadow is None:
+            return
+        self.shadow.step(np.repeat(np.asarray(sent, dtype=np.float64)[self.slots], self.K, axis=0))
+        predicted = self.shadow.true_pose[:, 2].reshape(-1, self.K)
+        seen = (batch.reading[self.slots, 2] - self.first_heading)[:, None]
+        e = np.angle(np.exp(1j * (seen - predicted)))  # the first reading's offset rides in every e
+        self.sum_e += e
+        self.sum_e2 += e * e
+        self.count += 1
+
+    def odometry_scale(self) -> np.ndarray:
+        """(n, 2) command units per unit action for each differential slot's command odometry:
+        its spec sheet times the fitted gain."""
+        return self.spec * self.gain()[:, None]
+
+    def close(self) -> None:
+        if self.shadow is not None:
+            self.shadow.close()
+
+
+class ReplayableOdometry(CommandOdometry):
+    """The command odometry, which keeps what it was given this episode so that the whole path
+    can be dead-reckoned again at another drive (``replayed``)."""
+
+    def start(self, observed_heading: np.ndarray) -> None:
+        super().start(observed_heading)
+        self.log: list[tuple] = [("start", np.array(observed_heading, dtype=float))]
+
+    def reheading(self, observed_heading: np.ndarray) -> None:
+        super().reheading(observed_heading)
+        self.log.append(("reheading", np.array(observed_heading, dtype=float)))
+
+    def step(self, action: np.ndarray, observed_heading: np.ndarray) -> np.ndarray:
+        self.log.append(("step", np.array(action, dtype=float), np.array(observed_heading, dtype=float)))
+        return super().step(action, observed_heading)
+
+    def replayed(self, scale: np.ndarray) -> list[np.ndarray]:
+        """The positions after the start and after each step so far, dead-reckoned again with
+        ``scale`` (N, 2) command units per unit action."""
+        again = CommandOdometry.__new__(CommandOdometry)
+        again.dt, again.holonomic, again.accel_step = self.dt, self.holonomic, self.accel_step
+        again.scale, again.xy, again.v = np.asarray(scale, dtype=float), np.zeros_like(self.xy), np.zeros_like(self.v)
+        path = []
+        for kind, *args in self.log:
+            if kind == "start":
+                again.start(args[0])
+                path.append(again.xy.copy())
+            elif kind == "reheading":
+                again.reheading(args[0])
+            else:
+                path.append(again.step(*args).copy())
+        return path
+
+
+class FittedOdometry(ReplayableOdometry):
+    """The command odometry of an online rollout with a drive fit: before each step it drives the
+    fitted slots at the gain fitted so far, after it the fit reads the new heading; ``rebuild``
+    takes every residual of the episode again against the path replayed at the gain fitted now."""
+
+    def __init__(self, batch: NavBatch, diff_accel_limit: float, fit: DriveFit):
+        super().__init__(batch, diff_accel_limit)
+        self.batch, self.fit = batch, fit
+
+    def start(self, observed_heading: np.ndarray) -> None:
+        super().start(observed_heading)
+        self.fit.start(self.batch)
+        self.seen = [self.batch.reading[:, :2].copy()]
+
+    def step(self, action: np.ndarray, observed_heading: np.ndarray) -> np.ndarray:
+        self.scale[self.fit.slots] = self.fit.odometry_scale()  # the fit so far, never the configured gain
+        xy = super().step(action, observed_heading)
+        self.fit.step(action, self.batch)
+        self.seen.append(self.batch.reading[:, :2].copy())
+        return xy
+
+    def rebuild(self, posterior, prior, features, t: int, estimator) -> None:
+        """``posterior`` (a GaussianPosterior) after reading ``t``: ``prior`` times the estimator's
+        factor of every reading so far, each against the replayed path; ``features[:t + 1]``
+        (T + 1, B, F) are rewritten to theirs."""
+        scale = self.scale.copy()
+        scale[self.fit.slots] = self.fit.odometry_scale()
+        T, holonomic = self.batch.episode_length, self.batch.holonomic
+        for k, (reading, xy) in enumerate(zip(self.seen, self.replayed(scale))):
+            features[k] = estimator.features(reading - xy, k / T, holonomic)
+        mean, log_std = estimator(features[:t + 1])
+        rebuilt = prior.clone()
+        for k in range(t + 1):
+            rebuilt.update(mean[k], log_std[k])
+        posterior.precision, posterior.eta = rebuilt.precision, rebuilt.eta

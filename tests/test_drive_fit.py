@@ -1,0 +1,178 @@
+"""The descriptor's drive fit (adapt/drive_fit.py, identification.descriptor.drive): a
+differential robot's drive gain read off its headings by shadow copies of its body, on real
+PyBullet bodies; the odometry at the fitted gain, never the configured one; a stronger drive's
+commands scaled down to the pretrained drive."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from torch.optim.optimizer import register_optimizer_step_post_hook
+
+from bullet_transfer.adapt.drive_fit import DriveFit, ReplayableOdometry, pretrained_scale, spec_scale
+from bullet_transfer.adapt.estimator import BiasToLatent, centroid_prior, new_estimator
+from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online, run_online
+from bullet_transfer.config import ConfigError, load_config, with_overrides
+from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.learn.ppo import pretraining_model
+
+GAINS = (0.5, 0.7, 1.0, 1.4, 2.0)
+
+
+def _diff(cfg, gain: float = 1.0, max_speed: float | None = None):
+    base = cfg.profile("diff_new")
+    actuator = dataclasses.replace(base.actuator, gain=gain, max_speed=max_speed or base.actuator.max_speed)
+    return dataclasses.replace(base, name="probe", actuator=actuator)
+
+
+def _drive(batch: NavBatch, fit: DriveFit, steps: int, seed: int = 1) -> np.ndarray:
+    """Random commands held for 4 steps, as sent (compensated) to the robots; the fit follows."""
+    rng = np.random.default_rng(seed)
+    batch.reset(np.zeros(batch.n, dtype=int))
+    fit.start(batch)
+    action = np.zeros((batch.n, 2))
+    for t in range(steps):
+        if t % 4 == 0:
+            action = rng.uniform(-1, 1, (batch.n, 2))
+        sent = fit.compensate(action)
+        batch.step(sent)
+        fit.step(sent, batch)
+    return sent
+
+
+@pytest.mark.parametrize("gain", [0.7, 1.0, 1.4])
+def test_the_fit_finds_the_drive_gain_and_its_shadow_replays_the_robot(gain):
+    cfg = load_config("mixed")
+    batch = NavBatch(cfg, [_diff(cfg, gain)] * 8 + [cfg.profile("holo_new")], rng=np.random.default_rng(3))
+    fit = DriveFit(batch, GAINS, heading_std=0.05)
+    try:
+        _drive(batch, fit, 20)
+        np.testing.assert_array_equal(fit.slots, np.arange(8))  # the holonomic slot is not fitted
+        np.testing.assert_allclose(fit.gain(), gain, atol=0.05)
+        # The shadow of the robot's own gain has moved exactly as the robot did.
+        k = GAINS.index(gain)
+        shadow_xy = fit.shadow.true_pose[:, :2].reshape(8, len(GAINS), 2)[:, k]
+        np.testing.assert_allclose(shadow_xy, batch.true_pose[:8, :2], atol=1e-6)
+    finally:
+        fit.close()
+        batch.close()
+
+
+def test_a_stronger_drive_is_sent_commands_scaled_to_the_pretrained_one_and_a_weaker_one_is_not():
+    cfg = load_config("mixed")
+    profiles = [_diff(cfg, 1.4)] * 4 + [_diff(cfg, 0.7)] * 4 + [cfg.profile("holo_new")]
+    batch = NavBatch(cfg, profiles, rng=np.random.default_rng(4))
+    fit = DriveFit(batch, GAINS, heading_std=0.05)
+    try:
+        _drive(batch, fit, 20)
+        np.testing.assert_allclose(fit.compensation()[:4], 1 / 1.4, atol=0.03)
+        np.testing.assert_array_equal(fit.compensation()[4:], 1.0)  # never scaled up
+        action = np.full((9, 2), 0.9)
+        sent = fit.compensate(action)
+        np.testing.assert_allclose(sent[:4], 0.9 / 1.4, atol=0.03)
+        np.testing.assert_array_equal(sent[4:], action[4:])  # the weaker robots and the holonomic one
+    finally:
+        fit.close()
+        batch.close()
+
+
+def test_the_pretrained_drive_is_the_same_drive_and_bodys_and_the_spec_sheet_has_no_gain():
+    cfg = load_config("mixed")
+    np.testing.assert_allclose(pretrained_scale(cfg.pretrain_profiles, _diff(cfg, 1.4)), [2.5, 4.0])
+    np.testing.assert_allclose(spec_scale(_diff(cfg, 1.4, max_speed=2.0)), [2.0, 4.0])
+    paper = load_config("paper")
+    with pytest.raises(ValueError, match="no pretrained differential robot"):
+        pretrained_scale(paper.pretrain_profiles, _diff(cfg))
+
+
+def test_the_replayed_odometry_is_the_live_one_at_the_same_drive():
+    cfg = load_config("mixed")
+    batch = NavBatch(cfg, [_diff(cfg)] * 3 + [cfg.profile("holo_new")], rng=np.random.default_rng(6))
+    try:
+        batch.reset(np.zeros(4, dtype=int))
+        odo = ReplayableOdometry(batch, 5.0)
+        odo.start(batch.reading[:, 2])
+        live = [odo.xy.copy()]
+        rng = np.random.default_rng(0)
+        for t in range(6):
+            if t == 2:
+                odo.reheading(batch.reading[:, 2] - 0.1)
+            action = rng.uniform(-1, 1, (4, 2))
+            batch.step(action)
+            live.append(odo.step(action, batch.reading[:, 2]).copy())
+        again = odo.replayed(odo.scale)
+        assert len(again) == len(live)
+        for a, b in zip(again, live):
+            np.testing.assert_array_equal(a, b)
+        slower = odo.replayed(odo.scale * 0.5)
+        assert np.abs(slower[-1]).sum() < np.abs(live[-1]).sum()
+    finally:
+        batch.close()
+
+
+def test_with_the_fit_nothing_reads_the_robots_configured_drive():
+    """The configured gain is what the fit identifies: with it on, a batch whose configured
+    drive (nominal_scale, the command odometry's default) is garbage runs bit for bit as one
+    whose is right; without the fit, the odometry reads it and the run differs."""
+    cfg = load_config("mixed")
+    torch.manual_seed(0)
+    model = pretraining_model(cfg)
+    est = new_estimator(cfg.estimator, model.spec.position_scale)
+    pretrained = list(cfg.pretrain_profiles)
+    outs = {}
+    for fitted in (True, False):
+        for garbage in (False, True):
+            batch = NavBatch(cfg, [_diff(cfg, 1.4)] * 4, rng=np.random.default_rng(2))
+            if garbage:
+                batch.nominal_scale *= 7.0  # command_scale, the physics, is untouched
+            fit = DriveFit(batch, GAINS, 0.05) if fitted else None
+            try:
+                ro = run_online(model, batch, np.arange(4), model.task_embedding.mean.detach()[np.arange(4)], est,
+                                BiasToLatent(model, pretrained),
+                                centroid_prior(pretrained, ["differential"] * 4, cfg.estimator.prior_std_scale),
+                                cfg.estimator.diff_accel_limit, drive_fit=fit)
+            finally:
+                if fit is not None:
+                    fit.close()
+                batch.close()
+            outs[fitted, garbage] = ro
+    torch.testing.assert_close(outs[True, False].estimate, outs[True, True].estimate, rtol=0, atol=0)
+    assert np.isfinite(outs[True, False].drive_gain).all() and outs[False, False].drive_gain is None
+    assert not torch.equal(outs[False, False].estimate, outs[False, True].estimate)
+
+
+def test_the_descriptor_with_the_fit_trains_nothing_on_the_robot_bit_for_bit():
+    cfg = with_overrides(load_config("mixed"), {"identification.descriptor.drive.gains": list(GAINS)})
+    modes = DescriptorIdentifier().modes(cfg)
+    assert modes["drive"].gains == GAINS
+    torch.manual_seed(0)
+    model = pretraining_model(cfg)
+    estimator = new_estimator(cfg.estimator, model.spec.position_scale)
+    before = {k: v.clone() for k, v in [*model.state_dict().items(), *(("est." + k, v) for k, v in estimator.state_dict().items())]}
+    steps = []
+    handle = register_optimizer_step_post_hook(lambda *_: steps.append(1))
+    try:
+        res = evaluate_online(model, cfg, estimator, _diff(cfg, 1.4), 4, seed=0, **modes)
+    finally:
+        handle.remove()
+    after = dict([*model.state_dict().items(), *(("est." + k, v) for k, v in estimator.state_dict().items())])
+    assert steps == [] and all(torch.equal(before[k], after[k]) for k in before)
+    assert res.first.shape == (4, 4) and res.carried.shape == (4, 4)
+
+
+def test_the_drive_fits_settings_are_checked_config_fields_hashed_only_with_gains():
+    used = with_overrides(load_config("mixed"), {"identification.methods": ["online", "descriptor"]})
+    assert "drive" not in used.to_dict()["identification"]["descriptor"]  # the hash before the fit
+    assert with_overrides(used, {"identification.descriptor.drive.gains": []}).hash() == used.hash()
+    assert with_overrides(used, {"identification.descriptor.drive.prior_std": 0.5}).hash() == used.hash()
+    fitted = with_overrides(used, {"identification.descriptor.drive.gains": [0.7, 1.0, 1.4]})
+    assert fitted.hash() != used.hash()
+    assert fitted.to_dict()["identification"]["descriptor"]["drive"]["gains"] == (0.7, 1.0, 1.4)
+    assert with_overrides(fitted, {"identification.descriptor.drive.compensation_quantile": 0.4}).hash() != fitted.hash()
+    with pytest.raises(ConfigError, match=r"identification\.descriptor\.drive\.gains\[1\].*0\.05"):
+        with_overrides(used, {"identification.descriptor.drive.gains": [1.0, 0.0]})
+    with pytest.raises(ConfigError, match=r"compensation_quantile.*0\.99"):
+        with_overrides(used, {"identification.descriptor.drive.compensation_quantile": 1.0})
