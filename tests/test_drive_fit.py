@@ -176,3 +176,32 @@ def test_the_drive_fits_settings_are_checked_config_fields_hashed_only_with_gain
         with_overrides(used, {"identification.descriptor.drive.gains": [1.0, 0.0]})
     with pytest.raises(ConfigError, match=r"compensation_quantile.*0\.99"):
         with_overrides(used, {"identification.descriptor.drive.compensation_quantile": 1.0})
+
+
+def test_a_fit_with_the_one_pretrained_gain_is_the_rollout_without_a_fit():
+    """Candidates [1.0] on robots of the pretrained drive: nothing to compensate and the odometry
+    at its own drive, so the rebuilt posterior (every residual again at every step) is the
+    product the plain rollout takes one reading at a time."""
+    cfg = load_config("mixed")
+    torch.manual_seed(0)
+    model = pretraining_model(cfg)
+    est = new_estimator(cfg.estimator, model.spec.position_scale)
+    pretrained = list(cfg.pretrain_profiles)
+    outs = []
+    for gains in (None, (1.0,)):
+        batch = NavBatch(cfg, [_diff(cfg)] * 4 + [cfg.profile("holo_new")] * 2, rng=np.random.default_rng(7))
+        fit = None if gains is None else DriveFit(batch, gains, 0.05)
+        try:
+            outs.append(run_online(model, batch, np.arange(6) % 4, model.task_embedding.mean.detach()[np.arange(6) % 4],
+                                   est, BiasToLatent(model, pretrained),
+                                   centroid_prior(pretrained, [p.drive for p in batch.profiles], cfg.estimator.prior_std_scale),
+                                   cfg.estimator.diff_accel_limit, drive_fit=fit))
+        finally:
+            if fit is not None:
+                fit.close()
+            batch.close()
+    torch.testing.assert_close(outs[0].features, outs[1].features, rtol=0, atol=1e-6)
+    torch.testing.assert_close(outs[0].estimate, outs[1].estimate, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(outs[0].success, outs[1].success)
+    np.testing.assert_array_equal(outs[1].drive_gain[:4], 1.0)
+    assert np.isnan(outs[1].drive_gain[4:]).all()
