@@ -43,6 +43,33 @@ def _drive(batch: NavBatch, fit: DriveFit, steps: int, seed: int = 1) -> np.ndar
     return sent
 
 
+def _rollouts(profiles, rng_seed: int, gains_per_run, tamper=None):
+    """One online rollout of an untrained mixed-grid model per entry of ``gains_per_run`` (None:
+    no drive fit), each on a fresh batch of ``profiles`` (``tamper(batch)`` first, if given)."""
+    cfg = load_config("mixed")
+    torch.manual_seed(0)
+    model = pretraining_model(cfg)
+    est = new_estimator(cfg.estimator, model.spec.position_scale)
+    pretrained, n = list(cfg.pretrain_profiles), len(profiles)
+    tasks = np.arange(n) % 4
+    outs = []
+    for gains in gains_per_run:
+        batch = NavBatch(cfg, profiles, rng=np.random.default_rng(rng_seed))
+        if tamper is not None:
+            tamper(batch)
+        fit = None if gains is None else DriveFit(batch, gains, 0.05)
+        try:
+            outs.append(run_online(model, batch, tasks, model.task_embedding.mean.detach()[tasks], est,
+                                   BiasToLatent(model, pretrained),
+                                   centroid_prior(pretrained, [p.drive for p in profiles], cfg.estimator.prior_std_scale),
+                                   cfg.estimator.diff_accel_limit, drive_fit=fit))
+        finally:
+            if fit is not None:
+                fit.close()
+            batch.close()
+    return outs
+
+
 @pytest.mark.parametrize("gain", [0.7, 1.0, 1.4])
 def test_the_fit_finds_the_drive_gain_and_its_shadow_replays_the_robot(gain):
     cfg = load_config("mixed")
@@ -118,30 +145,16 @@ def test_with_the_fit_nothing_reads_the_robots_configured_drive():
     drive (nominal_scale, the command odometry's default) is garbage runs bit for bit as one
     whose is right; without the fit, the odometry reads it and the run differs."""
     cfg = load_config("mixed")
-    torch.manual_seed(0)
-    model = pretraining_model(cfg)
-    est = new_estimator(cfg.estimator, model.spec.position_scale)
-    pretrained = list(cfg.pretrain_profiles)
-    outs = {}
-    for fitted in (True, False):
-        for garbage in (False, True):
-            batch = NavBatch(cfg, [_diff(cfg, 1.4)] * 4, rng=np.random.default_rng(2))
-            if garbage:
-                batch.nominal_scale *= 7.0  # command_scale, the physics, is untouched
-            fit = DriveFit(batch, GAINS, 0.05) if fitted else None
-            try:
-                ro = run_online(model, batch, np.arange(4), model.task_embedding.mean.detach()[np.arange(4)], est,
-                                BiasToLatent(model, pretrained),
-                                centroid_prior(pretrained, ["differential"] * 4, cfg.estimator.prior_std_scale),
-                                cfg.estimator.diff_accel_limit, drive_fit=fit)
-            finally:
-                if fit is not None:
-                    fit.close()
-                batch.close()
-            outs[fitted, garbage] = ro
-    torch.testing.assert_close(outs[True, False].estimate, outs[True, True].estimate, rtol=0, atol=0)
-    assert np.isfinite(outs[True, False].drive_gain).all() and outs[False, False].drive_gain is None
-    assert not torch.equal(outs[False, False].estimate, outs[False, True].estimate)
+
+    def garbage(batch):
+        batch.nominal_scale *= 7.0  # command_scale, the physics, is untouched
+
+    robots = [_diff(cfg, 1.4)] * 4
+    right_fit, right_plain = _rollouts(robots, 2, [GAINS, None])
+    wrong_fit, wrong_plain = _rollouts(robots, 2, [GAINS, None], tamper=garbage)
+    torch.testing.assert_close(right_fit.estimate, wrong_fit.estimate, rtol=0, atol=0)
+    assert np.isfinite(right_fit.drive_gain).all() and right_plain.drive_gain is None
+    assert not torch.equal(right_plain.estimate, wrong_plain.estimate)
 
 
 def test_the_descriptor_with_the_fit_trains_nothing_on_the_robot_bit_for_bit():
@@ -183,25 +196,9 @@ def test_a_fit_with_the_one_pretrained_gain_is_the_rollout_without_a_fit():
     at its own drive, so the rebuilt posterior (every residual again at every step) is the
     product the plain rollout takes one reading at a time."""
     cfg = load_config("mixed")
-    torch.manual_seed(0)
-    model = pretraining_model(cfg)
-    est = new_estimator(cfg.estimator, model.spec.position_scale)
-    pretrained = list(cfg.pretrain_profiles)
-    outs = []
-    for gains in (None, (1.0,)):
-        batch = NavBatch(cfg, [_diff(cfg)] * 4 + [cfg.profile("holo_new")] * 2, rng=np.random.default_rng(7))
-        fit = None if gains is None else DriveFit(batch, gains, 0.05)
-        try:
-            outs.append(run_online(model, batch, np.arange(6) % 4, model.task_embedding.mean.detach()[np.arange(6) % 4],
-                                   est, BiasToLatent(model, pretrained),
-                                   centroid_prior(pretrained, [p.drive for p in batch.profiles], cfg.estimator.prior_std_scale),
-                                   cfg.estimator.diff_accel_limit, drive_fit=fit))
-        finally:
-            if fit is not None:
-                fit.close()
-            batch.close()
-    torch.testing.assert_close(outs[0].features, outs[1].features, rtol=0, atol=1e-6)
-    torch.testing.assert_close(outs[0].estimate, outs[1].estimate, rtol=1e-5, atol=1e-5)
-    np.testing.assert_array_equal(outs[0].success, outs[1].success)
-    np.testing.assert_array_equal(outs[1].drive_gain[:4], 1.0)
-    assert np.isnan(outs[1].drive_gain[4:]).all()
+    plain, fitted = _rollouts([_diff(cfg)] * 4 + [cfg.profile("holo_new")] * 2, 7, [None, (1.0,)])
+    torch.testing.assert_close(plain.features, fitted.features, rtol=0, atol=1e-6)
+    torch.testing.assert_close(plain.estimate, fitted.estimate, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(plain.success, fitted.success)
+    np.testing.assert_array_equal(fitted.drive_gain[:4], 1.0)
+    assert np.isnan(fitted.drive_gain[4:]).all()
