@@ -174,6 +174,7 @@ def test_the_descriptor_with_the_fit_trains_nothing_on_the_robot_bit_for_bit():
     after = dict([*model.state_dict().items(), *(("est." + k, v) for k, v in estimator.state_dict().items())])
     assert steps == [] and all(torch.equal(before[k], after[k]) for k in before)
     assert res.first.shape == (4, 4) and res.carried.shape == (4, 4)
+    assert res.drive_gain.shape == (4, 4) and np.all((res.drive_gain >= 0.5) & (res.drive_gain <= 2.0))
 
 
 def test_the_drive_fits_settings_are_checked_config_fields_hashed_only_with_gains():

@@ -245,6 +245,7 @@ class OnlineResult:
     first_env_steps: int         # experience on the robot when the first episode ends
     carried_env_steps: int
     warm_estimate: torch.Tensor | None = None  # (episodes, z_hw_dim): z_e after the carry-over's first episode
+    drive_gain: np.ndarray | None = None       # (T, episodes): the drive fit's gain after each first episode
 
 
 def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
@@ -264,6 +265,7 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     drive = modes.pop("drive", None)
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)
+    gains: list[np.ndarray] = []
     try:
         if drive is not None and drive.gains:
             modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
@@ -273,8 +275,11 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
                           ec.diff_accel_limit, **modes) if carry else None
         for i, t in enumerate(tasks):
             z_task = task_latent(model, cfg, t, episodes)
-            first[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent, prior,
-                                  ec.diff_accel_limit, **modes).success
+            ro = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent, prior,
+                            ec.diff_accel_limit, **modes)
+            first[i] = ro.success
+            if ro.drive_gain is not None:
+                gains.append(ro.drive_gain)
             if warm is not None:
                 carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
                                         warm.posterior, ec.diff_accel_limit, **modes).success
@@ -284,7 +289,7 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
         batch.close()
     T = cfg.episode_length
     final = None if warm is None else warm.estimate[-1]
-    return OnlineResult(tasks, first, carried, T, 2 * T, final)
+    return OnlineResult(tasks, first, carried, T, 2 * T, final, np.stack(gains) if gains else None)
 
 
 def shortcut_r2(model: SkillModel, cfg: Config, estimator: HardwareEstimator, episodes: int,
@@ -336,6 +341,9 @@ class OnlineIdentifier:
         details = {"tasks": res.tasks, "episodes": int(res.first.shape[1]),
                    "first_successes": res.first.sum(1).tolist(), "carried_successes": res.carried.sum(1).tolist(),
                    "first_env_steps": res.first_env_steps, "carried_env_steps": res.carried_env_steps}
+        if res.drive_gain is not None and np.isfinite(res.drive_gain).all():  # a differential robot's drive fit
+            details["drive_gain"] = {"mean": round(float(res.drive_gain.mean()), 4),
+                                     "std": round(float(res.drive_gain.std()), 4)}
         curve = [{"env_steps": res.first_env_steps, "success": float(res.first.mean())},
                  {"env_steps": res.carried_env_steps, "success": float(res.carried.mean())}]
         estimates = [] if res.warm_estimate is None else [
