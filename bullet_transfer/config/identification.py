@@ -21,7 +21,9 @@ class DriveFitConfig:
     gains: tuple[float, ...] = field(default=(), metadata=_rng(0.05, 5.0))
     """Candidate drive gains (empty: no fit; the odometry assumes the robot's configured drive)."""
     prior_std: float = field(default=0.25, metadata=_rng(0.01, 10.0))
-    """Std of the log-normal prior over the gain, around the pretrained gain 1.0."""
+    """Std of the log-normal prior over the gain, around the pretrained gain 1.0 (mixed grid, as
+    for the quantile below: 0.15 0.757 / 0.953 / 0.906; 0.25 0.823 / 0.950 / 0.899; 0.4 0.827 /
+    0.943 / 0.883)."""
     compensation_quantile: float = field(default=0.5, metadata=_rng(0.01, 0.99))
     """Commands are scaled down by the gain at this quantile of the posterior. Mixed grid, 3 seeds
     x 100 robots, first episode, mean of 4 tasks (gain 1.4 / diff_new / heading bias 0.15):
