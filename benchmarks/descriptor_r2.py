@@ -57,10 +57,12 @@ def measure(folder: SeedFolder, drive: str, args) -> dict[str, float]:
     grid_tasks = [list(cfg.pretrain.tasks).index(int(t)) for t in tasks]
     flat = GaussianPosterior.from_moments(torch.zeros(args.robots, 2), torch.full((args.robots, 2), 1e3))
     batch = NavBatch(cfg, bots, rng=rng)
+    modes = DescriptorIdentifier().modes(cfg)
+    modes.pop("drive")  # evaluate_online's; the drive fit's R^2 is benchmarks/descriptor_drive.py's
     try:
         ro = run_online(model, batch, tasks, model.task_embedding.mean.detach()[grid_tasks], estimator,
                         BiasToLatent(model, profiles), flat, cfg.estimator.diff_accel_limit, acting_z_e=acting,
-                        **DescriptorIdentifier().modes(cfg))
+                        **modes)
     finally:
         batch.close()
     true_bias = np.array([p.sensor.bias for p in bots])
