@@ -35,6 +35,7 @@ the configured gain.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Sequence
 
@@ -141,6 +142,12 @@ class DriveFit:
         self.sum_e2 += e * e
         self.count += 1
 
+    def slot_gains(self, n: int) -> np.ndarray:
+        """(n,) the fitted gain of each of the batch's ``n`` slots, NaN where not fitted (holonomic)."""
+        out = np.full(n, np.nan)
+        out[self.slots] = self.gain()
+        return out
+
     def odometry_scale(self) -> np.ndarray:
         """(n, 2) command units per unit action for each differential slot's command odometry:
         its spec sheet times the fitted gain."""
@@ -170,18 +177,17 @@ class ReplayableOdometry(CommandOdometry):
     def replayed(self, scale: np.ndarray) -> list[np.ndarray]:
         """The positions after the start and after each step so far, dead-reckoned again with
         ``scale`` (N, 2) command units per unit action."""
-        again = CommandOdometry.__new__(CommandOdometry)
-        again.dt, again.holonomic, again.accel_step = self.dt, self.holonomic, self.accel_step
+        again = copy.copy(self)  # its settings; its own state arrays, which start() and step() write in place
         again.scale, again.xy, again.v = np.asarray(scale, dtype=float), np.zeros_like(self.xy), np.zeros_like(self.v)
         path = []
-        for kind, *args in self.log:
+        for kind, *args in self.log:  # CommandOdometry's own methods: the replay is not logged
             if kind == "start":
-                again.start(args[0])
+                CommandOdometry.start(again, *args)
                 path.append(again.xy.copy())
             elif kind == "reheading":
-                again.reheading(args[0])
+                CommandOdometry.reheading(again, *args)
             else:
-                path.append(again.step(*args).copy())
+                path.append(CommandOdometry.step(again, *args).copy())
         return path
 
 

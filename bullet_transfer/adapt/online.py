@@ -166,15 +166,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         view.step(action, batch)  # the newest frame's correction, with the gain of every reading so far
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B,
                          None if heading is None else np.broadcast_to(view.heading_bias, (B,)).copy(),
-                         None if noise is None else noise.covariance, _fitted_gains(drive_fit, B))
-
-
-def _fitted_gains(drive_fit: DriveFit | None, n: int) -> np.ndarray | None:
-    if drive_fit is None:
-        return None
-    out = np.full(n, np.nan)
-    out[drive_fit.slots] = drive_fit.gain()
-    return out
+                         None if noise is None else noise.covariance, drive_fit and drive_fit.slot_gains(B))
 
 
 def train_estimator(model: SkillModel, cfg: Config, seed: int) -> tuple[HardwareEstimator, list[dict]]:
