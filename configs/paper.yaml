@@ -28,3 +28,8 @@ transfer:
 physics:
   # One control step = 0.1 s; |action| = 1 moves 0.5 m per step (the paper's move clip).
   control_dt: 0.1
+learner:
+  # 3e-3 rather than the schema's 2e-3: seeds 0-4 reach the stopping point in 0.79 x the env
+  # steps (5.02M against 6.35M in all; 4e-3 was no better on seeds 0-2). benchmarks/RESULTS.md,
+  # "Pretraining throughput".
+  lr: 0.003
