@@ -141,18 +141,24 @@ def test_pretrain_refuses_to_overwrite_a_checkpoint_without_resume(tmp_path):
 
 
 def test_run_seeds_in_parallel_workers_match_one_after_another(tmp_path, smoke):
+    """With --baselines the model variants' pretrainings join the seeds in the worker pool:
+    the same numbers as the baselines stage pretraining them here, one after another."""
     seq, par = tmp_path / "seq", tmp_path / "par"
-    Runner(smoke, seq, seeds=(0, 1), progress=False, workers=1).run()
-    record = Runner(smoke, par, seeds=(0, 1), progress=False, workers=2).run()
+    Runner(smoke, seq, seeds=(0, 1), baselines=True, progress=False, workers=1).run()
+    record = Runner(smoke, par, seeds=(0, 1), baselines=True, progress=False, workers=2).run()
     assert {f"seed_{s}/{st}" for s in (0, 1) for st in ("pretrain", "estimator", "evaluate", "identify/new")} \
         <= set(record["stages"])
-    for s in (0, 1):
-        a = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(seq / f"seed_{s}" / "metrics.csv")]
-        b = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(par / f"seed_{s}" / "metrics.csv")]
-        assert a == b
-        ea = np.load(seq / f"seed_{s}" / "evaluation" / "cells.npz")
-        eb = np.load(par / f"seed_{s}" / "evaluation" / "cells.npz")
-        assert all(np.array_equal(ea[k], eb[k]) for k in ea.files)
+    assert "baselines" in record["stages"]
+    folders = [f"seed_{s}" for s in (0, 1)] + [f"baselines/{v}/seed_0" for v in ("combined", "no_hardware", "oracle")]
+    for f in folders:
+        a = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(seq / f / "metrics.csv")]
+        b = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(par / f / "metrics.csv")]
+        assert a == b, f
+        ea = np.load(seq / f / "evaluation" / "cells.npz")
+        eb = np.load(par / f / "evaluation" / "cells.npz")
+        assert all(np.array_equal(ea[k], eb[k]) for k in ea.files), f
+    rows = [json.loads((d / "baselines" / "summary.json").read_text())["baselines"] for d in (seq, par)]
+    assert rows[0] == rows[1]
     assert (par / "index.html").exists()
 
 

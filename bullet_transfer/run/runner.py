@@ -38,6 +38,7 @@ from bullet_transfer.sim.parallel import PhysicsWorkerError
 from bullet_transfer.config import MAX_SEED, Config, ConfigError, config_from_dict
 from bullet_transfer.config.load import MAX_SEEDS
 from bullet_transfer.core.io import write_json
+from bullet_transfer.pipeline.baselines.variants import baselines_seed, pretrain_variant, variants_to_pretrain
 from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.pipeline.lock import RunLock
 from bullet_transfer.pipeline.provenance import provenance
@@ -102,6 +103,14 @@ def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int, na
         done.append((stage.name, round(time.perf_counter() - t0, 2), time.strftime("%Y-%m-%dT%H:%M:%S")))
     send(queue, {"seed": seed, "done": True})
     return done
+
+
+def _pretrain_baseline_variant(config_dict: dict, source: str, run_dir: str, variant: str, seed: int) -> list:
+    """One model variant of ``--baselines`` pretrained, transferred and evaluated in a worker
+    process beside the seeds; the baselines stage here then finds it done. Nothing is recorded
+    for it in run.json: the baselines stage is, when it has run."""
+    pretrain_variant(config_from_dict(config_dict, source), RunFolder(run_dir), variant, seed)
+    return []
 
 
 # A worker process that died under a stage (PhysicsWorkerError: a physics worker; BrokenProcessPool:
@@ -209,13 +218,21 @@ class Runner:
                 todo.setdefault(st.seed, []).append(st.name)
             else:
                 bar.update(1)
+        # --baselines: its model variants are pretrainings of their own, queued after the seeds so
+        # that a worker a seed leaves idle takes one (the baselines stage here then only fine-tunes).
+        variants = variants_to_pretrain(self.folder, baselines_seed(self.seeds)) if self.baselines else []
         threads = self.cfg.learner.torch_threads
-        errors: list[tuple[int, BaseException]] = []
+        errors: list[tuple[str, BaseException]] = []
         queue, self.seed_lines = SPAWN.Queue(), SeedLines(list(todo), enabled=self.progress)
-        with worker_threads(threads), process_pool(min(self.workers, max(1, len(todo))), threads, queue) as pool:
-            futures = {pool.submit(_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir),
-                                   seed, names, self.tensorboard, self.baselines): seed for seed, names in todo.items()}
-            bar.set_description(f"run [seeds {', '.join(map(str, todo))} on {self.workers} workers]")
+        jobs = max(1, len(todo) + len(variants))
+        with worker_threads(threads), process_pool(min(self.workers, jobs), threads, queue) as pool:
+            args = (self.cfg.to_dict(), self.cfg.source, str(self.run_dir))
+            futures = {pool.submit(_run_seed_stages, *args, seed, names, self.tensorboard, self.baselines):
+                       f"seed {seed}" for seed, names in todo.items()}
+            futures.update({pool.submit(_pretrain_baseline_variant, *args, v, baselines_seed(self.seeds)):
+                            f"baseline {v}" for v in variants})
+            also = f" and {len(variants)} baseline pretrainings" if variants else ""
+            bar.set_description(f"run [seeds {', '.join(map(str, todo))}{also} on {self.workers} workers]")
             pending = set(futures)
             while pending:
                 finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
@@ -229,8 +246,8 @@ class Runner:
                         errors.append((futures[fut], exc))
         self.seed_lines.drain(queue)
         self.seed_lines.close()
-        for seed, exc in errors[1:]:
-            print(f"seed {seed} failed too: {type(exc).__name__}: {exc}", file=sys.stderr)
+        for job, exc in errors[1:]:
+            print(f"{job} failed too: {type(exc).__name__}: {exc}", file=sys.stderr)
         if errors:
             raise errors[0][1]  # the worker's own exception (the CLI maps user errors to exit 2)
 

@@ -15,6 +15,7 @@ Results go to ``baselines/summary.json`` beside the method's own row.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -92,19 +93,37 @@ NOTES = {"combined": "no latent for (new robot, other task): tasks other than th
          "oracle": "true bias given as z_e: upper bound"}
 
 
+def baselines_seed(seed_list: Sequence[int]) -> int:
+    """One seed: the baselines answer "does the alternative work at all", at equal budget."""
+    return seed_list[0]
+
+
+def variants_to_pretrain(run: RunFolder, seed: int) -> list[str]:
+    """The model variants whose folder under baselines/ is not evaluated yet."""
+    return [v for v in VARIANT_BASELINES if not run.baseline_seed(v, seed).cells.exists()]
+
+
+def pretrain_variant(cfg: Config, run: RunFolder, variant: str, seed: int, progress: bool = False) -> SeedFolder:
+    """Pretrain, transfer and evaluate one model variant under baselines/<variant>/ (resumed if
+    it was interrupted; nothing to do once evaluated). It reads nothing of the method's own
+    seed folders, so the runner can pretrain the variants beside the seeds (run/runner.py)."""
+    vdir = run.baseline_seed(variant, seed)
+    if not vdir.cells.exists():
+        pretrain_run(with_overrides(cfg, {"learner.variant": variant}), vdir.path, seed, resume=True,
+                     progress=progress)
+        run_transfer(vdir)
+        run_evaluation(vdir)
+    return vdir
+
+
 def run_baselines(cfg: Config, run: RunFolder | str | Path, seed_list, progress: bool = True) -> dict[str, Any]:
     """Writes baselines/summary.json (variants pretrained under baselines/<variant>/)."""
     run = RunFolder.of(run)
-    seed = seed_list[0]  # one seed: baselines answer "does the alternative work at all", at equal budget
+    seed = baselines_seed(seed_list)
     rows = [_variant_row("ours (separate embeddings)", run.seed(seed), cfg)]
     for variant in VARIANT_BASELINES:
-        vcfg = with_overrides(cfg, {"learner.variant": variant})
-        vdir = run.baseline_seed(variant, seed)
-        if not vdir.cells.exists():
-            pretrain_run(vcfg, vdir.path, seed, resume=True, progress=progress)
-            run_transfer(vdir)
-            run_evaluation(vdir)
-        rows.append(_variant_row(variant, vdir, vcfg))
+        vdir = pretrain_variant(cfg, run, variant, seed, progress=progress)
+        rows.append(_variant_row(variant, vdir, with_overrides(cfg, {"learner.variant": variant})))
     ft = finetune(run.seed(seed))
     rows.append({"name": "finetune", **{k: ft[k] for k in ("success", "low", "high")}, "env_steps": ft["env_steps"],
                  "pretrain_cells": ft["pretrain_cells_after"],
