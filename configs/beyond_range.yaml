@@ -50,6 +50,3 @@ transfer_map:
   step: 0.25
 identification:
   online_episodes: 200
-learner:
-  # The paper grid's learning rate, as in configs/paper.yaml (3e-3 rather than the schema's 2e-3).
-  lr: 0.003

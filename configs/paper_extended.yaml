@@ -37,6 +37,3 @@ transfer_map:
   low: -1.0
   high: 2.0
   step: 0.25
-learner:
-  # The paper grid's learning rate, as in configs/paper.yaml (3e-3 rather than the schema's 2e-3).
-  lr: 0.003

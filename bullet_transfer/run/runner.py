@@ -16,7 +16,9 @@ With several seeds and ``workers`` > 1 the per-seed stage chains (pretrain -> tr
 evaluate -> identify) run in parallel, one spawned process per seed at a time; each chain is
 a function of the config and its seed only, so the numbers do not depend on the number of
 workers. Only this process writes ``run.json``; the stages after the seeds (baselines,
-transfer map, report) run here.
+transfer map, report) run here. With ``--baselines`` the model variants' own pretrainings
+(pipeline/baselines/variants.py) are queued in the same pool after the seeds, so a worker
+that the last seed leaves idle takes one; the baselines stage here then only fine-tunes.
 """
 
 from __future__ import annotations
