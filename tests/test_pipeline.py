@@ -81,9 +81,11 @@ def test_rerun_trains_nothing_and_redraws_nothing(finished_run, smoke):
     assert pngs and all(p.stat().st_mtime_ns == t for p, t in pngs.items())
 
 
-def test_comparison_identifiers_run_only_with_baselines_and_join_a_finished_run_later(tmp_path):
-    """Seeds in worker processes (workers=2), which must see --baselines as the parent does."""
-    cfg = with_overrides(load_config("smoke"), {"evaluation.episodes_per_cell": 8})
+def test_comparison_identifiers_run_only_with_baselines_and_join_a_finished_run_later(tmp_path, smoke, finished_run):
+    """Seeds in worker processes (workers=2), which must see --baselines as the parent does. The
+    baselines' model variants then pretrain in the same pool, beside the seeds: the numbers of
+    ``finished_run``'s baselines stage, which pretrained them in one process."""
+    cfg = smoke
     out = tmp_path / "run"
     Runner(cfg, out, seeds=(0, 1), progress=False, workers=2).run()
     idents = [out / f"seed_{s}" / "identification" / "new.json" for s in (0, 1)]
@@ -97,6 +99,13 @@ def test_comparison_identifiers_run_only_with_baselines_and_join_a_finished_run_
         "q_pooling", "cem", "online", "online_carried"}
     # only identification (and the baselines) were added
     assert [(out / f"seed_{s}" / "checkpoint.pt").stat().st_mtime_ns for s in (0, 1)] == trained
+    for v in ("combined", "no_hardware", "oracle"):
+        a, b = (d / "baselines" / v / "seed_0" for d in (finished_run, out))
+        assert _metrics_without_timing(a / "metrics.csv") == _metrics_without_timing(b / "metrics.csv"), v
+        with np.load(a / "evaluation" / "cells.npz") as ea, np.load(b / "evaluation" / "cells.npz") as eb:
+            assert all(np.array_equal(ea[k], eb[k]) for k in ea.files), v
+    rows = [json.loads((d / "baselines" / "summary.json").read_text())["baselines"] for d in (finished_run, out)]
+    assert rows[0] == rows[1]
 
 
 def test_second_process_on_same_folder_is_refused(tmp_path, smoke):
@@ -141,24 +150,18 @@ def test_pretrain_refuses_to_overwrite_a_checkpoint_without_resume(tmp_path):
 
 
 def test_run_seeds_in_parallel_workers_match_one_after_another(tmp_path, smoke):
-    """With --baselines the model variants' pretrainings join the seeds in the worker pool:
-    the same numbers as the baselines stage pretraining them here, one after another."""
     seq, par = tmp_path / "seq", tmp_path / "par"
-    Runner(smoke, seq, seeds=(0, 1), baselines=True, progress=False, workers=1).run()
-    record = Runner(smoke, par, seeds=(0, 1), baselines=True, progress=False, workers=2).run()
+    Runner(smoke, seq, seeds=(0, 1), progress=False, workers=1).run()
+    record = Runner(smoke, par, seeds=(0, 1), progress=False, workers=2).run()
     assert {f"seed_{s}/{st}" for s in (0, 1) for st in ("pretrain", "estimator", "evaluate", "identify/new")} \
         <= set(record["stages"])
-    assert "baselines" in record["stages"]
-    folders = [f"seed_{s}" for s in (0, 1)] + [f"baselines/{v}/seed_0" for v in ("combined", "no_hardware", "oracle")]
-    for f in folders:
-        a = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(seq / f / "metrics.csv")]
-        b = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(par / f / "metrics.csv")]
-        assert a == b, f
-        ea = np.load(seq / f / "evaluation" / "cells.npz")
-        eb = np.load(par / f / "evaluation" / "cells.npz")
-        assert all(np.array_equal(ea[k], eb[k]) for k in ea.files), f
-    rows = [json.loads((d / "baselines" / "summary.json").read_text())["baselines"] for d in (seq, par)]
-    assert rows[0] == rows[1]
+    for s in (0, 1):
+        a = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(seq / f"seed_{s}" / "metrics.csv")]
+        b = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(par / f"seed_{s}" / "metrics.csv")]
+        assert a == b
+        ea = np.load(seq / f"seed_{s}" / "evaluation" / "cells.npz")
+        eb = np.load(par / f"seed_{s}" / "evaluation" / "cells.npz")
+        assert all(np.array_equal(ea[k], eb[k]) for k in ea.files)
     assert (par / "index.html").exists()
 
 

@@ -50,28 +50,31 @@ def _body_config(tmp: Path) -> Path:
     return tmp / "cfg.yaml"
 
 
-def test_an_edited_body_is_a_new_config_run_rebuilds_and_report_refuses_the_stale_folder(tmp_path):
+def test_an_edited_body_is_a_new_config_run_rebuilds_and_report_refuses_the_stale_folder(tmp_path, monkeypatch,
+                                                                                          capsys):
+    """In process through the CLI's main (relative paths, from the config's folder); the CLI's
+    one-line errors in a real process are tests/test_hostile_input.py's."""
+    from bullet_transfer.cli import main
+
+    monkeypatch.chdir(tmp_path)
     cfg_file = _body_config(tmp_path)
     before = load_config(cfg_file).hash()
-    first = subprocess.run([*CLI, "run", str(cfg_file), "--out", "run", *QUICK], capture_output=True, text=True,
-                           timeout=300, cwd=tmp_path)
-    assert first.returncode == 0, first.stderr
+    assert main(["run", str(cfg_file), "--out", "run", *QUICK]) == 0, capsys.readouterr().err
     urdf = tmp_path / "mybody.urdf"
     urdf.write_text(urdf.read_text().replace('<mass value="6.0"/>', '<mass value="7.0"/>'))
     assert load_config(cfg_file).hash() != before  # the URDF's bytes are part of the hash
-    report = subprocess.run([*CLI, "report", "run"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    lines = [ln for ln in report.stderr.splitlines() if ln.strip()]
-    assert report.returncode == 2 and len(lines) == 1 and "written for another config" in lines[0], report.stderr
-    again = subprocess.run([*CLI, "run", str(cfg_file), "--out", "run", *QUICK], capture_output=True, text=True,
-                           timeout=300, cwd=tmp_path)
-    assert again.returncode == 0, again.stderr
-    assert "a robot body file of this config changed" in again.stderr
+    capsys.readouterr()
+    code, err = main(["report", "run"]), capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and "written for another config" in lines[0], err
+    code, err = main(["run", str(cfg_file), "--out", "run", *QUICK]), capsys.readouterr().err
+    assert code == 0, err
+    assert "a robot body file of this config changed" in err
     record = yaml.safe_load((tmp_path / "run" / "run.json").read_text())
     quick = {"evaluation.episodes_per_cell": 8, "identification.methods": ["q_pooling"],  # QUICK's overrides
              "learner.max_env_steps": 1536}
     assert record["config_hash"] == with_overrides(load_config(cfg_file), quick).hash()
-    assert subprocess.run([*CLI, "report", "run"], capture_output=True, text=True, timeout=300,
-                          cwd=tmp_path).returncode == 0
+    assert main(["report", "run"]) == 0
 
 
 def test_a_config_without_body_files_hashes_its_values_alone():
