@@ -222,7 +222,8 @@ class Runner:
                 bar.update(1)
         # --baselines: its model variants are pretrainings of their own, queued after the seeds so
         # that a worker a seed leaves idle takes one (the baselines stage here then only fine-tunes).
-        variants = variants_to_pretrain(self.folder, baselines_seed(self.seeds)) if self.baselines else []
+        variant_seed = baselines_seed(self.seeds)
+        variants = variants_to_pretrain(self.folder, variant_seed) if self.baselines else []
         threads = self.cfg.learner.torch_threads
         errors: list[tuple[str, BaseException]] = []
         queue, self.seed_lines = SPAWN.Queue(), SeedLines(list(todo), enabled=self.progress)
@@ -231,7 +232,7 @@ class Runner:
             args = (self.cfg.to_dict(), self.cfg.source, str(self.run_dir))
             futures = {pool.submit(_run_seed_stages, *args, seed, names, self.tensorboard, self.baselines):
                        f"seed {seed}" for seed, names in todo.items()}
-            futures.update({pool.submit(_pretrain_baseline_variant, *args, v, baselines_seed(self.seeds)):
+            futures.update({pool.submit(_pretrain_baseline_variant, *args, v, variant_seed):
                             f"baseline {v}" for v in variants})
             also = f" and {len(variants)} baseline pretrainings" if variants else ""
             bar.set_description(f"run [seeds {', '.join(map(str, todo))}{also} on {self.workers} workers]")

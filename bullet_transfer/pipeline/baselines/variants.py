@@ -103,14 +103,18 @@ def variants_to_pretrain(run: RunFolder, seed: int) -> list[str]:
     return [v for v in VARIANT_BASELINES if not run.baseline_seed(v, seed).cells.exists()]
 
 
+def variant_config(cfg: Config, variant: str) -> Config:
+    """``cfg`` with the model variant ``variant`` (learner.variant)."""
+    return with_overrides(cfg, {"learner.variant": variant})
+
+
 def pretrain_variant(cfg: Config, run: RunFolder, variant: str, seed: int, progress: bool = False) -> SeedFolder:
     """Pretrain, transfer and evaluate one model variant under baselines/<variant>/ (resumed if
     it was interrupted; nothing to do once evaluated). It reads nothing of the method's own
     seed folders, so the runner can pretrain the variants beside the seeds (run/runner.py)."""
     vdir = run.baseline_seed(variant, seed)
     if not vdir.cells.exists():
-        pretrain_run(with_overrides(cfg, {"learner.variant": variant}), vdir.path, seed, resume=True,
-                     progress=progress)
+        pretrain_run(variant_config(cfg, variant), vdir.path, seed, resume=True, progress=progress)
         run_transfer(vdir)
         run_evaluation(vdir)
     return vdir
@@ -123,7 +127,7 @@ def run_baselines(cfg: Config, run: RunFolder | str | Path, seed_list, progress:
     rows = [_variant_row("ours (separate embeddings)", run.seed(seed), cfg)]
     for variant in VARIANT_BASELINES:
         vdir = pretrain_variant(cfg, run, variant, seed, progress=progress)
-        rows.append(_variant_row(variant, vdir, with_overrides(cfg, {"learner.variant": variant})))
+        rows.append(_variant_row(variant, vdir, variant_config(cfg, variant)))
     ft = finetune(run.seed(seed))
     rows.append({"name": "finetune", **{k: ft[k] for k in ("success", "low", "high")}, "env_steps": ft["env_steps"],
                  "pretrain_cells": ft["pretrain_cells_after"],
