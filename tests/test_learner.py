@@ -138,6 +138,43 @@ def test_same_seed_gives_identical_metrics(smoke):
     assert {k: v for k, v in c.items() if k not in TIMING} != a[0]
 
 
+def test_update_threads_give_the_numbers_of_the_serial_update(smoke):
+    """The critic's backward pass, q's fit and the embeddings' step in threads beside the
+    policy's pass: every metric, weight and optimizer moment as in one thread, bit for bit."""
+    def trained(threads: bool):
+        tr = _trainer(smoke)
+        tr.update_threads = threads
+        try:
+            rows = [{k: v for k, v in tr.iterate().items() if k not in TIMING} for _ in range(3)]
+            weights = [p.detach().numpy().tobytes() for p in tr.model.parameters()]
+            moments = [torch.as_tensor(t).numpy().tobytes() for opt in (tr.opt, tr.emb_opt, tr.q_opt)
+                       for state in opt.state_dict()["state"].values() for t in state.values()]
+            return rows, weights, moments, tr._threads is not None
+        finally:
+            tr.close()
+
+    serial, threaded = trained(False), trained(True)
+    assert threaded[3] and not serial[3]
+    assert threaded[:3] == serial[:3]
+
+
+def test_an_error_in_an_update_thread_is_raised_by_iterate(smoke, monkeypatch):
+    tr = _trainer(smoke)
+    tr.update_threads = True
+
+    def fails(*args, **kwargs):
+        raise RuntimeError("q's fit failed")
+
+    monkeypatch.setattr(tr, "_inference_update", fails)
+    try:
+        with pytest.raises(RuntimeError, match="q's fit failed"):
+            tr.iterate()
+    finally:
+        tr.close()
+    assert tr._threads is None
+    tr.close()  # idempotent
+
+
 def test_smoke_training_improves_success_over_untrained(smoke):
     tr = _trainer(smoke, seed=0)
     before = tr.evaluate(episodes=32, seed=99).mean()

@@ -24,6 +24,11 @@ With ``learner.policy_lag: 1`` step 2 gives the rollout acted with the weights b
 update, while the next one starts beside this update (learn/lagged.py), and steps 4-5 clip
 against the policy as the update starts, weighted by pi_proximal / pi_behaviour (decoupled PPO).
 
+Steps 4-6 touch disjoint parameters: when a core is idle during the update (a physics worker
+waits for the next rollout), the critic's backward pass and steps 5-6 run in threads beside the
+policy's pass (``Trainer._update_threads``). Every pass's permutation is drawn first, in the
+serial order, so the numbers are bit-identical either way (tests/test_learner.py).
+
 Who owns what: :class:`TrainingGrid` (learn/grid.py) is the batch layout (slot -> cell, ids, one-hots, env);
 :class:`Trainer` holds model and optimizers and performs the three updates; :func:`train` is
 the loop. The fine-tuning baseline (adapt/finetune.py) is a Trainer with another model and a
@@ -33,6 +38,7 @@ one-cell grid.
 from __future__ import annotations
 
 import time
+from concurrent import futures
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -53,6 +59,7 @@ from bullet_transfer.learn.metrics import iteration_row
 from bullet_transfer.learn.networks import ModelSpec, SkillModel, critic_input
 from bullet_transfer.learn.rollout import Rollout, run_episodes
 from bullet_transfer.learn.stopping import StoppingRule
+from bullet_transfer.sim import parallel
 
 __all__ = ["Callback", "NonFiniteError", "Trainer", "TrainingGrid", "grid_slots", "model_spec",
            "pretraining_model", "train"]
@@ -99,6 +106,10 @@ class Trainer:
         # Pretraining only: the fine-tuning baseline's one-cell grid stays on-policy.
         self.lag = LaggedRollouts(cfg, m.spec, seed, self.grid) if L.policy_lag and grid is None else None
         self.eval_pool: BatchPool | None = None  # made on the first stopping-rule evaluation
+        # Threads for the update's parts that share nothing (_update_threads); None: used when a
+        # core is idle during the update. The numbers are the same either way.
+        self.update_threads: bool | None = None
+        self._threads: futures.ThreadPoolExecutor | None = None
         self.iteration = self.env_steps = 0
         self.eval_env_steps = 0  # spent by the stopping rule's evaluations (not training)
         self.wall_seconds = 0.0
@@ -163,44 +174,75 @@ class Trainer:
         progress = min(1.0, self.env_steps / L.max_env_steps)
         for group in self.opt.param_groups:  # linear annealing (constant when the fraction is 1)
             group["lr"] = L.lr * (1.0 - (1.0 - L.lr_final_fraction) * progress)
-        stats = self._ppo_update(ro, z_steps, crit_in, adv, returns, step_weight)
+        # The permutations of every pass, drawn here in the order the passes have always drawn
+        # them (PPO's, then q's): the inference fit and the embeddings' step then need no shared
+        # generator and may run beside PPO's step (their parameters and inputs are their own).
+        n = T * B
+        ppo_order = [torch.randperm(n) for _ in range(L.epochs)]
+        q_order = [torch.randperm(n) for _ in range(L.inference_epochs)]
+        side = lambda: {**self._embedding_update(z, z_logp_old, shaped.sum(0), z_weight),  # noqa: E731
+                        **self._inference_update(ro, z_steps, q_order)}
+        threads = self._update_threads()
+        aside = threads.submit(side) if threads is not None else None
+        try:
+            stats = self._ppo_update(ro, z_steps, crit_in, adv, returns, ppo_order, step_weight, threads)
+        finally:
+            if aside is not None:  # never left changing the model after an error here
+                futures.wait([aside])
         stats["lr"] = self.opt.param_groups[0]["lr"]
-        stats.update(self._embedding_update(z, z_logp_old, shaped.sum(0), z_weight))
-        stats.update(self._inference_update(ro, z_steps))
+        stats.update(aside.result() if aside is not None else side())
         check_finite(self.iteration, **{k: v for k, v in stats.items() if k.endswith("loss")})
 
         done = time.perf_counter()
         self.wall_seconds += done - start
         return iteration_row(self, ro, stats, sim=ro.sim_seconds + ro.policy_seconds, update=done - t_update)
 
-    def _ppo_update(self, ro: Rollout, z, crit_in, adv, returns, weight=None) -> dict[str, float]:
+    def _ppo_update(self, ro: Rollout, z, crit_in, adv, returns, order, weight=None,
+                    threads: futures.Executor | None = None) -> dict[str, float]:
+        """PPO's passes over the minibatches of ``order``. The critic's loss has parameters of its
+        own, so its backward pass runs apart from the policy's (in ``threads`` when given): the
+        gradients are those of the summed loss, bit for bit, and one clipped step takes both."""
         L, m = self.cfg.learner, self.model
         flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731
         obs, act, logp_old, zf, cin = flat(ro.obs), flat(ro.actions), flat(ro.logp), flat(z), flat(crit_in)
         advf, retf = flat(adv), flat(returns)
         n = obs.shape[0]
         mb = min(L.minibatch, n)
-        for _ in range(L.epochs):
-            for idx in torch.randperm(n).split(mb):
-                dist = m.action_dist(obs[idx], zf[idx])  # the z actually used, never its mean
-                logp = dist.log_prob(act[idx]).sum(-1)
-                a = advf[idx]
-                if L.advantage_norm == "batch":
-                    a = (a - a.mean()) / (a.std() + 1e-8)
-                ratio = torch.exp(logp - logp_old[idx])
-                surrogate = clipped_surrogate(ratio, a, L.clip)
-                if weight is not None:  # a lagged rollout: pi_proximal / pi_behaviour, truncated
-                    surrogate = surrogate * weight.reshape(-1)[idx]
-                pg_loss = -surrogate.mean()
-                v_loss = ((m.value(cin[idx]) - retf[idx]) ** 2).mean()
-                entropy = dist.entropy().sum(-1).mean()
-                loss = pg_loss + L.value_coef * v_loss - L.alpha3 * entropy
-                check_finite(self.iteration, ppo_loss=loss.detach())
+        params = [p for g in self.opt.param_groups for p in g["params"]]
+
+        def critic_step(idx) -> torch.Tensor:
+            v_loss = ((m.value(cin[idx]) - retf[idx]) ** 2).mean()
+            (L.value_coef * v_loss).backward()
+            return v_loss
+
+        for perm in order:
+            for idx in perm.split(mb):
                 self.opt.zero_grad()
-                loss.backward()
-                nn.utils.clip_grad_norm_([p for g in self.opt.param_groups for p in g["params"]], L.max_grad_norm)
+                critic = threads.submit(critic_step, idx) if threads is not None else None
+                try:
+                    dist = m.action_dist(obs[idx], zf[idx])  # the z actually used, never its mean
+                    logp = dist.log_prob(act[idx]).sum(-1)
+                    a = advf[idx]
+                    if L.advantage_norm == "batch":
+                        a = (a - a.mean()) / (a.std() + 1e-8)
+                    ratio = torch.exp(logp - logp_old[idx])
+                    surrogate = clipped_surrogate(ratio, a, L.clip)
+                    if weight is not None:  # a lagged rollout: pi_proximal / pi_behaviour, truncated
+                        surrogate = surrogate * weight.reshape(-1)[idx]
+                    pg_loss = -surrogate.mean()
+                    entropy = dist.entropy().sum(-1).mean()
+                    (pg_loss - L.alpha3 * entropy).backward()
+                finally:
+                    if critic is not None:
+                        futures.wait([critic])
+                v_loss = critic.result() if critic is not None else critic_step(idx)
+                nn.utils.clip_grad_norm_(params, L.max_grad_norm)
                 self.opt.step()
-                check_finite(self.iteration, **{f"parameter {k}": p.detach() for k, p in m.policy.named_parameters()})
+        loss = pg_loss + L.value_coef * v_loss - L.alpha3 * entropy
+        # Once per update, not per minibatch: a non-finite loss or step leaves the weights
+        # non-finite, so the last minibatch shows it, and nothing is written before this check.
+        check_finite(self.iteration, ppo_loss=loss.detach(),
+                     **{f"parameter {k}": p.detach() for k, p in m.policy.named_parameters()})
         return {"policy_loss": pg_loss.item(), "value_loss": v_loss.item(), "policy_entropy": entropy.item(),
                 "policy_std": m.policy_log_std.exp().mean().item()}
 
@@ -217,12 +259,12 @@ class Trainer:
             self.emb_opt.step()
         return {"embedding_loss": loss.item()}
 
-    def _inference_update(self, ro: Rollout, z_steps) -> dict[str, Any]:
+    def _inference_update(self, ro: Rollout, z_steps, order) -> dict[str, Any]:
         L, m = self.cfg.learner, self.model
         q_in, target = ro.q_input.reshape(-1, ro.q_input.shape[-1]), z_steps.reshape(-1, z_steps.shape[-1])
         n = q_in.shape[0]
-        for _ in range(L.inference_epochs):
-            for idx in torch.randperm(n).split(min(L.minibatch, n)):
+        for perm in order:
+            for idx in perm.split(min(L.minibatch, n)):
                 loss = -m.inference_dist(q_in[idx]).log_prob(target[idx]).sum(-1).mean()
                 self.q_opt.zero_grad()
                 loss.backward()
@@ -257,12 +299,29 @@ class Trainer:
             self.eval_env_steps += res.success.size * T
         return rates
 
+    def _update_threads(self) -> futures.ThreadPoolExecutor | None:
+        """Two threads for the critic's backward pass and for q's fit and the embeddings' step,
+        beside the policy's pass here, when a core is idle during the update (a physics worker
+        waits for the next rollout; a lagged rollout would run there instead). Threads, not
+        processes: the model is shared, and torch releases the GIL inside each operation."""
+        use = self.update_threads
+        if use is None:
+            use = self.lag is None and parallel.physics_workers() > 0
+        if not use:
+            return None
+        if self._threads is None:
+            self._threads = futures.ThreadPoolExecutor(2, thread_name_prefix="update")
+        return self._threads
+
     def _eval_pool(self) -> BatchPool:
         if self.eval_pool is None:
             self.eval_pool = BatchPool(self.cfg)
         return self.eval_pool
 
     def close(self) -> None:
+        if self._threads is not None:
+            self._threads.shutdown()
+            self._threads = None
         if self.lag is not None:
             self.lag.close()
         self.grid.batch.close()
