@@ -35,11 +35,11 @@ def _run_cmd(out: Path) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("reference") / "run"
-    proc = subprocess.run(_run_cmd(out), capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    return out
+def reference(shared_smoke_run) -> Path:
+    """The uninterrupted run of _run_cmd's settings (tests/conftest.py runs it once per session)."""
+    expected = with_overrides(load_config("smoke"), {"evaluation.episodes_per_cell": 8}).hash()
+    assert json.loads((shared_smoke_run / "run.json").read_text())["config_hash"] == expected, EPISODES
+    return shared_smoke_run
 
 
 # ----------------------------------------------------------------------------- what is compared

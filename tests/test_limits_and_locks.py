@@ -47,10 +47,9 @@ def _snapshot(folder: Path, lock: bool = True) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def finished_run(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("finished") / "run"
-    assert cli_main(["run", "smoke", "--out", str(out), *FAST]) == 0
-    return out
+def finished_run(shared_smoke_run) -> Path:
+    """``run smoke`` with FAST's settings (tests/conftest.py); tests change only copies of it."""
+    return shared_smoke_run
 
 
 @pytest.fixture

@@ -5,9 +5,7 @@ Gymnasium's RecordVideo and SB3's evaluate_policy, and no string dispatch on met
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
 import sys
 from importlib import metadata
 from pathlib import Path
@@ -29,10 +27,22 @@ QUICK = ["--set", "evaluation.episodes_per_cell=8", "--set", "identification.onl
          "--set", "identification.eval_episodes=8", "--set", "learner.max_env_steps=1536"]  # 2 iterations
 
 
-def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
-    return subprocess.run([sys.executable, "-m", "bullet_transfer.cli", *args], capture_output=True, text=True,
-                          timeout=300, cwd=cwd, env=env)
+@pytest.fixture
+def cli(tmp_path, monkeypatch, capsys):
+    """The CLI's main in this process, from ``tmp_path`` with tests/ importable (the plug-ins of
+    tests/plugins_broken.py): (exit code, stderr). The CLI's one-line errors in a real process
+    are tests/test_hostile_input.py's."""
+    from bullet_transfer.cli import main
+
+    monkeypatch.syspath_prepend(str(TESTS))
+    monkeypatch.chdir(tmp_path)
+
+    def run(*args: str) -> tuple[int, str]:
+        capsys.readouterr()
+        code = main(list(args))
+        return code, capsys.readouterr().err
+
+    return run
 
 
 # ----------------------------------------------------------------------------- registry
@@ -97,19 +107,18 @@ def test_a_bad_method_in_a_config_is_a_config_error(override, match):
     ("plugins_broken:Missing", "cannot load"),
     ("plugins_broken:TrainsEverything", "freezes_pretrained"),
 ])
-def test_a_plugin_that_cannot_be_used_is_refused_before_anything_runs(name, match, tmp_path):
+def test_a_plugin_that_cannot_be_used_is_refused_before_anything_runs(name, match, tmp_path, cli):
     sys.path.insert(0, str(TESTS))
     try:
         with pytest.raises(PluginError, match=match):
             check_methods(with_overrides(load_config("smoke"), {"transfer.adapter": name}))
     finally:
         sys.path.remove(str(TESTS))
-    proc = _cli("run", "smoke", "--out", str(tmp_path / "out"), "--quiet", "--set", f"transfer.adapter={name}",
-                cwd=tmp_path)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
+    code, err = cli("run", "smoke", "--out", str(tmp_path / "out"), "--quiet", "--set", f"transfer.adapter={name}")
+    assert code == 2, err
+    lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("bullet-transfer: error:") and name.split(":")[1] in lines[0] \
-        or "plugins_unimportable" in lines[0], proc.stderr
+        or "plugins_unimportable" in lines[0], err
     assert not (tmp_path / "out").exists()
 
 
@@ -118,23 +127,22 @@ def test_a_plugin_that_cannot_be_used_is_refused_before_anything_runs(name, matc
     ("plugins_broken:WrongType", 2, "returned dict, not an Adaptation"),
     ("plugins_broken:NaNLatent", 3, "non-finite z_e"),
 ])
-def test_a_plugin_that_fails_in_the_run_is_one_line_and_loses_nothing(adapter, code, match, tmp_path):
+def test_a_plugin_that_fails_in_the_run_is_one_line_and_loses_nothing(adapter, code, match, tmp_path, cli):
     out = tmp_path / "out"
-    proc = _cli("run", "smoke", "--out", str(out), "--quiet", "--set", f"transfer.adapter={adapter}", *QUICK,
-                cwd=tmp_path)
-    assert proc.returncode == code, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and adapter in lines[0] and re.search(match, lines[0]), proc.stderr
+    exit_code, err = cli("run", "smoke", "--out", str(out), "--quiet", "--set", f"transfer.adapter={adapter}", *QUICK)
+    assert exit_code == code, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and adapter in lines[0] and re.search(match, lines[0]), err
     record = json.loads((out / "run.json").read_text())
     assert "seed_0/pretrain" in record["stages"] and (out / "seed_0" / "checkpoint.pt").is_file()
     assert not (out / "seed_0" / "transfer" / "new" / "result.json").exists()
 
 
-def test_a_non_finite_identifier_estimate_exits_3(tmp_path):
-    proc = _cli("run", "smoke", "--out", str(tmp_path / "out"), "--quiet", *QUICK,
-                "--set", "identification.methods=[q_pooling, plugins_broken:NaNIdentifier]", cwd=tmp_path)
-    assert proc.returncode == 3, proc.stderr
-    assert "plugins_broken:NaNIdentifier" in proc.stderr and "non-finite z_e" in proc.stderr
+def test_a_non_finite_identifier_estimate_exits_3(tmp_path, cli):
+    code, err = cli("run", "smoke", "--out", str(tmp_path / "out"), "--quiet", *QUICK,
+                    "--set", "identification.methods=[q_pooling, plugins_broken:NaNIdentifier]")
+    assert code == 3, err
+    assert "plugins_broken:NaNIdentifier" in err and "non-finite z_e" in err
 
 
 # ----------------------------------------------------------------------------- the example plug-in in a run

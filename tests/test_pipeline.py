@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from bullet_transfer.analysis.aggregate import aggregate_run, expected_nearest
+from bullet_transfer.cli import main
 from bullet_transfer.config import ConfigError, load_config, with_overrides
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.evaluate import run_evaluation
@@ -122,7 +123,7 @@ def test_run_folder_of_another_config_is_refused(finished_run, smoke):
 
 
 @pytest.mark.parametrize("kind", ["file", "unwritable"])
-def test_bad_output_folder_is_a_clear_cli_error(tmp_path, kind):
+def test_bad_output_folder_is_a_clear_cli_error(tmp_path, kind, capsys):
     if kind == "file":
         out = tmp_path / "afile"
         out.write_text("keep me")
@@ -133,19 +134,17 @@ def test_bad_output_folder_is_a_clear_cli_error(tmp_path, kind):
             ro = tmp_path / "ro"
             ro.mkdir(mode=0o500)
             out = ro / "run"
-    proc = subprocess.run([sys.executable, "-m", "bullet_transfer.cli", "run", "smoke", "--out", str(out),
-                           "--quiet"], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2, proc.stderr
-    assert "Traceback" not in proc.stderr and "output folder" in proc.stderr
+    code, err = main(["run", "smoke", "--out", str(out), "--quiet"]), capsys.readouterr().err
+    assert code == 2, err
+    assert "Traceback" not in err and "output folder" in err
     if kind == "file":
         assert out.read_text() == "keep me"
 
 
-def test_pretrain_refuses_to_overwrite_a_checkpoint_without_resume(tmp_path):
+def test_pretrain_refuses_to_overwrite_a_checkpoint_without_resume(tmp_path, capsys):
     (tmp_path / "checkpoint.pt").write_bytes(b"earlier work")
-    proc = subprocess.run([sys.executable, "-m", "bullet_transfer.cli", "pretrain", "smoke", "--out", str(tmp_path),
-                           "--quiet"], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "--resume" in proc.stderr
+    code, err = main(["pretrain", "smoke", "--out", str(tmp_path), "--quiet"]), capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and "--resume" in err
     assert (tmp_path / "checkpoint.pt").read_bytes() == b"earlier work"
 
 
@@ -165,10 +164,9 @@ def test_run_seeds_in_parallel_workers_match_one_after_another(tmp_path, smoke):
     assert (par / "index.html").exists()
 
 
-def test_unfinished_or_missing_checkpoint_is_a_clear_error(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "bullet_transfer.cli", "transfer", str(tmp_path)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "no pretrained checkpoint" in proc.stderr
+def test_unfinished_or_missing_checkpoint_is_a_clear_error(tmp_path, capsys):
+    code, err = main(["transfer", str(tmp_path)]), capsys.readouterr().err
+    assert code == 2 and "no pretrained checkpoint" in err
 
 
 def test_parse_seeds():
@@ -192,17 +190,28 @@ def _metrics_without_timing(path: Path) -> list[dict[str, str]]:
         return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in csv.DictReader(fh)]
 
 
+def _pretrain_args(out: Path, *extra: str) -> list[str]:
+    return ["pretrain", "smoke", "--out", str(out), "--seed", "2", "--quiet", *extra]
+
+
 def _pretrain_cmd(out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "bullet_transfer.cli", "pretrain", "smoke", "--out", str(out), "--seed", "2",
-            "--quiet", *extra]
+    return [sys.executable, "-m", "bullet_transfer.cli", *_pretrain_args(out, *extra)]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_pretraining(tmp_path_factory) -> Path:
+    """The pretraining the killed ones resume towards, once for the module, in this process."""
+    out = tmp_path_factory.mktemp("full") / "run"
+    assert main(_pretrain_args(out)) == 0
+    return out
 
 
 @pytest.mark.parametrize("kill_after_rows", [1, 4])
-def test_sigkill_mid_pretraining_then_resume_gives_identical_metrics(tmp_path, kill_after_rows):
+def test_sigkill_mid_pretraining_then_resume_gives_identical_metrics(tmp_path, kill_after_rows,
+                                                                     uninterrupted_pretraining):
     import signal
     import time
 
-    subprocess.run(_pretrain_cmd(tmp_path / "full"), check=True, capture_output=True, timeout=300)
     run = tmp_path / "killed"
     proc = subprocess.Popen(_pretrain_cmd(run), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     metrics = run / "metrics.csv"
@@ -216,7 +225,7 @@ def test_sigkill_mid_pretraining_then_resume_gives_identical_metrics(tmp_path, k
     killed_rows = len(_metrics_without_timing(metrics))
     assert killed_rows >= kill_after_rows
     subprocess.run(_pretrain_cmd(run, "--resume"), check=True, capture_output=True, timeout=300)
-    assert _metrics_without_timing(metrics) == _metrics_without_timing(tmp_path / "full" / "metrics.csv")
+    assert _metrics_without_timing(metrics) == _metrics_without_timing(uninterrupted_pretraining / "metrics.csv")
 
 
 def test_drive_type_cluster_measures():

@@ -103,11 +103,9 @@ def test_noise_matching_never_amplifies_a_quieter_sensor():
 
 
 @pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("robust") / "run"
-    cfg = with_overrides(load_config("smoke"), {"evaluation.episodes_per_cell": 8})
-    Runner(cfg, out, seeds=(0,), progress=False).run()
-    return out
+def smoke_run(shared_smoke_run):
+    """The smoke config with 8 evaluation episodes per cell, finished (tests/conftest.py)."""
+    return shared_smoke_run
 
 
 @pytest.mark.parametrize("variance", [0.0, 1e-6])
