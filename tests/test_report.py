@@ -225,6 +225,30 @@ def test_figures_reused_from_another_report_only_when_inputs_match(run_dir, tmp_
     assert set(drawn) == {"transfer_map.png", "fig3_task_embedding.png"}
 
 
+def test_with_the_helper_up_its_first_figure_is_drawn_there_byte_for_byte(run_dir, tmp_path, no_figure_cache,
+                                                                        monkeypatch):
+    """In a run the helper process is up (core/processes.py): it draws Fig. 2 while this process
+    draws the rest; every file is the one a report drawn here alone writes."""
+    from bullet_transfer.core.processes import helper_pool, stop_helper
+    from bullet_transfer.report import build as B
+
+    sent = []
+    draw_aside = B._draw_aside
+    monkeypatch.setattr(B, "_draw_aside", lambda *a: sent.append(draw_aside(*a)) or sent[-1])
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    shutil.rmtree(copy / "figures")
+    helper_pool(1)
+    try:
+        present, drawn = B.render_figures(copy, B.collect(copy))
+    finally:
+        stop_helper()
+    assert drawn == present and present[0] == "fig2_pretrain_trajectories.png"
+    assert len(sent) == 1 and sent[0] is not None and sent[0].done()
+    for name in present:
+        assert (copy / "figures" / name).read_bytes() == (run_dir / "figures" / name).read_bytes(), name
+
+
 def test_the_figure_cache_gives_a_second_folder_every_figure_drawn_for_the_same_inputs(run_dir, tmp_path,
                                                                                      monkeypatch):
     from bullet_transfer.report import build as B

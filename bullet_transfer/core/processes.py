@@ -140,6 +140,12 @@ def helper_running() -> bool:
     return _helper is not None
 
 
+def running_helper() -> ProcessPoolExecutor | None:
+    """The helper if it is up (whatever its thread count), else None: for work that is worth
+    sending only to a process already started (the report's figures, report/build.py)."""
+    return _helper
+
+
 def stop_helper() -> None:
     global _helper
     if _helper is not None:

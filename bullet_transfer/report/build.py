@@ -23,10 +23,12 @@ inputs, drawing, input hashes), ``summary`` (summary.json / .csv), ``html`` (the
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import Future
 from pathlib import Path
 from urllib.parse import quote
 
 from bullet_transfer.core.io import atomic_write, write_json, write_text
+from bullet_transfer.core.processes import running_helper
 from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.pipeline.provenance import git_commit, package_versions
 from bullet_transfer.pipeline.validate import image_decodes
@@ -34,7 +36,7 @@ from bullet_transfer.report import figures as F
 from bullet_transfer.report.collect import ReportData, collect, read_json
 from bullet_transfer.report.figure_cache import FigureCache
 from bullet_transfer.report.html import render_page
-from bullet_transfer.report.specs import FIGURES, figure_captions, figure_specs, input_hash
+from bullet_transfer.report.specs import FIGURES, FigureSpec, figure_captions, figure_specs, input_hash
 from bullet_transfer.report.summary import summary_rows, write_summary
 
 __all__ = ["build_report", "FIGURES", "collect", "render_figures"]
@@ -53,10 +55,11 @@ def render_figures(run_dir: Path, data: ReportData, reuse_from: Sequence[Path] =
     run = RunFolder(run_dir)
     cache = FigureCache.from_env()
     old = _figure_hashes(run)
+    specs = figure_specs(data)
     others: list[tuple[RunFolder, dict[str, str]]] | None = None  # read on the first figure to redraw
-    new, present, drawn = {}, [], []
-    for name, spec in figure_specs(data).items():
-        h = input_hash(spec.inputs)
+    new, drawn = {}, []
+    for name, spec in specs.items():
+        h = new[name] = input_hash(spec.inputs)
         target = run.figures_dir / name
         if old.get(name) != h or not target.is_file() or not image_decodes(target):
             if others is None:
@@ -67,17 +70,45 @@ def render_figures(run_dir: Path, data: ReportData, reuse_from: Sequence[Path] =
             if found is not None:
                 atomic_write(target, lambda fh: fh.write(found))
             else:
-                if spec.write is not None:
-                    spec.write(target)
-                else:
-                    F.save(spec.draw(), target)
-                cache.store(name, h, target)
                 drawn.append(name)
-        new[name] = h
-        present.append(name)
+    aside = _draw_aside(run.path, drawn)
+    try:
+        for name in drawn[1 if aside is not None else 0:]:
+            _draw(specs[name], run.figures_dir / name)
+    finally:
+        if aside is not None:  # raises what failed there; never left writing after an error here
+            aside.result()
+    for name in drawn:
+        cache.store(name, new[name], run.figures_dir / name)
     if new != old:
         write_json(run.figure_hashes, new)
-    return present, drawn
+    return list(specs), drawn
+
+
+def _draw(spec: FigureSpec, target: Path) -> None:
+    if spec.write is not None:
+        spec.write(target)
+    else:
+        F.save(spec.draw(), target)
+
+
+def _draw_aside(run_dir: Path, names: list[str]) -> Future | None:
+    """The first figure of ``names`` drawn in the helper process, when it is up and there is more
+    than one to draw: the first is the grid of every pretraining cell's trajectories (Fig. 2), a
+    third of a fresh report's drawing time, while this process draws the rest."""
+    helper = running_helper()
+    if helper is None or len(names) < 2:
+        return None
+    return helper.submit(draw_figures, str(run_dir), names[:1])
+
+
+def draw_figures(run_dir: str, names: list[str]) -> None:
+    """Draw the named figures of a run folder from its artifacts (in the helper process; the same
+    inputs as the caller's, as the folder's artifacts do not change while its report is built)."""
+    run = RunFolder(Path(run_dir))
+    specs = figure_specs(collect(run.path))
+    for name in names:
+        _draw(specs[name], run.figures_dir / name)
 
 
 def build_report(run_dir: Path, reuse_figures_from: Sequence[Path] = ()) -> Path:
