@@ -148,3 +148,23 @@ def test_wilson_known_values():
     assert hi == 1.0 and lo == pytest.approx(0.7225, abs=1e-4)
     lo90, hi90 = wilson_interval(8, 10, confidence=0.90)
     assert 0.4902 < lo90 < hi90 < 0.9433
+
+
+@pytest.mark.parametrize("shape, reps, block", [((500, 1), 2000, None), ((37, 5), 300, 100), ((1, 3), 50, 7),
+                                                ((8, 2), 101, 1)])
+def test_success_rate_ci_is_the_bootstrap_of_the_mean_bit_for_bit(shape, reps, block, monkeypatch):
+    """Scored in blocks of replicates (``block`` indices forces many), with the draws and the
+    generator's state after it of the per-replicate loop."""
+    from bullet_transfer.core import stats
+
+    if block is not None:
+        monkeypatch.setattr(stats, "_BLOCK_ELEMENTS", block)
+    successes = (np.random.default_rng(1).random(shape) < 0.8).astype(float)
+    a, b = np.random.default_rng(7), np.random.default_rng(7)
+    fast = stats.success_rate_ci(successes, reps=reps, rng=a)
+    assert fast == stats.stratified_bootstrap_ci(successes, np.mean, reps=reps, rng=b)
+    assert a.random() == b.random()
+    scores = successes * 0.5  # not 0/1: the general bootstrap
+    a, b = np.random.default_rng(7), np.random.default_rng(7)
+    assert stats.success_rate_ci(scores, reps=reps, rng=a) == stats.stratified_bootstrap_ci(scores, np.mean,
+                                                                                            reps=reps, rng=b)

@@ -20,7 +20,7 @@ from bullet_transfer.analysis.claims import (drive_claims, drive_cluster_margin,
                                              pretrain_claim, separation_claims, separation_margins, transfer_claims)
 from bullet_transfer.analysis.results import (CellMatrix, EmbeddingSeparation, FinalDistance, PretrainSection,
                                               RunResults, ScoreAggregate, TransferSection)
-from bullet_transfer.core.stats import aggregate, stratified_bootstrap_ci
+from bullet_transfer.core.stats import aggregate, success_rate_ci
 from bullet_transfer.config import Config
 from bullet_transfer.core import seeds as seed_streams
 from bullet_transfer.pipeline.artifacts import load_seed, seed_folders
@@ -34,7 +34,7 @@ __all__ = ["aggregate_run", "drive_cluster_margin", "drive_linear_gap", "expecte
 
 def _cell_ci(success: np.ndarray, reps: int, conf: float, rng: np.random.Generator) -> tuple[float, float, float]:
     """success: (seeds, episodes) -> (rate, low, high); episodes resampled within seeds."""
-    return stratified_bootstrap_ci(success.T.astype(float), np.mean, reps=reps, confidence=conf, rng=rng)
+    return success_rate_ci(success.T.astype(float), reps=reps, confidence=conf, rng=rng)
 
 
 def _cell_matrix(success: np.ndarray, reps: int, conf: float, rng: np.random.Generator) -> CellMatrix:

@@ -6,7 +6,7 @@ Implemented in plain numpy so the project does not depend on rliable/scipy/arch:
   (rliable's IQM), i.e. drop ``int(0.25 * n)`` values from each end of the sorted data.
 * ``stratified_bootstrap_ci``: rliable's stratified bootstrap -- runs are resampled with
   replacement *within each task column*, so tasks are never mixed -- with a percentile
-  interval.
+  interval; ``success_rate_ci`` is the same for 0/1 outcomes, scored in blocks.
 * ``wilson_interval``: closed-form Wilson score interval for a binomial rate.
 """
 
@@ -20,6 +20,7 @@ import numpy as np
 __all__ = [
     "iqm",
     "stratified_bootstrap_ci",
+    "success_rate_ci",
     "aggregate",
     "wilson_interval",
 ]
@@ -99,6 +100,38 @@ def stratified_bootstrap_ci(
     for i in range(int(reps)):
         idx = rng.integers(0, n_runs, size=(n_runs, n_tasks))
         samples[i] = statistic(arr[idx, cols])
+    low, high = _percentile_interval(samples, confidence)
+    return point, low, high
+
+
+# success_rate_ci scores its replicates in blocks of about this many drawn indices (16 MB).
+_BLOCK_ELEMENTS = 2_000_000
+
+
+def success_rate_ci(
+    successes,
+    reps: int = 2000,
+    confidence: float = 0.95,
+    rng: np.random.Generator | None = None,
+) -> tuple[float, float, float]:
+    """``stratified_bootstrap_ci(successes, np.mean, ...)`` for 0/1 outcomes, bit for bit, without
+    a Python loop per replicate: a block of replicates takes the same draws from ``rng`` as the
+    replicates one after another, and a sum of 0/1 values is exact in any order, so each mean is
+    the same float. Scores other than 0 and 1 go to :func:`stratified_bootstrap_ci`."""
+    arr = _as_finite_array(successes, "successes", ndim=2)
+    if not np.isin(arr, (0.0, 1.0)).all():
+        return stratified_bootstrap_ci(arr, np.mean, reps=reps, confidence=confidence, rng=rng)
+    _check_reps_conf(reps, confidence)
+    rng = _check_rng(rng)
+    n_runs, n_tasks = arr.shape
+    point = float(np.mean(arr))
+    cols = np.arange(n_tasks)[None, None, :]
+    samples = np.empty(int(reps))
+    block = max(1, _BLOCK_ELEMENTS // arr.size)
+    for start in range(0, int(reps), block):
+        k = min(block, int(reps) - start)
+        idx = rng.integers(0, n_runs, size=(k, n_runs, n_tasks))
+        samples[start:start + k] = arr[idx, cols].mean(axis=(1, 2))
     low, high = _percentile_interval(samples, confidence)
     return point, low, high
 
