@@ -38,8 +38,8 @@ one-cell grid.
 from __future__ import annotations
 
 import time
-from concurrent import futures
 from collections.abc import Callable, Sequence
+from concurrent import futures
 from typing import Any
 
 import numpy as np
