@@ -23,7 +23,7 @@ inputs, drawing, input hashes), ``summary`` (summary.json / .csv), ``html`` (the
 from __future__ import annotations
 
 from collections.abc import Sequence
-from concurrent.futures import Future
+from concurrent.futures import Future, wait
 from pathlib import Path
 from urllib.parse import quote
 
@@ -76,8 +76,10 @@ def render_figures(run_dir: Path, data: ReportData, reuse_from: Sequence[Path] =
         for name in drawn[1 if aside is not None else 0:]:
             _draw(specs[name], run.figures_dir / name)
     finally:
-        if aside is not None:  # raises what failed there; never left writing after an error here
-            aside.result()
+        if aside is not None:  # never left writing after an error here, nor hiding that error
+            wait([aside])
+    if aside is not None:
+        aside.result()  # what failed there
     for name in drawn:
         cache.store(name, new[name], run.figures_dir / name)
     if new != old:
