@@ -116,7 +116,10 @@ def test_the_ray_backend_gives_the_local_numbers(tmp_path):
 def test_ctrl_c_is_one_line_exit_130_and_leaves_no_process(tmp_path):
     """SIGINT to the process group (a terminal's Ctrl-C) while both job workers run."""
     proc = subprocess.Popen(_cmd(*SMOKE, "--out", str(tmp_path / "b")), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+                            text=True, start_new_session=True,
+                            # as a terminal starts it: a shell's background job (nohup, &) inherits
+                            # an ignored SIGINT, and Python then installs no Ctrl-C handler
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     def group() -> list[str]:
         return subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()

@@ -258,7 +258,10 @@ def test_ctrl_c_with_workers_alive_is_one_line_exit_130_and_leaves_no_process(tm
     proc = subprocess.Popen([*CLI, "run", "smoke", "--out", str(tmp_path / "run"), "--quiet", "--seeds", "0-1",
                              "--workers", "2", "--set", "learner.success_target=1.0",
                              "--set", "learner.max_env_steps=300000"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            # as a terminal starts it: a shell's background job (nohup, &) inherits
+                            # an ignored SIGINT, and Python then installs no Ctrl-C handler
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     def group() -> list[str]:
         return subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()
