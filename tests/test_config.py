@@ -29,11 +29,35 @@ def test_paper_config_encodes_tables_ii_and_iii():
     assert cfg.transfer.zero_shot_tasks == (1, 2, 3)
 
 
-@pytest.mark.parametrize("name", ["paper", "smoke", "mixed", "grid8"])
+@pytest.mark.parametrize("name", ["paper", "smoke", "mixed", "mixed4", "grid8"])
 def test_shipped_configs_load_by_name(name):
     cfg = load_config(name)
     assert cfg.name == name
     assert len(cfg.hash()) == 16
+
+
+def test_mixed4_is_the_mixed_grid_with_a_fourth_differential_sensor_around_diff_new():
+    """Everything but the grid is mixed.yaml's. In mixed.yaml diff_new, bias (0.5, 0.5), is on the
+    edge of the differential sensors' triangle (weight 0 on (0, 0)); mixed4's square has it inside."""
+    mixed, four = load_config("mixed"), load_config("mixed4")
+    assert four.profile("diff3").sensor.bias == (1.0, 1.0)
+    assert four.pretrain.hardware == (*mixed.pretrain.hardware, "diff3")
+    assert four.learner.episodes_per_iter == 16 * len(four.pretrain.tasks) * len(four.pretrain.hardware)
+
+    def without_diff3(cfg):
+        d = cfg.to_dict()
+        d.pop("name")
+        d["hardware"] = [h for h in d["hardware"] if h["name"] != "diff3"]
+        d["pretrain"]["hardware"] = [h for h in d["pretrain"]["hardware"] if h != "diff3"]
+        d["learner"].pop("episodes_per_iter")
+        return d
+
+    assert without_diff3(four) == without_diff3(mixed)
+    corners = {p.sensor.bias for p in four.pretrain_profiles if p.drive == "differential"}
+    assert corners == {(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)}
+    x, y = four.profile("diff_new").sensor.bias
+    assert min((1 - x) * (1 - y), x * (1 - y), (1 - x) * y, x * y) > 0  # bilinear weights: inside
+    assert 1 - x - y == 0  # in mixed.yaml's triangle its weight on (0, 0) is 0: on the edge
 
 
 def test_hash_ignores_path_but_not_values(tmp_path):
