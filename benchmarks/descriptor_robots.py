@@ -9,6 +9,7 @@ The seed folders must be pretrained on the config's grid (a run or bench folder 
 which pretrain the same grid); the check is that the pretrained profiles match.
 
     python benchmarks/descriptor_robots.py configs/beyond_range.yaml DIR/seed_0 DIR/seed_1 DIR/seed_2 --episodes 500
+        [--set identification.descriptor.heading_z=2]   (the CLI's --set, applied to the config)
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ import numpy as np
 from bullet_transfer.adapt.estimator import load_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, OnlineIdentifier, evaluate_online
 from bullet_transfer.core.stats import wilson_interval
-from bullet_transfer.config import load_config
+from bullet_transfer.cli import parse_overrides
+from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
 
@@ -31,8 +33,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("seed_dirs", nargs="+")
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--robots", default="", help="comma-separated names (default: every new robot)")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     args = ap.parse_args(argv)
-    cfg = load_config(args.config)
+    cfg = with_overrides(load_config(args.config), parse_overrides(args.set))
     pretrained = [p.name for p in cfg.pretrain_profiles]
     names = args.robots.split(",") if args.robots else [p.name for p in cfg.hardware if p.name not in pretrained]
     methods = {"online": OnlineIdentifier(), "descriptor": DescriptorIdentifier()}
