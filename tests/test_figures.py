@@ -129,6 +129,24 @@ def test_learning_curves(ax):
     np.testing.assert_allclose(out["lines"][0].get_ydata(), curves["m0"][1].mean(axis=0))
 
 
+def test_learning_curves_of_a_28_cell_grid_keep_the_layout(tmp_path):
+    """The report's learning-curve figure (11 x 4 in, constrained layout) with the mixed4 grid's 28
+    cells: one legend column of 28 labels collapsed the axes (a matplotlib warning, an unreadable
+    figure); past 16 the legend takes two columns."""
+    import warnings
+
+    steps = np.linspace(0, 1e5, 11)
+    curves = {f"task {t} | diff{h}": (steps, np.full((3, 11), 0.5)) for t in range(4) for h in range(7)}
+    fig = Figure(figsize=(11, 4), constrained_layout=True)
+    a1, a2 = fig.subplots(1, 2)
+    F.draw_learning_curves(a1, curves, target=0.9)
+    F.draw_learning_curves(a2, dict(list(curves.items())[:3]), target=0.9)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "constrained_layout not applied because axes sizes collapsed"
+        fig.savefig(tmp_path / "curves.png")
+    assert len(a1.get_legend().get_texts()) == 28 + 1  # every cell and the target
+
+
 def test_learning_curves_std_band_and_no_target(ax):
     steps = np.arange(5.0)
     out = F.draw_learning_curves(ax, {"a": (steps, np.ones((2, 5)))}, target=None, band="std")

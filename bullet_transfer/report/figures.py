@@ -218,7 +218,10 @@ def _draw_curves(ax, curves, target, band):
     ax.set_ylim(-0.02, 1.02)
     ax.set_ylabel("success rate")
     if out["lines"]:
-        ax.legend(fontsize=8)
+        # Past the paper grid's 16 cells one column of labels is taller than the axes (the
+        # mixed4 grid's 28 collapsed the layout): two columns in a smaller font.
+        many = len(out["lines"]) > 16
+        ax.legend(fontsize=6 if many else 8, ncol=2 if many else 1)
     return out
 
 
