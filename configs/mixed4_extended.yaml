@@ -72,3 +72,12 @@ learner:
   eval_min_train_success: 0.85
   eval_margin: 0.06
   max_env_steps: 6000000
+identification:
+  descriptor:
+    # Apply the heading bias read while standing at 2 standard errors of the standing readings
+    # (default 3): at 0.1 rad (diff_out_heading) the bias is about 2 of them. On this grid's 3
+    # seeds x 200 robots, paired, the first episode of diff_out_heading rose from 0.717 / 0.712 /
+    # 0.947 / 0.772 to 0.838 / 0.832 / 0.962 / 0.858, and the unbiased robots lost at most 1 point
+    # (benchmarks/RESULTS.md, "Identification"). 4 standing steps instead did less for the
+    # heading robots and cost diff_heading 3.5 points on task 1.
+    heading_z: 2.0
