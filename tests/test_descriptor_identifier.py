@@ -150,7 +150,8 @@ def test_the_descriptors_settings_are_config_fields_hashed_only_where_it_runs():
     from bullet_transfer.config import with_overrides
 
     cfg = load_config("mixed")
-    assert DescriptorIdentifier().modes(cfg) == {"calibrate": True, "heading_from_start": True, "stand_steps": 2,
+    assert DescriptorIdentifier().modes(cfg) == {"calibrate": True, "heading_from_start": True, "heading_path": False,
+                                                 "stand_steps": 2,
                                                  "stand_z": 1.0, "heading_z": 3.0, "noise_prior_weight": 10.0,
                                                  "noise_differential": False,
                                                  "drive": DriveFitConfig()}

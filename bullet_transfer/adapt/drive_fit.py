@@ -47,7 +47,7 @@ from bullet_transfer.envs.correction import CommandOdometry
 from bullet_transfer.envs.nav_batch import NavBatch
 
 
-def _shadow(profile: HardwareProfile, gain: float) -> HardwareProfile:
+def shadow_profile(profile: HardwareProfile, gain: float) -> HardwareProfile:
     """``profile``'s body and spec sheet at drive ``gain``, with no per-episode drive draw (its
     sensor's readings are never used)."""
     actuator = dataclasses.replace(profile.actuator, gain=float(gain), speed_jitter=0.0, turn_jitter=0.0)
@@ -88,7 +88,7 @@ class DriveFit:
         profiles = [batch.profiles[s] for s in self.slots]
         self.reference = np.array([pretrained_scale(batch.cfg.pretrain_profiles, p) for p in profiles]).reshape(-1, 2)
         self.spec = np.array([spec_scale(p) for p in profiles]).reshape(-1, 2)
-        self.shadow = NavBatch(batch.cfg, [_shadow(p, g) for p in profiles for g in self.gains],
+        self.shadow = NavBatch(batch.cfg, [shadow_profile(p, g) for p in profiles for g in self.gains],
                                tasks=batch.tasks, rng=np.random.default_rng(0)) if len(self.slots) else None
         n = len(self.slots)
         self.sum_e, self.sum_e2, self.count = np.zeros((n, self.K)), np.zeros((n, self.K)), 0

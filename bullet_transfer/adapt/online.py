@@ -17,11 +17,13 @@ import numpy as np
 import torch
 
 from bullet_transfer.config import Config, HardwareProfile
+from bullet_transfer.config.identification import DescriptorConfig
 from bullet_transfer.core import seeds
 from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
 from bullet_transfer.adapt.estimator import (BiasToLatent, GaussianPosterior, HardwareEstimator, centroid_prior,
                                              jittered, new_estimator, posterior_nll)
 from bullet_transfer.adapt.drive_fit import DriveFit, FittedOdometry
+from bullet_transfer.adapt.heading_fit import PathHeading
 from bullet_transfer.adapt.sensor_fit import (RunningNoise, heading_bias_at_start, pretrained_covariance,
                                               pretrained_heading_std, wrap_angle)
 from bullet_transfer.envs.correction import CommandOdometry, CorrectionFilter, ObservationCorrection
@@ -37,7 +39,7 @@ class OnlineRollout:
     estimate: torch.Tensor       # (T + 1, B, z_hw_dim) z_e estimate after the reading of step t
     posterior: GaussianPosterior  # after the last reading: carry it into the next episode
     env_steps: int
-    heading_bias: np.ndarray | None = None      # (B,) identified (heading_from_start), else None
+    heading_bias: np.ndarray | None = None      # (B,) identified (heading_from_start, path_heading), else None
     noise_covariance: np.ndarray | None = None  # (B, 2, 2) at the last reading (noise matching)
     drive_gain: np.ndarray | None = None        # (B,) fitted drive gain at the last reading, NaN where not fitted
 
@@ -86,6 +88,14 @@ def _noise_matching(batch: NavBatch, correction: ObservationCorrection, weight: 
     return correction, RunningNoise(np.stack(pre), weight)
 
 
+def _reheading(view: CorrectionFilter, odometry: CommandOdometry, bias: np.ndarray, batch: NavBatch) -> None:
+    """The policy's view and the odometry read the headings with ``bias`` taken off from now on,
+    where it changed."""
+    if not np.array_equal(np.broadcast_to(view.heading_bias, bias.shape), bias):
+        view.reheading(bias, batch)
+        odometry.reheading(batch.reading[:, 2] - bias)
+
+
 @torch.no_grad()
 def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task: torch.Tensor,
                estimator: HardwareEstimator, to_latent: BiasToLatent, prior: GaussianPosterior,
@@ -94,7 +104,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                seed: list[int] | None = None, calibrate: bool = False,
                heading_from_start: bool = False, stand_steps: int = 0, heading_z: float = 3.0,
                noise_prior_weight: float | None = None, stand_z: float = 0.0,
-               noise_differential: bool = True, drive_fit: DriveFit | None = None) -> OnlineRollout:
+               noise_differential: bool = True, drive_fit: DriveFit | None = None,
+               path_heading: PathHeading | None = None) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
@@ -109,7 +120,9 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     (sensor_fit.RunningNoise) and matched to the pretrained one at every step (the calibration
     adapter's gain; None: none; ``noise_differential`` False: on holonomic robots only).
     ``drive_fit`` (adapt/drive_fit.py, on ``batch``): the differential robots' drive gain fitted
-    from their headings; the odometry drives at it, a stronger drive gets scaled-down commands."""
+    from their headings; the odometry drives at it, a stronger drive gets scaled-down commands.
+    ``path_heading`` (adapt/heading_fit.py, on ``batch``): each differential slot's heading bias
+    read along its path at every step, on top of ``correction``'s (instead of standing)."""
     T, B = batch.episode_length, batch.n
     kinds = [(p.drive, p.body) for p in batch.profiles]  # z_e = W bias + b_body (BiasToLatent)
     groups = {k: torch.tensor([i for i, x in enumerate(kinds) if x == k]) for k in dict.fromkeys(kinds)}
@@ -123,6 +136,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     view = CorrectionFilter(correction, batch)
     view.start(batch)
     odometry.start(batch.reading[:, 2] - view.heading_bias)
+    if path_heading is not None:
+        path_heading.start(batch, correction.heading_bias)
     features = torch.empty(T + 1, B, 4)
     estimate = torch.empty(T + 1, B, model.spec.z_hw_dim)
     outside = torch.zeros(B, 2)  # calibrate: the estimate's part outside the pretrained range
@@ -147,6 +162,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         if heading is not None and t == stand_steps:  # the standing readings are in
             view.reheading(heading.bias(), batch)
             odometry.reheading(batch.reading[:, 2] - view.heading_bias)
+        if path_heading is not None:  # the estimate after every reading so far
+            _reheading(view, odometry, path_heading.bias(), batch)
         obs = view.apply(torch.from_numpy(obs_np), outside if calibrate else None)
         z_e = estimate[t] if acting_z_e is None else acting_z_e
         dist = model.action_dist(obs, torch.cat([z_task, z_e], -1))
@@ -159,13 +176,16 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         odometry.step(action, batch.reading[:, 2] - view.heading_bias)
         if heading is not None:
             heading.read(t, batch)
+        if path_heading is not None:  # after the odometry's step: the drive fit's shadows have moved
+            path_heading.step(action, batch)
         absorb(t + 1)
         if noise is not None:
             view.retune(noise.gains(batch.cfg.transfer, None if noise_differential else batch.holonomic),
                         posterior.mean.double().numpy())
         view.step(action, batch)  # the newest frame's correction, with the gain of every reading so far
+    read_heading = heading is not None or path_heading is not None
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B,
-                         None if heading is None else np.broadcast_to(view.heading_bias, (B,)).copy(),
+                         np.broadcast_to(view.heading_bias, (B,)).copy() if read_heading else None,
                          None if noise is None else noise.covariance, drive_fit and drive_fit.slot_gains(B))
 
 
@@ -250,11 +270,12 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     ``modes``: run_online's keyword arguments (``calibrate``, ``heading_from_start``, ...), in
     every episode (each robot reads its own heading bias); an identifier's ``modes(cfg)``.
     ``drive`` among them (a DriveFitConfig; no gains: no fit): one DriveFit on the batch, fitted
-    anew in every episode, the carried one included."""
+    anew in every episode, the carried one included. ``heading_path`` True: one PathHeading on the
+    batch (``heading_z`` and ``noise_prior_weight`` its settings), read anew in every episode."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
     to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
     prior = centroid_prior(list(cfg.pretrain_profiles), [profile.drive] * episodes, ec.prior_std_scale)
-    drive = modes.pop("drive", None)
+    drive, path = modes.pop("drive", None), modes.pop("heading_path", False)
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)
     gains: list[np.ndarray] = []
@@ -262,6 +283,11 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
         if drive is not None and drive.gains:
             modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
                                           drive.prior_std, drive.compensation_quantile)
+        if path:
+            modes["path_heading"] = PathHeading(batch, pretrained_heading_std(cfg.pretrain_profiles),
+                                                modes.get("heading_z", 3.0),
+                                                modes.get("noise_prior_weight") or DescriptorConfig.noise_weight,
+                                                modes.get("drive_fit"))
         warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
                           task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
                           ec.diff_accel_limit, **modes) if carry else None
@@ -276,8 +302,9 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
                 carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
                                         warm.posterior, ec.diff_accel_limit, **modes).success
     finally:
-        if modes.get("drive_fit") is not None:
-            modes["drive_fit"].close()
+        for helper in ("path_heading", "drive_fit"):
+            if modes.get(helper) is not None:
+                modes[helper].close()
         batch.close()
     T = cfg.episode_length
     final = None if warm is None else warm.estimate[-1]
@@ -349,7 +376,8 @@ class DescriptorIdentifier(OnlineIdentifier):
     sets it):
     - a differential robot whose first heading reading is off by more than ``stand_z`` times
       the pretrained heading noise stands for ``stand_steps`` steps and reads its heading bias
-      (applied where ``heading_z`` standard errors from 0);
+      (applied where ``heading_z`` standard errors from 0); with ``heading: path`` it reads it
+      along its path at every step instead, against a shadow of its body (adapt/heading_fit.py);
     - each holonomic robot's noise covariance is estimated as it drives (``noise_weight``
       pseudo-readings of the pretrained one) and matched to the pretrained noise at every step
       (``match_differential_noise``: differential robots too);
@@ -360,6 +388,7 @@ class DescriptorIdentifier(OnlineIdentifier):
 
     def modes(self, cfg: Config) -> dict:
         dc = cfg.identification.descriptor
-        return {"calibrate": True, "heading_from_start": True, "stand_steps": dc.stand_steps,
+        path = dc.heading == "path"
+        return {"calibrate": True, "heading_from_start": not path, "heading_path": path, "stand_steps": dc.stand_steps,
                 "stand_z": dc.stand_z, "heading_z": dc.heading_z, "noise_prior_weight": dc.noise_weight,
                 "noise_differential": dc.match_differential_noise, "drive": dc.drive}

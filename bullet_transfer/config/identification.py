@@ -51,6 +51,11 @@ class DescriptorConfig:
     odometry's error (measured on mixed_extended's diff_new, 3 seeds: 0.957 without, 0.948 with)."""
     drive: DriveFitConfig = DriveFitConfig()
     """The drive fit of a differential robot (off while ``drive.gains`` is empty)."""
+    heading: str = field(default="standing", metadata={"choices": ("standing", "path")})
+    """Where a differential robot reads its heading bias: ``standing`` at the start (the stand
+    settings above), or ``path``: at every step as it drives, against a shadow of its body sent
+    the same commands (adapt/heading_fit.py; ``heading_z`` and ``noise_weight`` apply, the
+    stand settings do not). Left out of the config's dict and hash while ``standing``."""
 
 
 @dataclass(frozen=True)
@@ -152,9 +157,12 @@ class EstimatorConfig:
 
 def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) -> None:
     """Leave settings a config does not use out of ``d`` (``ident`` as a dict, for the hash):
-    the descriptor's where it is not run, its drive fit's while it has no gains. The hash of every
-    config written before them stays."""
+    the descriptor's where it is not run, its drive fit's while it has no gains, its heading's while
+    it reads it standing. The hash of every config written before them stays."""
     if "descriptor" not in (*ident.methods, *ident.comparisons):
         d.pop("descriptor")
-    elif not ident.descriptor.drive.gains:
+        return
+    if not ident.descriptor.drive.gains:
         d["descriptor"].pop("drive")
+    if ident.descriptor.heading == "standing":
+        d["descriptor"].pop("heading")
