@@ -10,6 +10,9 @@ which pretrain the same grid); the check is that the pretrained profiles match.
 
     python benchmarks/descriptor_robots.py configs/beyond_range.yaml DIR/seed_0 DIR/seed_1 DIR/seed_2 --episodes 500
         [--set identification.descriptor.heading_z=2]   (the CLI's --set, applied to the config)
+        [--variant identification.descriptor.heading=path]  (one more descriptor column, with that
+                                                             override; repeatable)
+        [--no-online]                                        (leave the online column out)
 """
 
 from __future__ import annotations
@@ -34,11 +37,18 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--robots", default="", help="comma-separated names (default: every new robot)")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
+    ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE",
+                    help="one more descriptor column with this override, on the same robots")
+    ap.add_argument("--no-online", action="store_true", help="leave the online column out")
     args = ap.parse_args(argv)
     cfg = with_overrides(load_config(args.config), parse_overrides(args.set))
     pretrained = [p.name for p in cfg.pretrain_profiles]
     names = args.robots.split(",") if args.robots else [p.name for p in cfg.hardware if p.name not in pretrained]
-    methods = {"online": OnlineIdentifier(), "descriptor": DescriptorIdentifier()}
+    # label -> (identifier, the config it reads its settings from); the robots and seeds are the same
+    methods = {} if args.no_online else {"online": (OnlineIdentifier(), cfg)}
+    methods["descriptor"] = (DescriptorIdentifier(), cfg)
+    for v in args.variant:
+        methods[f"descriptor, {v}"] = (DescriptorIdentifier(), with_overrides(cfg, parse_overrides([v])))
     # counts[robot][method] = (first (seeds, tasks), carried (seeds, tasks))
     counts: dict = {n: {m: ([], []) for m in methods} for n in names}
     for d in args.seed_dirs:
@@ -49,9 +59,9 @@ def main(argv: list[str] | None = None) -> None:
             raise SystemExit(f"{d}: not pretrained on {args.config}'s grid")
         estimator, _ = load_estimator(folder.estimator)
         for name in names:
-            for m, ident in methods.items():
-                res = evaluate_online(model, cfg, estimator, cfg.profile(name), args.episodes, seed,
-                                      **ident.modes(cfg))
+            for m, (ident, method_cfg) in methods.items():
+                res = evaluate_online(model, method_cfg, estimator, cfg.profile(name), args.episodes, seed,
+                                      **ident.modes(method_cfg))
                 counts[name][m][0].append(res.first.sum(1))
                 counts[name][m][1].append(res.carried.sum(1))
                 print(f"seed {seed} {name:14s} {m:10s} first {np.round(res.first.mean(1), 3)} "

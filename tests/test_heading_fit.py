@@ -34,7 +34,7 @@ def _drive(batch: NavBatch, path: PathHeading, steps: int, fit: DriveFit | None 
         batch.step(action)
         if fit is not None:
             fit.step(action, batch)
-        path.step(action, batch)
+        path.step(0, action, batch)
         out.append(path.estimate())
     return out
 

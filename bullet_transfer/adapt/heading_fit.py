@@ -1,7 +1,8 @@
-"""A differential robot's heading bias read along its path (``identification.descriptor.heading:
-path``), in the first episode with nothing trained and without standing still.
+"""A differential robot's heading bias, read online by the ``descriptor`` identifier in the first
+episode with nothing trained: standing at the start (StandingHeading, the default) or along its
+path without standing still (PathHeading, ``identification.descriptor.heading: path``).
 
-Standing (adapt/online.py's StandingHeading) reads the heading bias where the true heading is
+Standing (StandingHeading, below) reads the heading bias where the true heading is
 known, at the start, so it has only the readings of the steps it stands for, and a robot decides
 from its first reading alone whether to stand. At 0.1 rad, two pretrained heading-noise stds,
 about one robot in six reads less than one std at first, drives on, and keeps its bias all
@@ -25,15 +26,53 @@ from __future__ import annotations
 import numpy as np
 
 from bullet_transfer.adapt.drive_fit import DriveFit, shadow_profile
-from bullet_transfer.adapt.sensor_fit import wrap_angle
+from bullet_transfer.adapt.sensor_fit import heading_bias_at_start, pretrained_heading_std, wrap_angle
 from bullet_transfer.envs.nav_batch import NavBatch
+
+
+class StandingHeading:
+    """Online reading of each slot's heading bias (descriptor): a differential robot whose first
+    heading reading is more than ``stand_z`` pretrained heading-noise stds from 0 stands (action
+    0) for ``stand_steps`` steps, reading its sensor at the known start (heading 0); the others
+    drive on with their one standing reading. ``bias()`` after those steps: ``base`` plus each
+    slot's estimate (adapt/sensor_fit.py's heading_bias_at_start, ``heading_z``). One reading
+    alone, always applied, put a 0.05 rad noise draw into every later heading: 0.99 -> 0.925 on
+    the mixed grid's diff_new, seed 0."""
+
+    def __init__(self, batch: NavBatch, base, stand_steps: int, stand_z: float, heading_z: float):
+        self.noise_std, self.z = pretrained_heading_std(batch.cfg.pretrain_profiles), heading_z
+        self.steps, self.base = stand_steps, base
+        self.holonomic = batch.holonomic
+        self.readings = [batch.reading[:, 2] - base]
+        self.stands = ~self.holonomic & (np.abs(wrap_angle(self.readings[0])) > stand_z * self.noise_std)
+
+    def hold(self, t: int, action: np.ndarray) -> np.ndarray:
+        """The action with every standing robot's replaced by 0 while it stands."""
+        return np.where(self.stands[:, None], 0.0, action).astype(action.dtype) if t < self.steps else action
+
+    def step(self, t: int, sent: np.ndarray, batch: NavBatch) -> None:
+        """After the env step of step ``t``."""
+        if t < self.steps:
+            self.readings.append(batch.reading[:, 2] - self.base)
+
+    def bias_at(self, t: int) -> np.ndarray | None:
+        """Before step ``t``: the heading bias to take off from now on, None while it stands."""
+        return self.bias() if t == self.steps else None
+
+    def bias(self) -> np.ndarray:
+        h = np.stack(self.readings)  # the robots that stood read all of it, the others their first row
+        stood = heading_bias_at_start(h, self.stands, self.noise_std, self.z)
+        drove = heading_bias_at_start(h[:1], ~self.holonomic & ~self.stands, self.noise_std, self.z)
+        return self.base + stood + drove
 
 
 class PathHeading:
     """The heading-bias estimate of every differential slot of ``batch`` (module docstring).
     ``start(batch, base)`` after each ``batch.reset`` (``base``: the heading bias the correction
-    already takes off); ``step(sent, batch)`` after each ``batch.step(sent)`` (after the drive
-    fit's step, whose shadows it may read); ``bias()`` is the heading bias to take off now."""
+    already takes off); ``step(t, sent, batch)`` after each ``batch.step(sent)`` (after the drive
+    fit's step, whose shadows it may read); ``bias()`` is the heading bias to take off now. The
+    rollout (adapt/online.py's run_online) reads it as it reads a standing robot's: ``hold``,
+    ``step``, ``bias_at``."""
 
     def __init__(self, batch: NavBatch, heading_std: float, z: float, prior_weight: float,
                  drive_fit: DriveFit | None = None):
@@ -58,7 +97,7 @@ class PathHeading:
             self.shadow.reset(batch.task_ids[self.slots])
         self._add(batch, np.zeros(len(self.slots)))
 
-    def step(self, sent: np.ndarray, batch: NavBatch) -> None:
+    def step(self, t: int, sent: np.ndarray, batch: NavBatch) -> None:
         """After ``batch.step(sent)``: the shadows take the same commands; the new reading is added."""
         if not len(self.slots):
             return
@@ -88,6 +127,14 @@ class PathHeading:
         sigma = np.sqrt((self.weight * self.sigma0 ** 2 + spread) / (self.weight + n - 1))
         return mean, sigma / np.sqrt(n)
 
+    def hold(self, t: int, action: np.ndarray) -> np.ndarray:
+        """No robot stands: ``action`` unchanged."""
+        return action
+
+    def bias_at(self, t: int) -> np.ndarray:
+        """Before step ``t``: the estimate after every reading so far."""
+        return self.bias()
+
     def bias(self) -> np.ndarray:
         """(B,) the heading bias to take off every heading now: ``base`` plus each differential
         slot's estimate where it is ``z`` standard errors from 0."""
@@ -101,3 +148,14 @@ class PathHeading:
         if self.shadow is not None:
             self.shadow.close()
             self.shadow = None
+
+
+def heading_reader(batch: NavBatch, base, path_heading: PathHeading | None, standing: bool,
+                    *stand_settings) -> StandingHeading | PathHeading | None:
+    """The rollout's heading reader (``hold``, ``step``, ``bias_at``), started after the reset:
+    standing at the start (``stand_settings``: steps, stand_z, heading_z), along the path, or none."""
+    if standing:
+        return StandingHeading(batch, base, *stand_settings)
+    if path_heading is not None:
+        path_heading.start(batch, base)
+    return path_heading

@@ -23,9 +23,8 @@ from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
 from bullet_transfer.adapt.estimator import (BiasToLatent, GaussianPosterior, HardwareEstimator, centroid_prior,
                                              jittered, new_estimator, posterior_nll)
 from bullet_transfer.adapt.drive_fit import DriveFit, FittedOdometry
-from bullet_transfer.adapt.heading_fit import PathHeading
-from bullet_transfer.adapt.sensor_fit import (RunningNoise, heading_bias_at_start, pretrained_covariance,
-                                              pretrained_heading_std, wrap_angle)
+from bullet_transfer.adapt.heading_fit import PathHeading, heading_reader
+from bullet_transfer.adapt.sensor_fit import RunningNoise, pretrained_covariance, pretrained_heading_std
 from bullet_transfer.envs.correction import CommandOdometry, CorrectionFilter, ObservationCorrection
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.latents import task_latent
@@ -44,38 +43,6 @@ class OnlineRollout:
     drive_gain: np.ndarray | None = None        # (B,) fitted drive gain at the last reading, NaN where not fitted
 
 
-class StandingHeading:
-    """Online reading of each slot's heading bias (descriptor): a differential robot whose first
-    heading reading is more than ``stand_z`` pretrained heading-noise stds from 0 stands (action
-    0) for ``stand_steps`` steps, reading its sensor at the known start (heading 0); the others
-    drive on with their one standing reading. ``bias()`` after those steps: ``base`` plus each
-    slot's estimate (adapt/sensor_fit.py's heading_bias_at_start, ``heading_z``). One reading
-    alone, always applied, put a 0.05 rad noise draw into every later heading: 0.99 -> 0.925 on
-    the mixed grid's diff_new, seed 0."""
-
-    def __init__(self, batch: NavBatch, base, stand_steps: int, stand_z: float, heading_z: float):
-        self.noise_std, self.z = pretrained_heading_std(batch.cfg.pretrain_profiles), heading_z
-        self.steps, self.base = stand_steps, base
-        self.holonomic = batch.holonomic
-        self.readings = [batch.reading[:, 2] - base]
-        self.stands = ~self.holonomic & (np.abs(wrap_angle(self.readings[0])) > stand_z * self.noise_std)
-
-    def hold(self, t: int, action: np.ndarray) -> np.ndarray:
-        """The action with every standing robot's replaced by 0 while it stands."""
-        return np.where(self.stands[:, None], 0.0, action).astype(action.dtype) if t < self.steps else action
-
-    def read(self, t: int, batch: NavBatch) -> None:
-        """After the env step of step ``t``."""
-        if t < self.steps:
-            self.readings.append(batch.reading[:, 2] - self.base)
-
-    def bias(self) -> np.ndarray:
-        h = np.stack(self.readings)  # the robots that stood read all of it, the others their first row
-        stood = heading_bias_at_start(h, self.stands, self.noise_std, self.z)
-        drove = heading_bias_at_start(h[:1], ~self.holonomic & ~self.stands, self.noise_std, self.z)
-        return self.base + stood + drove
-
-
 def _noise_matching(batch: NavBatch, correction: ObservationCorrection, weight: float | None,
                     diff_accel_limit: float) -> tuple[ObservationCorrection, RunningNoise | None]:
     """run_online's noise matching: a tracking correction (its gain retuned at every step) and
@@ -86,6 +53,12 @@ def _noise_matching(batch: NavBatch, correction: ObservationCorrection, weight: 
         correction = dataclasses.replace(correction, gain=np.eye(2), bias=np.zeros(2), diff_accel_limit=diff_accel_limit)
     pre = [pretrained_covariance(batch.cfg.pretrain_profiles, p.drive) for p in batch.profiles]
     return correction, RunningNoise(np.stack(pre), weight)
+
+
+def _latent_groups(batch: NavBatch) -> dict[tuple[str, str], torch.Tensor]:
+    """The slots of each (drive, body): z_e = W bias + b_body (BiasToLatent) per group."""
+    kinds = [(p.drive, p.body) for p in batch.profiles]
+    return {k: torch.tensor([i for i, x in enumerate(kinds) if x == k]) for k in dict.fromkeys(kinds)}
 
 
 def _reheading(view: CorrectionFilter, odometry: CommandOdometry, bias: np.ndarray, batch: NavBatch) -> None:
@@ -113,31 +86,27 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     also moves the headings the odometry reads); the estimator always reads the raw sensor.
     ``calibrate``: an offset that follows the estimate, at every step: the part of the bias
     estimate outside the pretrained range (transfer.adapter: calibration, without training).
-    ``heading_from_start`` (with ``stand_steps``, ``stand_z``, ``heading_z``): each slot's
-    heading bias is read at the start (:class:`StandingHeading`) and taken off the headings the
-    policy and the odometry see from then on, on top of ``correction``'s.
+    ``heading_from_start`` (with ``stand_steps``, ``stand_z``, ``heading_z``) or ``path_heading``
+    (adapt/heading_fit.py, on ``batch``): each slot's heading bias read standing at the start
+    (heading_fit.StandingHeading) or along its path at every step, taken off the headings the policy
+    and the odometry see, on top of ``correction``'s.
     ``noise_prior_weight``: each slot's noise covariance is estimated from its residuals so far
     (sensor_fit.RunningNoise) and matched to the pretrained one at every step (the calibration
     adapter's gain; None: none; ``noise_differential`` False: on holonomic robots only).
     ``drive_fit`` (adapt/drive_fit.py, on ``batch``): the differential robots' drive gain fitted
-    from their headings; the odometry drives at it, a stronger drive gets scaled-down commands.
-    ``path_heading`` (adapt/heading_fit.py, on ``batch``): each differential slot's heading bias
-    read along its path at every step, on top of ``correction``'s (instead of standing)."""
+    from their headings; the odometry drives at it, a stronger drive gets scaled-down commands."""
     T, B = batch.episode_length, batch.n
-    kinds = [(p.drive, p.body) for p in batch.profiles]  # z_e = W bias + b_body (BiasToLatent)
-    groups = {k: torch.tensor([i for i, x in enumerate(kinds) if x == k]) for k in dict.fromkeys(kinds)}
+    groups = _latent_groups(batch)
     odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
     posterior = prior.clone()
     obs_np = batch.reset(task_ids, seed=seed)
     correction = correction or ObservationCorrection()
-    heading = StandingHeading(batch, correction.heading_bias, stand_steps, stand_z, heading_z) \
-        if heading_from_start else None
+    heading = heading_reader(batch, correction.heading_bias, path_heading, heading_from_start,
+                             stand_steps, stand_z, heading_z)
     correction, noise = _noise_matching(batch, correction, noise_prior_weight, diff_accel_limit)
     view = CorrectionFilter(correction, batch)
     view.start(batch)
     odometry.start(batch.reading[:, 2] - view.heading_bias)
-    if path_heading is not None:
-        path_heading.start(batch, correction.heading_bias)
     features = torch.empty(T + 1, B, 4)
     estimate = torch.empty(T + 1, B, model.spec.z_hw_dim)
     outside = torch.zeros(B, 2)  # calibrate: the estimate's part outside the pretrained range
@@ -159,11 +128,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     absorb(0)
     info: dict = {}
     for t in range(T):
-        if heading is not None and t == stand_steps:  # the standing readings are in
-            view.reheading(heading.bias(), batch)
-            odometry.reheading(batch.reading[:, 2] - view.heading_bias)
-        if path_heading is not None:  # the estimate after every reading so far
-            _reheading(view, odometry, path_heading.bias(), batch)
+        if heading is not None and (bias := heading.bias_at(t)) is not None:
+            _reheading(view, odometry, bias, batch)
         obs = view.apply(torch.from_numpy(obs_np), outside if calibrate else None)
         z_e = estimate[t] if acting_z_e is None else acting_z_e
         dist = model.action_dist(obs, torch.cat([z_task, z_e], -1))
@@ -174,18 +140,15 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
             action = drive_fit.compensate(action)  # what the robot is sent, and what the odometry reads
         obs_np, _, _, info = batch.step(action)
         odometry.step(action, batch.reading[:, 2] - view.heading_bias)
-        if heading is not None:
-            heading.read(t, batch)
-        if path_heading is not None:  # after the odometry's step: the drive fit's shadows have moved
-            path_heading.step(action, batch)
+        if heading is not None:  # after the odometry's step: the drive fit's shadows have moved
+            heading.step(t, action, batch)
         absorb(t + 1)
         if noise is not None:
             view.retune(noise.gains(batch.cfg.transfer, None if noise_differential else batch.holonomic),
                         posterior.mean.double().numpy())
         view.step(action, batch)  # the newest frame's correction, with the gain of every reading so far
-    read_heading = heading is not None or path_heading is not None
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B,
-                         np.broadcast_to(view.heading_bias, (B,)).copy() if read_heading else None,
+                         None if heading is None else np.broadcast_to(view.heading_bias, (B,)).copy(),
                          None if noise is None else noise.covariance, drive_fit and drive_fit.slot_gains(B))
 
 
