@@ -7,9 +7,10 @@ bias uniform over [--bias-low, --bias-high]^2, noise covariance s * I with s uni
 [-heading, heading]. The policy acts with the z_e of a random same-drive pretrained profile,
 plus noise, so the action cannot reveal the robot. After the first episode (40 env steps on
 the paper grids, nothing trained) it prints R^2 of the bias (the posterior mean), the heading
-bias (read while standing) and the noise variance (the running estimate's mean eigenvalue).
+bias (read while standing, or along the path) and the noise variance (the running estimate's mean eigenvalue).
 
     python benchmarks/descriptor_r2.py RUN/seed_0 [RUN/seed_1 ...] --robots 256
+        [--set identification.descriptor.heading=path]   (the CLI's --set, on each folder's config)
 """
 
 from __future__ import annotations
@@ -21,7 +22,11 @@ import numpy as np
 import torch
 
 from bullet_transfer.adapt.estimator import BiasToLatent, GaussianPosterior, load_estimator
+from bullet_transfer.adapt.heading_fit import PathHeading
 from bullet_transfer.adapt.online import DescriptorIdentifier, run_online
+from bullet_transfer.adapt.sensor_fit import pretrained_heading_std
+from bullet_transfer.cli import parse_overrides
+from bullet_transfer.config import with_overrides
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
@@ -45,6 +50,7 @@ def robots(cfg, drive: str, n: int, rng: np.random.Generator, args) -> list:
 
 def measure(folder: SeedFolder, drive: str, args) -> dict[str, float]:
     model, cfg, seed = load_seed(folder)
+    cfg = with_overrides(cfg, parse_overrides(args.set))
     estimator, _ = load_estimator(folder.estimator)
     profiles = list(cfg.pretrain_profiles)
     rng = np.random.default_rng(args.seed)
@@ -59,11 +65,16 @@ def measure(folder: SeedFolder, drive: str, args) -> dict[str, float]:
     batch = NavBatch(cfg, bots, rng=rng)
     modes = DescriptorIdentifier().modes(cfg)
     modes.pop("drive")  # evaluate_online's; the drive fit's R^2 is benchmarks/descriptor_drive.py's
+    if modes.pop("heading_path"):  # as evaluate_online builds it
+        modes["path_heading"] = PathHeading(batch, pretrained_heading_std(profiles), modes["heading_z"],
+                                            modes["noise_prior_weight"])
     try:
         ro = run_online(model, batch, tasks, model.task_embedding.mean.detach()[grid_tasks], estimator,
                         BiasToLatent(model, profiles), flat, cfg.estimator.diff_accel_limit, acting_z_e=acting,
                         **modes)
     finally:
+        if modes.get("path_heading") is not None:
+            modes["path_heading"].close()
         batch.close()
     true_bias = np.array([p.sensor.bias for p in bots])
     true_noise = np.array([p.sensor.covariance[0][0] for p in bots])
@@ -84,6 +95,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--noise-high", type=float, default=1.5)
     ap.add_argument("--heading", type=float, default=0.4)
     ap.add_argument("--seed", type=int, default=12345)
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     args = ap.parse_args(argv)
     print("| seed folder | drive | R^2 bias | R^2 heading bias | R^2 noise variance |")
     print("|---|---|---:|---:|---:|")

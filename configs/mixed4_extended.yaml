@@ -74,10 +74,13 @@ learner:
   max_env_steps: 6000000
 identification:
   descriptor:
-    # Apply the heading bias read while standing at 2 standard errors of the standing readings
-    # (default 3): at 0.1 rad (diff_out_heading) the bias is about 2 of them. On this grid's 3
-    # seeds x 200 robots, paired, the first episode of diff_out_heading rose from 0.717 / 0.712 /
-    # 0.947 / 0.772 to 0.838 / 0.832 / 0.962 / 0.858, and the unbiased robots lost at most 1 point
-    # (benchmarks/RESULTS.md, "Identification"). 4 standing steps instead did less for the
-    # heading robots and cost diff_heading 3.5 points on task 1.
+    # Read a differential robot's heading bias along its path, at every step, against a shadow
+    # of its body sent the same commands (adapt/heading_fit.py), instead of standing at the start.
+    # 3 seeds x 500 robots, first episode, worst seed-task cell, standing -> path:
+    # diff_out_heading (0.1 rad) 0.766 -> 0.966, diff_heading (0.15 rad) 0.894 -> 0.960, and the
+    # unbiased robots 0.944-0.946 -> 0.964 (benchmarks/RESULTS.md, "Identification").
+    heading: path
+    # The estimate is applied where 2 standard errors from 0 (default 3). Standing, at 0.1 rad
+    # the bias was about 2 of them: on this grid's 3 seeds x 200 robots, paired, 2 lifted
+    # diff_out_heading from 0.717 / 0.712 / 0.947 / 0.772 to 0.838 / 0.832 / 0.962 / 0.858.
     heading_z: 2.0
