@@ -67,7 +67,7 @@ def measure(folder: SeedFolder, drive: str, args) -> dict[str, float]:
     modes.pop("drive")  # evaluate_online's; the drive fit's R^2 is benchmarks/descriptor_drive.py's
     if modes.pop("heading_path"):  # as evaluate_online builds it
         modes["path_heading"] = PathHeading(batch, pretrained_heading_std(profiles), modes["heading_z"],
-                                            modes["noise_prior_weight"])
+                                            modes["noise_prior_weight"], cfg.identification.descriptor.path_lost_z)
     try:
         ro = run_online(model, batch, tasks, model.task_embedding.mean.detach()[grid_tasks], estimator,
                         BiasToLatent(model, profiles), flat, cfg.estimator.diff_accel_limit, acting_z_e=acting,

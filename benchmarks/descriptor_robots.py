@@ -12,7 +12,7 @@ which pretrain the same grid); the check is that the pretrained profiles match.
         [--set identification.descriptor.heading_z=2]   (the CLI's --set, applied to the config)
         [--variant identification.descriptor.heading=path]  (one more descriptor column, with that
                                                              override; repeatable)
-        [--no-online]                                        (leave the online column out)
+        [--no-online] [--no-descriptor]                      (leave the online or plain descriptor column out)
 """
 
 from __future__ import annotations
@@ -40,13 +40,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE",
                     help="one more descriptor column with this override, on the same robots")
     ap.add_argument("--no-online", action="store_true", help="leave the online column out")
+    ap.add_argument("--no-descriptor", action="store_true", help="leave the plain descriptor column out (variants only)")
     args = ap.parse_args(argv)
     cfg = with_overrides(load_config(args.config), parse_overrides(args.set))
     pretrained = [p.name for p in cfg.pretrain_profiles]
     names = args.robots.split(",") if args.robots else [p.name for p in cfg.hardware if p.name not in pretrained]
     # label -> (identifier, the config it reads its settings from); the robots and seeds are the same
     methods = {} if args.no_online else {"online": (OnlineIdentifier(), cfg)}
-    methods["descriptor"] = (DescriptorIdentifier(), cfg)
+    if not args.no_descriptor:
+        methods["descriptor"] = (DescriptorIdentifier(), cfg)
     for v in args.variant:
         methods[f"descriptor, {v}"] = (DescriptorIdentifier(), with_overrides(cfg, parse_overrides([v])))
     # counts[robot][method] = (first (seeds, tasks), carried (seeds, tasks))

@@ -98,19 +98,21 @@ def test_sigkilled_bench_resumes_with_the_numbers_of_an_uninterrupted_one(refere
     assert _numbers(out) == _numbers(reference)
 
 
-def test_the_ray_backend_gives_the_local_numbers(tmp_path):
+def test_the_ray_backend_gives_the_local_numbers(reference, tmp_path):
+    """The online column on Ray equals the local reference's online rows: a job's numbers depend
+    on its seed and scenario, not on the other columns beside it or where it ran."""
     if not os.environ.get("CI"):
         pytest.importorskip("ray")  # in CI the ray extra is installed and this must run
     import ray
 
     few = ["smoke", "--methods", "online", "--quiet", "--workers", "2"]  # one pretraining, three jobs
-    assert main(["bench", *few, "--out", str(tmp_path / "local")]) == 0
     try:
         assert main(["bench", *few, "--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
     finally:
         ray.shutdown()
     assert json.loads((tmp_path / "ray" / "bench.json").read_text())["backend"] == "ray"
-    assert _numbers(tmp_path / "ray") == _numbers(tmp_path / "local")
+    local = [row for row in _numbers(reference) if row[1] == "online"]
+    assert local and _numbers(tmp_path / "ray") == local
 
 
 def test_ctrl_c_is_one_line_exit_130_and_leaves_no_process(tmp_path):

@@ -27,6 +27,7 @@ import numpy as np
 
 from bullet_transfer.adapt.drive_fit import DriveFit, shadow_profile
 from bullet_transfer.adapt.sensor_fit import heading_bias_at_start, pretrained_heading_std, wrap_angle
+from bullet_transfer.config.identification import DescriptorConfig
 from bullet_transfer.envs.nav_batch import NavBatch
 
 
@@ -75,10 +76,11 @@ class PathHeading:
     ``step``, ``bias_at``."""
 
     def __init__(self, batch: NavBatch, heading_std: float, z: float, prior_weight: float,
-                 drive_fit: DriveFit | None = None):
+                 lost_z: float = DescriptorConfig.path_lost_z, drive_fit: DriveFit | None = None):
         self.slots = np.flatnonzero(~batch.holonomic)
         self.sigma0 = max(float(heading_std), 0.01)  # a noiseless heading still leaves the physics' own spread
-        self.z, self.weight, self.drive_fit, self.n = float(z), float(prior_weight), drive_fit, batch.n
+        self.z, self.weight, self.lost_z = float(z), float(prior_weight), float(lost_z)
+        self.drive_fit, self.n = drive_fit, batch.n
         own = drive_fit is None and len(self.slots)
         self.shadow = NavBatch(batch.cfg, [shadow_profile(batch.profiles[s], 1.0) for s in self.slots],
                                tasks=batch.tasks, rng=np.random.default_rng(0)) if own else None
@@ -87,7 +89,14 @@ class PathHeading:
 
     def _reset_sums(self) -> None:
         k = len(self.slots)
-        self.sum_cos, self.sum_sin, self.sum_sq, self.count = np.zeros(k), np.zeros(k), np.zeros(k), 0
+        # each slot's offsets d as differences from its first one (ref): small angles, plain sums;
+        # "still": the readings taken before the shadow's heading first left half a noise std of 0
+        self.ref, self.count = np.zeros(k), np.zeros(k)
+        self.sum_d, self.sum_d2, self.still_d, self.still_n = np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k)
+        # the drive check: the offsets regressed on how far the shadow has turned (u, unwrapped)
+        self.turn, self.sum_u, self.sum_u2, self.sum_ud = np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k)
+        self.last: np.ndarray | None = None  # the shadow's heading at the previous reading
+        self.lost, self.turned_away = np.zeros(k, dtype=bool), np.zeros(k, dtype=bool)
 
     def start(self, batch: NavBatch, base) -> None:
         """A new episode in every slot: the first reading, at the known heading 0."""
@@ -112,20 +121,48 @@ class PathHeading:
 
     def _add(self, batch: NavBatch, predicted: np.ndarray) -> None:
         e = wrap_angle(batch.reading[self.slots, 2] - self.base[self.slots] - predicted)
-        self.sum_cos += np.cos(e)
-        self.sum_sin += np.sin(e)
-        self.sum_sq += e * e
-        self.count += 1
+        if self.last is None:
+            self.ref = e.copy()
+        else:
+            self.turn += wrap_angle(predicted - self.last)
+        self.last = predicted.copy()  # the shadow writes its poses in place
+        d, u, use = wrap_angle(e - self.ref), self.turn, ~self.lost
+        for total, x in ((self.sum_d, d), (self.sum_d2, d * d), (self.sum_u, u), (self.sum_u2, u * u), (self.sum_ud, u * d)):
+            total += np.where(use, x, 0.0)
+        self.count += use
+        self.lost |= self._drive_differs()
+        self.turned_away |= np.abs(wrap_angle(predicted)) > 0.5 * self.sigma0
+        still = ~self.turned_away
+        self.still_d += np.where(still, d, 0.0)
+        self.still_n += still
+
+    def _drive_differs(self) -> np.ndarray:
+        """(k,) the offsets so far, regressed on how far the shadow has turned, have a slope more
+        than ``lost_z`` standard errors from 0: the robot does not turn as its shadow does (a drive
+        unlike its spec sheet, without the drive fit), so its offset drifts as it turns."""
+        n = np.maximum(self.count, 1)
+        sxx = np.maximum(self.sum_u2 - self.sum_u ** 2 / n, 1e-12)
+        sxd = self.sum_ud - self.sum_u * self.sum_d / n
+        sdd = self.sum_d2 - self.sum_d ** 2 / n
+        slope = sxd / sxx
+        rss = np.clip(sdd - slope * sxd, 0.0, None)
+        sigma = np.sqrt((self.weight * self.sigma0 ** 2 + rss) / (self.weight + np.maximum(n - 2, 0)))
+        return (self.count > 2) & (np.abs(slope) > self.lost_z * sigma / np.sqrt(sxx))
+
+    def _moments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(k,) each slot's mean offset from its first, the noise std (the spread about that mean
+        pooled with ``prior_weight`` pseudo-readings of the pretrained heading noise) and the
+        readings behind them: every reading along the path, or, where the drive check failed, the
+        still ones only (the drive does not matter before the robot turns)."""
+        n = np.maximum(np.where(self.lost, self.still_n, self.count), 1)
+        mean = np.where(self.lost, self.still_d, self.sum_d) / n
+        spread = np.where(self.lost, 0.0, np.clip(self.sum_d2 - n * mean ** 2, 0.0, None))
+        return mean, np.sqrt((self.weight * self.sigma0 ** 2 + spread) / (self.weight + n - 1)), n
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """(k,) mean heading offset of each differential slot so far and its standard error."""
-        n = max(self.count, 1)
-        mean = np.arctan2(self.sum_sin, self.sum_cos)
-        # the spread about the mean of the readings so far (sum of squares of e, less n mean^2:
-        # the differences are small angles), pooled with the pretrained noise's pseudo-readings
-        spread = np.clip(self.sum_sq - n * mean ** 2, 0.0, None)
-        sigma = np.sqrt((self.weight * self.sigma0 ** 2 + spread) / (self.weight + n - 1))
-        return mean, sigma / np.sqrt(n)
+        mean, sigma, n = self._moments()
+        return wrap_angle(self.ref + mean), sigma / np.sqrt(n)
 
     def hold(self, t: int, action: np.ndarray) -> np.ndarray:
         """No robot stands: ``action`` unchanged."""

@@ -56,6 +56,10 @@ class DescriptorConfig:
     settings above), or ``path``: at every step as it drives, against a shadow of its body sent
     the same commands (adapt/heading_fit.py; ``heading_z`` and ``noise_weight`` apply, the
     stand settings do not). Left out of the config's dict and hash while ``standing``."""
+    path_lost_z: float = field(default=4.0, metadata=_rng(1.0, 100.0))
+    """``heading: path``: a reading this many noise stds off the estimate so far stops the slot's
+    path (the shadow no longer turns as the robot does: a drive unlike its spec sheet without the
+    drive fit); the estimate of the readings before stands."""
 
 
 @dataclass(frozen=True)
@@ -166,3 +170,4 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
         d["descriptor"].pop("drive")
     if ident.descriptor.heading == "standing":
         d["descriptor"].pop("heading")
+        d["descriptor"].pop("path_lost_z")
