@@ -131,3 +131,27 @@ def test_the_heading_setting_is_a_checked_field_hashed_only_when_path():
     assert modes["heading_path"] and not modes["heading_from_start"]
     with pytest.raises(ConfigError, match=r"identification\.descriptor\.heading.*standing"):
         with_overrides(cfg, {"identification.descriptor.heading": "walking"})
+
+
+def test_a_robot_that_does_not_turn_as_its_spec_sheet_falls_back_to_its_readings_before_turning():
+    """A gain-0.7 drive, no drive fit: the spec-sheet shadow turns much faster than the robot, so
+    its offsets drift as it turns. The drive check catches the robots whose offsets drifted, and
+    their estimate is the readings taken before the shadow turned (within 4 of their standard
+    errors of the bias); the others drifted too little to matter; a robot with the spec-sheet
+    drive is never caught."""
+    cfg = load_config("mixed")
+    n = 32
+    batch = NavBatch(cfg, [_diff(cfg, 0.15, gain=0.7)] * n + [_diff(cfg, 0.15)] * n, rng=np.random.default_rng(3))
+    path = PathHeading(batch, heading_std=0.05, z=2.0, prior_weight=10.0, lost_z=4.0)
+    try:
+        batch.reset(np.zeros(2 * n, dtype=int))
+        path.start(batch, 0.0)
+        mean, _ = _drive(batch, path, 40)[-1]
+    finally:
+        path.close()
+        batch.close()
+    caught, err = path.lost[:n], np.abs(mean - 0.15)
+    assert caught.mean() > 0.3 and not path.lost[n:].any(), path.lost
+    assert np.all(err[:n][caught] < 4 * 0.05 / np.sqrt(path.still_n[:n][caught])), (err, path.still_n)
+    assert np.all(err[:n][~caught] < 0.05), err
+    assert np.all(err[n:] < 4 * 0.05 / np.sqrt(41)), err

@@ -137,17 +137,24 @@ class PathHeading:
         self.still_n += still
 
     def _drive_differs(self) -> np.ndarray:
-        """(k,) the offsets so far, regressed on how far the shadow has turned, have a slope more
-        than ``lost_z`` standard errors from 0: the robot does not turn as its shadow does (a drive
-        unlike its spec sheet, without the drive fit), so its offset drifts as it turns."""
+        """(k,) the robot does not turn as its shadow does (a drive unlike its spec sheet, without
+        the drive fit), so its offsets drift: regressed on how far the shadow has turned they have
+        a slope more than ``lost_z`` standard errors from 0, or a spread beyond the pretrained
+        heading noise's at ``lost_z`` normal stds of the chi-square (a drift that is not
+        proportional to the turn: a friction-limited drive that only turns at large commands)."""
         n = np.maximum(self.count, 1)
         sxx = np.maximum(self.sum_u2 - self.sum_u ** 2 / n, 1e-12)
         sxd = self.sum_ud - self.sum_u * self.sum_d / n
-        sdd = self.sum_d2 - self.sum_d ** 2 / n
+        sdd = np.clip(self.sum_d2 - self.sum_d ** 2 / n, 0.0, None)
         slope = sxd / sxx
         rss = np.clip(sdd - slope * sxd, 0.0, None)
         sigma = np.sqrt((self.weight * self.sigma0 ** 2 + rss) / (self.weight + np.maximum(n - 2, 0)))
-        return (self.count > 2) & (np.abs(slope) > self.lost_z * sigma / np.sqrt(sxx))
+        sloped = np.abs(slope) > self.lost_z * sigma / np.sqrt(sxx)
+        # the chi-square quantile ``lost_z`` normal stds up, per degree of freedom (Wilson-Hilferty)
+        dof = np.maximum(n - 1, 1)
+        quantile = (1 - 2 / (9 * dof) + self.lost_z * np.sqrt(2 / (9 * dof))) ** 3
+        spread = sdd / dof > self.sigma0 ** 2 * quantile
+        return (self.count > 2) & (sloped | spread)
 
     def _moments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(k,) each slot's mean offset from its first, the noise std (the spread about that mean
