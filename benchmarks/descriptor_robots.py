@@ -11,7 +11,8 @@ which pretrain the same grid); the check is that the pretrained profiles match.
     python benchmarks/descriptor_robots.py configs/beyond_range.yaml DIR/seed_0 DIR/seed_1 DIR/seed_2 --episodes 500
         [--set identification.descriptor.heading_z=2]   (the CLI's --set, applied to the config)
         [--variant identification.descriptor.heading=path]  (one more descriptor column, with that
-                                                             override; repeatable)
+                                                             override, or several joined by ';';
+                                                             repeatable)
         [--no-online] [--no-descriptor]                      (leave the online or plain descriptor column out)
 """
 
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--robots", default="", help="comma-separated names (default: every new robot)")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE",
-                    help="one more descriptor column with this override, on the same robots")
+                    help="one more descriptor column with these overrides ('K=V;K2=V2'), on the same robots")
     ap.add_argument("--no-online", action="store_true", help="leave the online column out")
     ap.add_argument("--no-descriptor", action="store_true", help="leave the plain descriptor column out (variants only)")
     args = ap.parse_args(argv)
@@ -50,7 +51,7 @@ def main(argv: list[str] | None = None) -> None:
     if not args.no_descriptor:
         methods["descriptor"] = (DescriptorIdentifier(), cfg)
     for v in args.variant:
-        methods[f"descriptor, {v}"] = (DescriptorIdentifier(), with_overrides(cfg, parse_overrides([v])))
+        methods[f"descriptor, {v}"] = (DescriptorIdentifier(), with_overrides(cfg, parse_overrides(v.split(";"))))
     # counts[robot][method] = (first (seeds, tasks), carried (seeds, tasks))
     counts: dict = {n: {m: ([], []) for m in methods} for n in names}
     for d in args.seed_dirs:

@@ -2,9 +2,9 @@
 episode with nothing trained: standing at the start (StandingHeading, the default) or along its
 path without standing still (PathHeading, ``identification.descriptor.heading: path``).
 
-Standing (StandingHeading, below) reads the heading bias where the true heading is
-known, at the start, so it has only the readings of the steps it stands for, and a robot decides
-from its first reading alone whether to stand. At 0.1 rad, two pretrained heading-noise stds,
+Standing (StandingHeading, below) reads the heading bias where the true heading is known, at
+the start, so it has only the readings of the steps it stands for, and a robot decides from its
+first reading alone whether to stand. At 0.1 rad, two pretrained heading-noise stds,
 about one robot in six reads less than one std at first, drives on, and keeps its bias all
 episode (mixed4_extended's diff_out_heading: first episode 0.82-0.96).
 
@@ -17,8 +17,14 @@ noise over sqrt(t + 1), and the robot never stops. The estimate is applied where
 ``heading_z`` standard errors from 0 (the noise std a running estimate from the differences,
 with ``noise_weight`` pseudo-readings of the pretrained one), at every step.
 
-With the drive fit on (``descriptor.drive.gains``), its shadows serve: the heading of the
-candidate gain the posterior puts most weight on. Holonomic robots read no heading.
+The shadow is only right if the robot's drive is its spec sheet's. A weaker drive turns less
+(a gain-0.7 robot of the mixed grid turned 0.15 times as far as its shadow under random
+commands), and its differences drift as it turns. A drive check (``path_lost_z``) catches that:
+the differences so far, regressed on how far the shadow has turned, have a significant slope, or
+their spread is beyond the pretrained noise's. Such a robot keeps the readings taken before its
+shadow first turned (at least the first, at the start), the estimate standing would have had.
+With the drive fit on (``descriptor.drive.gains``), its shadows serve instead: the heading of
+the candidate gain the posterior puts most weight on. Holonomic robots read no heading.
 """
 
 from __future__ import annotations
