@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import re
 import subprocess
 import sys
@@ -29,11 +30,23 @@ def test_paper_config_encodes_tables_ii_and_iii():
     assert cfg.transfer.zero_shot_tasks == (1, 2, 3)
 
 
-@pytest.mark.parametrize("name", ["paper", "smoke", "mixed", "mixed4", "grid8"])
+@pytest.mark.parametrize("name", ["paper", "smoke", "mixed", "mixed4", "grid8", "husky_grid_heading"])
 def test_shipped_configs_load_by_name(name):
     cfg = load_config(name)
     assert cfg.name == name
     assert len(cfg.hash()) == 16
+
+
+def test_husky_grid_heading_is_husky_grid_with_two_heading_biased_robots():
+    base, heading = load_config("husky_grid"), load_config("husky_grid_heading")
+    extra = {p.name: p for p in heading.hardware if p.name not in {q.name for q in base.hardware}}
+    assert set(extra) == {"husky_heading", "diff_weak_heading"}
+    assert all(p.sensor.heading_bias == 0.15 for p in extra.values())
+    assert dataclasses.replace(extra["husky_heading"].sensor, heading_bias=0.0) == base.profile("husky_new").sensor
+    assert extra["husky_heading"].body == base.profile("husky_new").body
+    assert extra["diff_weak_heading"].actuator == base.profile("diff_weak").actuator
+    assert [p for p in heading.hardware if p.name not in extra] == list(base.hardware)
+    assert heading.pretrain == base.pretrain and heading.learner == base.learner
 
 
 def test_mixed4_is_the_mixed_grid_with_a_fourth_differential_sensor_around_diff_new():

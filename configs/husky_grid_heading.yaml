@@ -1,0 +1,111 @@
+# configs/husky_grid.yaml with two more new robots, each with a heading bias of 0.15 rad the
+# pretraining never had: husky_heading (husky_new's Husky and sensor) and diff_weak_heading
+# (diff_weak's gain-0.7 drive). Everything else, the grid and its pretraining included, is
+# husky_grid.yaml's. For the descriptor's heading readers on Husky bodies and on a drive off its
+# spec sheet (benchmarks/RESULTS.md, "Identification"):
+#   python benchmarks/descriptor_robots.py configs/husky_grid_heading.yaml DIR/seed_0 --episodes 500 \
+#       --robots husky_heading,diff_weak_heading --variant identification.descriptor.heading=path
+#
+# What carries new drives. configs/husky.yaml showed that a grid which never varied
+# the drive does not: after the paper's transfer on task 0, Husky 0.00 zero-shot on tasks 2-3 and
+# diff_weak 0.06 on task 2 (benchmarks/RESULTS.md, "Husky and actuator variants"). Here the pretraining varies the
+# drive as well as the sensor, all differential robots:
+#   diff0-2      the shipped differential robot, biases (0, 0), (1, 0), (0, 1), each episode with a
+#                drive weakened by a random 0-35 % in speed and, independently, in turn rate
+#                (actuator speed_jitter / turn_jitter: a battery or payload that changes)
+#   husky0-2     pybullet_data's Husky (a 50 kg four-wheel skid steer), the same three biases
+# The new robots, each transferred on task 0 and run zero-shot on tasks 1-3:
+#   husky_new    Husky with a sensor no robot pretrained with, bias (0.5, 0.5)
+#   diff_weak    the shipped robot with a weaker drive (gain 0.7) and bias (0, 0)
+#   diff_slow    the shipped robot with a slower drive (max speed 1.8 m/s) and bias (0, 0)
+# The transfer is the calibration adapter (learn/calibration.py): the bias is identified online
+# and mapped to z_e = W bias + b_body, one intercept per body (learn/estimator.BiasToLatent), then
+# probed. With Husky at only (0, 0) and (1, 0) and husky_new at (0, 1), 3 seeds reached Husky
+# task 3 0.821 only (docs/history.md, "what carries new drives").
+#   bullet-transfer run configs/husky_grid.yaml --seeds 0-2 --out reports/husky_grid
+name: husky_grid_heading
+seeds: [0, 1, 2]
+observation_window: 5
+tasks:
+  - {name: "task 0", goal: [3.5, 3.5], success_radius: 0.5, episode_length: 40}
+  - {name: "task 1", goal: [-3.5, 3.5], success_radius: 0.5, episode_length: 40}
+  - {name: "task 2", goal: [-3.5, -3.5], success_radius: 0.5, episode_length: 40}
+  - {name: "task 3", goal: [3.5, -3.5], success_radius: 0.5, episode_length: 40}
+hardware:
+  - {name: diff0, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, speed_jitter: 0.35, turn_jitter: 0.35}}
+  - {name: diff1, drive: differential, sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, speed_jitter: 0.35, turn_jitter: 0.35}}
+  - {name: diff2, drive: differential, sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, speed_jitter: 0.35, turn_jitter: 0.35}}
+  - name: husky0
+    drive: differential
+    sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
+    actuator: {max_speed: 2.5}
+    body: &husky_body
+      urdf: husky/husky.urdf
+      left_wheels: [front_left_wheel, rear_left_wheel]
+      right_wheels: [front_right_wheel, rear_right_wheel]
+      casters: []
+      wheel_torque: 40.0    # N m; the URDF gives its wheels no effort limit
+      track: 1.75           # effective skid-steer track, measured (geometric: 0.571 m)
+  - name: husky1
+    drive: differential
+    sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
+    actuator: {max_speed: 2.5}
+    body: *husky_body
+  - name: husky2
+    drive: differential
+    sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
+    actuator: {max_speed: 2.5}
+    body: *husky_body
+  - name: husky_new
+    drive: differential
+    sensor: {bias: [0.5, 0.5], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
+    actuator: {max_speed: 2.5}
+    body: *husky_body
+  - {name: diff_weak, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.7}}
+  - {name: diff_slow, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 1.8}}
+  - name: husky_heading
+    drive: differential
+    sensor: {bias: [0.5, 0.5], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.15, heading_std: 0.05}
+    actuator: {max_speed: 2.5}
+    body: *husky_body
+  - {name: diff_weak_heading, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.15, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.7}}
+pretrain:
+  tasks: [0, 1, 2, 3]
+  hardware: [diff0, diff1, diff2, husky0, husky1, husky2]
+transfer:
+  hardware: husky_new
+  also_hardware: [diff_weak, diff_slow]
+  max_env_steps: 100000
+  task: 0
+  zero_shot_tasks: [1, 2, 3]
+  adapter: calibration
+  # The probe rule alone: on seed 0 three probes with policy-gradient steps between them moved
+  # z_e off the identified point and cost Husky 0.975 -> 0.725 on task 1 (200 episodes).
+  min_iterations: 1
+learner:
+  success_target: 0.9
+  # configs/mixed_extended.yaml's learner (tuned there, benchmarks/RESULTS.md, mixed drives).
+  # The hardware latent carries the drive type as well as the bias: 3 dimensions, not 2.
+  z_hw_dim: 3
+  hidden: [128, 128]
+  lr: 0.003
+  # Linear decay to 0.1 x lr over the budget: at a constant 3e-3 the worst differential cell
+  # kept oscillating between 0.1 and 0.8 for millions of steps.
+  lr_final_fraction: 0.1
+  # Every cell pulls on the policy equally; the differential cells with goals behind the robot
+  # (tasks 1, 2) otherwise stayed at 0 success for millions of steps on some seeds.
+  advantage_norm: cell
+  # 10x the paper's entropy bonus: the action std fell from 0.3 to 0.09 within 1.4M steps, and
+  # with it the exploration those cells need to find the turn.
+  alpha3: 0.01
+  # 16 episodes per cell and iteration, as the paper grid has (24 cells here).
+  episodes_per_iter: 384
+  # An evaluation of all 24 cells costs 96k env steps (6 iterations): screen only when training
+  # success is near the target, and every 10 iterations. Margin 0.06: pass at 0.96 on the
+  # screen or 0.93 pooled over 500 episodes. At 0.04 (0.92 pooled) mixed_extended's seed 0 stopped 0.6M steps
+  # earlier and its embedding carried holo_new to only 0.70 on task 2 (0.935 after the
+  # longer training, with transfer.min_iterations 3).
+  eval_every: 10
+  eval_min_train_success: 0.85
+  eval_margin: 0.06
+  max_env_steps: 6000000
