@@ -24,7 +24,6 @@ import torch
 from bullet_transfer.adapt.estimator import BiasToLatent, GaussianPosterior, load_estimator
 from bullet_transfer.adapt.heading_fit import PathHeading
 from bullet_transfer.adapt.online import DescriptorIdentifier, run_online
-from bullet_transfer.adapt.sensor_fit import pretrained_heading_std
 from bullet_transfer.cli import parse_overrides
 from bullet_transfer.config import with_overrides
 from bullet_transfer.envs.nav_batch import NavBatch
@@ -66,8 +65,7 @@ def measure(folder: SeedFolder, drive: str, args) -> dict[str, float]:
     modes = DescriptorIdentifier().modes(cfg)
     modes.pop("drive")  # evaluate_online's; the drive fit's R^2 is benchmarks/descriptor_drive.py's
     if modes.pop("heading_path"):  # as evaluate_online builds it
-        modes["path_heading"] = PathHeading(batch, pretrained_heading_std(profiles), modes["heading_z"],
-                                            modes["noise_prior_weight"], cfg.identification.descriptor.path_lost_z)
+        modes["path_heading"] = PathHeading.from_config(batch, cfg, modes["heading_z"], modes["noise_prior_weight"])
     try:
         ro = run_online(model, batch, tasks, model.task_embedding.mean.detach()[grid_tasks], estimator,
                         BiasToLatent(model, profiles), flat, cfg.estimator.diff_accel_limit, acting_z_e=acting,

@@ -86,12 +86,19 @@ class PathHeading:
         self.slots = np.flatnonzero(~batch.holonomic)
         self.sigma0 = max(float(heading_std), 0.01)  # a noiseless heading still leaves the physics' own spread
         self.z, self.weight, self.lost_z = float(z), float(prior_weight), float(lost_z)
-        self.drive_fit, self.n = drive_fit, batch.n
+        self.drive_fit = drive_fit
         own = drive_fit is None and len(self.slots)
         self.shadow = NavBatch(batch.cfg, [shadow_profile(batch.profiles[s], 1.0) for s in self.slots],
                                tasks=batch.tasks, rng=np.random.default_rng(0)) if own else None
         self.base: np.ndarray = np.zeros(batch.n)
         self._reset_sums()
+
+    @classmethod
+    def from_config(cls, batch: NavBatch, cfg, z: float, prior_weight: float,
+                    drive_fit: DriveFit | None = None) -> "PathHeading":
+        """The reader of ``batch`` with ``cfg``'s pretrained heading noise and drive check."""
+        return cls(batch, pretrained_heading_std(cfg.pretrain_profiles), z, prior_weight,
+                   cfg.identification.descriptor.path_lost_z, drive_fit)
 
     def _reset_sums(self) -> None:
         k = len(self.slots)

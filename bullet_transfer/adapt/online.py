@@ -247,10 +247,9 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
             modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
                                           drive.prior_std, drive.compensation_quantile)
         if path:
-            modes["path_heading"] = PathHeading(batch, pretrained_heading_std(cfg.pretrain_profiles),
-                                                modes.get("heading_z", 3.0),
-                                                modes.get("noise_prior_weight") or DescriptorConfig.noise_weight,
-                                                cfg.identification.descriptor.path_lost_z, modes.get("drive_fit"))
+            modes["path_heading"] = PathHeading.from_config(
+                batch, cfg, modes.get("heading_z", 3.0),
+                modes.get("noise_prior_weight") or DescriptorConfig.noise_weight, modes.get("drive_fit"))
         warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
                           task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
                           ec.diff_accel_limit, **modes) if carry else None

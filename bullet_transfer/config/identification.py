@@ -57,9 +57,11 @@ class DescriptorConfig:
     the same commands (adapt/heading_fit.py; ``heading_z`` and ``noise_weight`` apply, the
     stand settings do not). Left out of the config's dict and hash while ``standing``."""
     path_lost_z: float = field(default=4.0, metadata=_rng(1.0, 100.0))
-    """``heading: path``: a reading this many noise stds off the estimate so far stops the slot's
-    path (the shadow no longer turns as the robot does: a drive unlike its spec sheet without the
-    drive fit); the estimate of the readings before stands."""
+    """``heading: path``: the drive check's threshold, in standard errors. Where the heading offsets
+    so far, regressed on how far the shadow has turned, have a slope this far from 0, or a spread
+    this far (in normal stds of the chi-square) beyond the pretrained heading noise, the shadow
+    does not turn as the robot does (a drive unlike its spec sheet, without the drive fit); the
+    slot then keeps the readings from before its shadow turned."""
 
 
 @dataclass(frozen=True)
