@@ -221,14 +221,8 @@ class FittedOdometry(ReplayableOdometry):
         T, holonomic = self.batch.episode_length, self.batch.holonomic
         for k, (reading, xy) in enumerate(zip(self.seen, self.replayed(scale))):
             features[k] = estimator.features(reading - xy, k / T, holonomic)
-        rebuild_posterior(posterior, prior, features, t, estimator)
-
-
-def rebuild_posterior(posterior, prior, features, t: int, estimator) -> None:
-    """``posterior`` (a GaussianPosterior), in place: ``prior`` times the estimator's factor of
-    each of ``features[:t + 1]`` (readings 0..t against a path fitted anew)."""
-    mean, log_std = estimator(features[:t + 1])
-    rebuilt = prior.clone()
-    for k in range(t + 1):
-        rebuilt.update(mean[k], log_std[k])
-    posterior.precision, posterior.eta = rebuilt.precision, rebuilt.eta
+        mean, log_std = estimator(features[:t + 1])
+        rebuilt = prior.clone()
+        for k in range(t + 1):
+            rebuilt.update(mean[k], log_std[k])
+        posterior.precision, posterior.eta = rebuilt.precision, rebuilt.eta

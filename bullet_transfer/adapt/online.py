@@ -17,14 +17,13 @@ import numpy as np
 import torch
 
 from bullet_transfer.config import Config, HardwareProfile
-from bullet_transfer.config.identification import DescriptorConfig, SpeedFitConfig
+from bullet_transfer.config.identification import DescriptorConfig
 from bullet_transfer.core import seeds
 from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
 from bullet_transfer.adapt.estimator import (BiasToLatent, GaussianPosterior, HardwareEstimator, centroid_prior,
                                              jittered, new_estimator, posterior_nll)
 from bullet_transfer.adapt.drive_fit import DriveFit, FittedOdometry
 from bullet_transfer.adapt.heading_fit import PathHeading, heading_reader
-from bullet_transfer.adapt.speed_fit import SpeedFittedOdometry
 from bullet_transfer.adapt.sensor_fit import RunningNoise, pretrained_covariance, pretrained_heading_std
 from bullet_transfer.envs.correction import CommandOdometry, CorrectionFilter, ObservationCorrection
 from bullet_transfer.envs.nav_batch import NavBatch
@@ -42,7 +41,6 @@ class OnlineRollout:
     heading_bias: np.ndarray | None = None      # (B,) identified (heading_from_start, path_heading), else None
     noise_covariance: np.ndarray | None = None  # (B, 2, 2) at the last reading (noise matching)
     drive_gain: np.ndarray | None = None        # (B,) fitted drive gain at the last reading, NaN where not fitted
-    speed_gain: np.ndarray | None = None        # (B,) fitted speed gain at the last reading (speed fit)
 
 
 def _noise_matching(batch: NavBatch, correction: ObservationCorrection, weight: float | None,
@@ -80,7 +78,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                heading_from_start: bool = False, stand_steps: int = 0, heading_z: float = 3.0,
                noise_prior_weight: float | None = None, stand_z: float = 0.0,
                noise_differential: bool = True, drive_fit: DriveFit | None = None,
-               path_heading: PathHeading | None = None, speed_fit: SpeedFitConfig | None = None) -> OnlineRollout:
+               path_heading: PathHeading | None = None) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
@@ -96,20 +94,10 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     (sensor_fit.RunningNoise) and matched to the pretrained one at every step (the calibration
     adapter's gain; None: none; ``noise_differential`` False: on holonomic robots only).
     ``drive_fit`` (adapt/drive_fit.py, on ``batch``): the differential robots' drive gain fitted
-    from their headings; the odometry drives at it, a stronger drive gets scaled-down commands.
-    ``speed_fit`` (adapt/speed_fit.py; with gains, not beside ``drive_fit``): the differential
-    robots' forward speed fitted from their position readings; the odometry drives at it."""
+    from their headings; the odometry drives at it, a stronger drive gets scaled-down commands."""
     T, B = batch.episode_length, batch.n
     groups = _latent_groups(batch)
-    if speed_fit is not None and speed_fit.gains:
-        if drive_fit is not None:
-            raise ValueError("run_online: the speed fit and the drive fit both set the odometry's speed")
-        odometry = SpeedFittedOdometry(batch, diff_accel_limit, speed_fit.gains, speed_fit.prior_std)
-    elif drive_fit is not None:
-        odometry = FittedOdometry(batch, diff_accel_limit, drive_fit)
-    else:
-        odometry = CommandOdometry(batch, diff_accel_limit)
-    refits = hasattr(odometry, "rebuild")  # every reading again against the path fitted now
+    odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
     posterior = prior.clone()
     obs_np = batch.reset(task_ids, seed=seed)
     correction = correction or ObservationCorrection()
@@ -126,9 +114,9 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     def absorb(t: int) -> None:
         residual = batch.reading[:, :2] - odometry.xy
         features[t] = estimator.features(residual, t / T, batch.holonomic)
-        if not refits:
+        if drive_fit is None:
             posterior.update(*estimator(features[t]))
-        else:  # every reading so far again, against the odometry at the drive or speed fitted now
+        else:  # every reading so far again, against the odometry at the drive gain fitted now
             odometry.rebuild(posterior, prior, features, t, estimator)
         if noise is not None:
             noise.add(residual)
@@ -161,8 +149,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         view.step(action, batch)  # the newest frame's correction, with the gain of every reading so far
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B,
                          None if heading is None else np.broadcast_to(view.heading_bias, (B,)).copy(),
-                         None if noise is None else noise.covariance, drive_fit and drive_fit.slot_gains(B),
-                         odometry.gain() if isinstance(odometry, SpeedFittedOdometry) else None)
+                         None if noise is None else noise.covariance, drive_fit and drive_fit.slot_gains(B))
 
 
 def train_estimator(model: SkillModel, cfg: Config, seed: int) -> tuple[HardwareEstimator, list[dict]]:
@@ -234,7 +221,6 @@ class OnlineResult:
     carried_env_steps: int
     warm_estimate: torch.Tensor | None = None  # (episodes, z_hw_dim): z_e after the carry-over's first episode
     drive_gain: np.ndarray | None = None       # (T, episodes): the drive fit's gain after each first episode
-    speed_gain: np.ndarray | None = None       # (T, episodes): the speed fit's gain after each first episode
 
 
 def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
@@ -256,7 +242,6 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)
     gains: list[np.ndarray] = []
-    speeds: list[np.ndarray] = []
     try:
         if drive is not None and drive.gains:
             modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
@@ -275,8 +260,6 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
             first[i] = ro.success
             if ro.drive_gain is not None:
                 gains.append(ro.drive_gain)
-            if ro.speed_gain is not None:
-                speeds.append(ro.speed_gain)
             if warm is not None:
                 carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
                                         warm.posterior, ec.diff_accel_limit, **modes).success
@@ -287,8 +270,7 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
         batch.close()
     T = cfg.episode_length
     final = None if warm is None else warm.estimate[-1]
-    return OnlineResult(tasks, first, carried, T, 2 * T, final, np.stack(gains) if gains else None,
-                        np.stack(speeds) if speeds else None)
+    return OnlineResult(tasks, first, carried, T, 2 * T, final, np.stack(gains) if gains else None)
 
 
 def shortcut_r2(model: SkillModel, cfg: Config, estimator: HardwareEstimator, episodes: int,
@@ -343,9 +325,6 @@ class OnlineIdentifier:
         if res.drive_gain is not None and np.isfinite(res.drive_gain).all():  # a differential robot's drive fit
             details["drive_gain"] = {"mean": round(float(res.drive_gain.mean()), 4),
                                      "std": round(float(res.drive_gain.std()), 4)}
-        if res.speed_gain is not None and np.isfinite(res.speed_gain).all():  # a differential robot's speed fit
-            details["speed_gain"] = {"mean": round(float(res.speed_gain.mean()), 4),
-                                     "std": round(float(res.speed_gain.std()), 4)}
         curve = [{"env_steps": res.first_env_steps, "success": float(res.first.mean())},
                  {"env_steps": res.carried_env_steps, "success": float(res.carried.mean())}]
         estimates = [] if res.warm_estimate is None else [
@@ -374,4 +353,4 @@ class DescriptorIdentifier(OnlineIdentifier):
         path = dc.heading == "path"
         return {"calibrate": True, "heading_from_start": not path, "heading_path": path, "stand_steps": dc.stand_steps,
                 "stand_z": dc.stand_z, "heading_z": dc.heading_z, "noise_prior_weight": dc.noise_weight,
-                "noise_differential": dc.match_differential_noise, "drive": dc.drive, "speed_fit": dc.speed}
+                "noise_differential": dc.match_differential_noise, "drive": dc.drive}

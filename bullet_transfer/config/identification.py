@@ -32,18 +32,6 @@ class DriveFitConfig:
 
 
 @dataclass(frozen=True)
-class SpeedFitConfig:
-    """The descriptor's speed fit (adapt/speed_fit.py): a differential robot's forward speed, as a
-    gain on its spec sheet's, fitted from its position readings as it drives; the command odometry
-    then dead-reckons at it. Left out of the config's dict and hash while ``gains`` is empty."""
-
-    gains: tuple[float, ...] = field(default=(), metadata=_rng(0.05, 5.0))
-    """Candidate speed gains (empty: no fit; the odometry assumes the spec sheet's speed)."""
-    prior_std: float = field(default=0.25, metadata=_rng(0.01, 10.0))
-    """Std of the log-normal prior over the speed gain, around the spec sheet's (1.0)."""
-
-
-@dataclass(frozen=True)
 class DescriptorConfig:
     """The ``descriptor`` identifier (adapt/online.py): online identification that also reads a
     differential robot's heading bias while it stands, and each robot's noise level as it
@@ -63,9 +51,6 @@ class DescriptorConfig:
     odometry's error (measured on mixed_extended's diff_new, 3 seeds: 0.957 without, 0.948 with)."""
     drive: DriveFitConfig = DriveFitConfig()
     """The drive fit of a differential robot (off while ``drive.gains`` is empty)."""
-    speed: SpeedFitConfig = SpeedFitConfig()
-    """The speed fit of a differential robot (off while ``speed.gains`` is empty; not with the
-    drive fit, which sets the odometry's speed from the heading)."""
     heading: str = field(default="standing", metadata={"choices": ("standing", "path")})
     """Where a differential robot reads its heading bias: ``standing`` at the start (the stand
     settings above), or ``path``: at every step as it drives, against a shadow of its body sent
@@ -178,15 +163,13 @@ class EstimatorConfig:
 
 def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) -> None:
     """Leave settings a config does not use out of ``d`` (``ident`` as a dict, for the hash):
-    the descriptor's where it is not run, its drive and speed fits' while they have no gains, its heading's while
+    the descriptor's where it is not run, its drive fit's while it has no gains, its heading's while
     it reads it standing. The hash of every config written before them stays."""
     if "descriptor" not in (*ident.methods, *ident.comparisons):
         d.pop("descriptor")
         return
     if not ident.descriptor.drive.gains:
         d["descriptor"].pop("drive")
-    if not ident.descriptor.speed.gains:
-        d["descriptor"].pop("speed")
     if ident.descriptor.heading == "standing":
         d["descriptor"].pop("heading")
         d["descriptor"].pop("path_lost_z")

@@ -226,11 +226,6 @@ def _check_semantics(cfg: Config) -> None:
         if hw.drive == "holonomic" and (hw.sensor.heading_bias or hw.sensor.heading_std):
             _fail(src, f"hardware[{i}].sensor.heading_bias",
                   "a holonomic robot keeps a constant heading; heading bias/noise must be 0")
-    descriptor = cfg.identification.descriptor
-    if descriptor.drive.gains and descriptor.speed.gains:
-        _fail(src, "identification.descriptor.speed.gains",
-              "the speed fit and the drive fit (identification.descriptor.drive.gains) both set the "
-              "odometry's speed: give gains to one of them")
     for gk, grid_tasks, grid_hw in (("pretrain", cfg.pretrain.tasks, cfg.pretrain.hardware),):
         if not grid_tasks or not grid_hw:
             _fail(src, gk, "needs at least one task and one hardware profile")
