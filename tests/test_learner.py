@@ -61,6 +61,27 @@ def test_embedding_entropy_term_has_real_gradient(smoke):
     assert model.task_embedding.mean.grad.abs().sum() > 0 and model.hw_embedding.mean.grad.abs().sum() > 0
 
 
+def test_hardware_embedding_std_floor_holds_in_sampling_and_checkpoints(tmp_path, smoke):
+    """learner.hw_embedding_min_std: the z_e each episode samples spreads at least that much around
+    its profile's mean, whatever the learned log-std; the task embedding and the default (0) keep
+    the networks' clamp, and a floor travels in the checkpoint's spec (absent at 0, as before)."""
+    floored = with_overrides(smoke, {"learner.hw_embedding_min_std": 0.3})
+    assert floored.hash() != smoke.hash() and "hw_embedding_min_std" not in smoke.to_dict()["learner"]
+    ids = torch.tensor([0, 1])
+    for cfg, floor in ((smoke, None), (floored, 0.3)):
+        model = SkillModel(model_spec(cfg))
+        with torch.no_grad():
+            model.hw_embedding.log_std.fill_(-4.0)
+            model.task_embedding.log_std.fill_(-4.0)
+        hw_std = model.hw_embedding.dist(ids).stddev
+        assert torch.allclose(hw_std, torch.full_like(hw_std, floor or np.exp(-4.0)))
+        assert torch.allclose(model.task_embedding.dist(ids).stddev, torch.full((2, model.spec.z_task_dim), np.exp(-4.0)))
+        path = save_checkpoint(tmp_path / f"{floor}.pt", model, {"seed": 0})
+        loaded, payload = load_model(path)
+        assert loaded.spec == model.spec and ("hw_min_std" in payload["spec"]) == (floor is not None)
+        assert torch.allclose(loaded.hw_embedding.dist(ids).stddev, hw_std)
+
+
 def test_policy_entropy_bonus_has_real_gradient(smoke):
     model = SkillModel(model_spec(smoke))
     obs = torch.zeros(3, model.spec.obs_size)

@@ -19,6 +19,7 @@ from typing import Any
 from .body import BodyConfig
 from .hashing import body_files, plugin_versions
 from .identification import EstimatorConfig, IdentificationConfig, _rng, prune_unused_identification
+from .transfer_map import TransferMapConfig
 
 DRIVES = ("holonomic", "differential")
 VARIANTS = ("separate", "combined", "no_hardware", "oracle")
@@ -236,6 +237,10 @@ class LearnerConfig:
     """Embedding means start ~ N(0, spread^2): ids the policy tells apart from iteration one."""
     embedding_init_std: float = field(default=0.4, metadata=_rng(1e-3, 10.0))
     """Initial std of every embedding Gaussian."""
+    hw_embedding_min_std: float = field(default=0.0, metadata=_rng(0.0, 10.0))
+    """Floor of the hardware embedding's std (0: none but the networks' clamp). The z_e sampled
+    each pretraining episode then differs from its profile's mean by at least about this much, so
+    the policy learns to act on a z_e that is off by that: the error of an online estimate."""
     max_grad_norm: float = field(default=0.5, metadata=_rng(1e-3, 1e3))
     """Gradient-norm clip of the PPO step."""
     policy_lag: int = field(default=0, metadata=_rng(0, 1))
@@ -276,30 +281,6 @@ class EvaluationConfig:
     """Trajectories kept per cell for the figures."""
     max_batch: int = field(default=512, metadata=_rng(1, 100_000))
     """Episodes stepped together in one evaluation batch (sets how the noise is drawn)."""
-
-
-@dataclass(frozen=True)
-class TransferMapConfig:
-    """A grid of unseen sensor biases mu in [low, high]^2 (step apart): transfer on the
-    transfer task at every point, zero-shot on the others."""
-
-    low: float = field(default=-0.5, metadata=_rng(-20.0, 20.0))
-    """Smallest bias per axis."""
-    high: float = field(default=1.5, metadata=_rng(-20.0, 20.0))
-    """Largest bias per axis."""
-    step: float = field(default=0.25, metadata=_rng(0.01, 20.0))
-    """Spacing of the grid."""
-    episodes: int = field(default=100, metadata=_rng(1, 100_000))
-    """Evaluation episodes per task and point."""
-    compare_paper_mode: bool = True
-    """With transfer.adapter other than none, also map the paper's p_rho-only transfer."""
-    compare_finetune: bool = False
-    """Also map the fine-tune-everything baseline (every network trained on the transfer task at
-    each point, within transfer.max_env_steps): the costliest map, so off by default."""
-
-    def axis(self) -> list[float]:
-        n = int(round((self.high - self.low) / self.step)) + 1
-        return [round(self.low + i * self.step, 10) for i in range(max(n, 1))]
 
 
 @dataclass(frozen=True)
@@ -374,6 +355,8 @@ class Config:
             prune_unused_identification(d["identification"], self.identification)
         if not complete and self.learner.policy_lag == 0:
             d["learner"].pop("policy_lag")  # the on-policy loop: the hash of every config before the field
+        if not complete and self.learner.hw_embedding_min_std == 0.0:
+            d["learner"].pop("hw_embedding_min_std")  # no floor: likewise
         for hw in d["hardware"]:  # the shipped body is left out: the hash of such a config is unchanged
             if hw.get("body") is None:
                 hw.pop("body", None)

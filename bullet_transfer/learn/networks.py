@@ -40,17 +40,18 @@ class GaussianEmbedding(nn.Module):
     """One-hot id -> diagonal Gaussian; a linear layer on the one-hot is exactly a per-id
     table of means and log-stds, which is what is stored."""
 
-    def __init__(self, num_ids: int, dim: int, *, init_log_std: float, init_scale: float):
+    def __init__(self, num_ids: int, dim: int, *, init_log_std: float, init_scale: float, min_std: float = 0.0):
         super().__init__()
         self.mean = nn.Parameter(init_scale * torch.randn(num_ids, dim))
         self.log_std = nn.Parameter(torch.full((num_ids, dim), float(init_log_std)))
+        self.min_log_std = max(LOG_STD_MIN, math.log(min_std)) if min_std > 0 else LOG_STD_MIN
 
     def dist(self, ids: torch.Tensor) -> Normal:
-        return Normal(self.mean[ids], self.log_std[ids].clamp(LOG_STD_MIN, LOG_STD_MAX).exp())
+        return Normal(self.mean[ids], self.log_std[ids].clamp(self.min_log_std, LOG_STD_MAX).exp())
 
     def entropy(self) -> torch.Tensor:
         """Analytic entropy of each id's Gaussian (num_ids,), differentiable in log_std."""
-        return (self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX) + HALF_LOG_2PI_E).sum(-1)
+        return (self.log_std.clamp(self.min_log_std, LOG_STD_MAX) + HALF_LOG_2PI_E).sum(-1)
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,7 @@ class ModelSpec:
     grid_tasks: int = 0            # size of the pretraining grid (critic one-hots); 0: num_tasks
     grid_hardware: int = 0
     critic_heading: bool = False   # the critic also sees cos/sin of the true heading
+    hw_min_std: float = 0.0        # config learner.hw_embedding_min_std (0: no floor)
 
     def __post_init__(self) -> None:
         if not self.grid_tasks:
@@ -90,6 +92,8 @@ class ModelSpec:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["hidden"] = list(self.hidden)
+        if not self.hw_min_std:
+            d.pop("hw_min_std")  # no floor: the checkpoints written before the field
         return d
 
     @classmethod
@@ -104,7 +108,7 @@ class SkillModel(nn.Module):
         h = list(spec.hidden)
         emb_args = {"init_log_std": math.log(spec.embedding_init_std), "init_scale": spec.embedding_init_spread}
         self.task_embedding = GaussianEmbedding(spec.num_tasks, spec.z_task_dim, **emb_args)
-        self.hw_embedding = GaussianEmbedding(spec.num_hardware, spec.z_hw_dim, **emb_args)
+        self.hw_embedding = GaussianEmbedding(spec.num_hardware, spec.z_hw_dim, **emb_args, min_std=spec.hw_min_std)
         self.policy = mlp([spec.obs_size + spec.z_dim] + h, 2)
         self.policy_log_std = nn.Parameter(torch.full((2,), float(spec.init_log_std)))
         self.inference = mlp([spec.inference_size] + h, 2 * spec.z_dim)

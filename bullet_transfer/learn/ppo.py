@@ -75,6 +75,7 @@ def model_spec(cfg: Config) -> ModelSpec:
                             inference_window=min(L.inference_window, cfg.observation_window),
                             init_log_std=L.init_log_std, embedding_init_spread=L.embedding_init_spread,
                             embedding_init_std=L.embedding_init_std, position_scale=L.position_scale,
+                            hw_min_std=L.hw_embedding_min_std,
                             critic_heading=any(p.drive == "differential" for p in cfg.pretrain_profiles))
 
 

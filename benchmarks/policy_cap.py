@@ -1,0 +1,58 @@
+"""What a perfect hardware estimate would score on a config's new robots: the policy's cap, against
+which online identification's first episode (benchmarks/descriptor_robots.py) is measured.
+
+For each new robot, success per task (deterministic policy, fixed z_e, ``--episodes`` per task) with
+- the z_e of the pretrained profile named beside it (``new:pretrained``; one with the same sensor
+  makes this the robot's true latent up to its drive), and that profile itself;
+- the calibration map's z_e at the robot's TRUE bias (adapt/estimator.BiasToLatent: what online
+  identification acts with once its bias estimate is exact).
+
+    python benchmarks/policy_cap.py configs/husky_grid.yaml DIR/seed_0 diff_weak:diff0,diff_slow:diff0,husky_new:husky0
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from bullet_transfer.adapt.estimator import BiasToLatent
+from bullet_transfer.config import load_config
+from bullet_transfer.learn.evaluate import evaluate_cells
+from bullet_transfer.learn.latents import cell_latents
+from bullet_transfer.pipeline.artifacts import load_seed
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("config")
+    ap.add_argument("seed_dir")
+    ap.add_argument("pairs", help="comma-separated new:pretrained profile names")
+    ap.add_argument("--episodes", type=int, default=500)
+    args = ap.parse_args(argv)
+    model, grid_cfg, seed = load_seed(args.seed_dir)
+    by = {p.name: p for p in load_config(args.config).hardware}
+    pretrained = [p.name for p in grid_cfg.pretrain_profiles]
+    tasks = list(grid_cfg.pretrain.tasks)
+    latents = cell_latents(model, len(tasks))  # (T, E, z_dim) at the pretrained means
+    to_latent = BiasToLatent(model, list(grid_cfg.pretrain_profiles))
+    stream = seed + 1000  # not the final evaluation's noise stream
+    for pair in args.pairs.split(","):
+        new, old = pair.split(":")
+        if new not in by or old not in pretrained:
+            raise SystemExit(f"policy_cap.py: {pair!r}: {new!r} must be a profile of {args.config} and "
+                             f"{old!r} one of the pretrained {pretrained}")
+        j = pretrained.index(old)
+        both = latents[:, j:j + 1].expand(len(tasks), 2, -1).contiguous()
+        res = evaluate_cells(model, grid_cfg, tasks, [by[new], by[old]], both, args.episodes, stream)
+        s = res.success.mean(-1)
+        print(f"{new} with {old}'s z_e: {np.round(s[:, 0], 3)}; {old} itself: {np.round(s[:, 1], 3)}", flush=True)
+        p = by[new]
+        z = to_latent(torch.tensor([p.sensor.bias], dtype=torch.float32), p.drive, p.body)
+        res = evaluate_cells(model, grid_cfg, tasks, [p], cell_latents(model, len(tasks), z), args.episodes, stream)
+        print(f"{new} with the map's z_e at its true bias: {np.round(res.success.mean(-1)[:, 0], 3)}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
