@@ -237,7 +237,7 @@ class LearnerConfig:
     """Embedding means start ~ N(0, spread^2): ids the policy tells apart from iteration one."""
     embedding_init_std: float = field(default=0.4, metadata=_rng(1e-3, 10.0))
     """Initial std of every embedding Gaussian."""
-    hw_embedding_min_std: float = field(default=0.0, metadata=_rng(0.0, 10.0))
+    hw_embedding_min_std: float = field(default=0.0, metadata=_rng(0.0, 5.0))
     """Floor of the hardware embedding's std (0: none but the networks' clamp). The z_e sampled
     each pretraining episode then differs from its profile's mean by at least about this much, so
     the policy learns to act on a z_e that is off by that: the error of an online estimate."""
