@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The install phase of .ci/run, timed, with pip (session 19's steps) or with uv (.ci/run's), in a
+# The install phase of .ci/run, timed, with pip (session 19's steps) or with uv (.ci/install), in a
 # new venv with caches off; then one import of everything the tests use. Alternate the two (A B A B):
 #   bash benchmarks/ci_install.sh pip; bash benchmarks/ci_install.sh uv; bash benchmarks/ci_install.sh pip; ...
 set -euo pipefail
@@ -7,7 +7,6 @@ how="${1:?usage: ci_install.sh pip|uv [VENV_DIR]}"
 venv="${2:-$(mktemp -d)/venv}"
 cd "$(dirname "$0")/.."
 export PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 UV_NO_CACHE=1
-find_links="${PIP_FIND_LINKS:-$(pip config get global.find-links 2>/dev/null || true)}"
 start=$(date +%s.%N)
 python3 -m venv "$venv"
 . "$venv/bin/activate"
@@ -20,10 +19,7 @@ case "$how" in
     pip install -q --no-compile ".[dev,ray]" ./examples/plugin_nearest
     wait "$compile_pid" || true
     python -m compileall -q -j 0 "$site" > /dev/null || true ;;
-  uv)
-    pip install -q uv==0.13.15
-    uv pip install -q --compile-bytecode --find-links "$find_links" torch==2.13.0+cpu
-    uv pip install -q --compile-bytecode --find-links "$find_links" ".[dev,ray]" ./examples/plugin_nearest ;;
+  uv) bash .ci/install ;;
   *) echo "ci_install.sh: pip or uv, not '$how'" >&2; exit 2 ;;
 esac
 installed=$(date +%s.%N)
