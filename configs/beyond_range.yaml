@@ -49,4 +49,10 @@ transfer_map:
   high: 2.0
   step: 0.25
 identification:
+  # Both identifiers side by side on every new robot. 3 seeds x 500 robots: the descriptor (it
+  # matches each robot's noise) solves every new robot in the first episode (>= 0.95 per task
+  # pooled, >= 0.9 per seed and task, >= 0.97 with the estimate carried over); online misses on
+  # the noisier sensor (0.917-0.934) and on the correlated sensor's carried-over episode (0.963),
+  # and is within 0.006 of the descriptor elsewhere (benchmarks/RESULTS.md, "Identification").
+  methods: [online, descriptor]
   online_episodes: 200

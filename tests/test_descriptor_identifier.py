@@ -251,6 +251,12 @@ def test_a_run_with_the_descriptor_reports_it_beside_online(tmp_path):
     rows = json.loads((out / "summary.json").read_text())["identification"]["new"]
     assert {"online", "online_carried", "descriptor", "descriptor_carried"} <= set(rows)
     assert rows["descriptor"]["episodes"] == 8 and rows["descriptor"]["env_steps"] == [12]
+    # Each identifier's claims are its own: online's keep their text, the descriptor's name it.
+    claims = [c["claim"] for c in json.loads((out / "summary.json").read_text())["claims"]]
+    assert len(claims) == len(set(claims))
+    online = [c for c in claims if c.startswith("online identification: task ")]
+    descriptor = [c for c in claims if c.startswith("online identification by descriptor: task ")]
+    assert len(online) == len(descriptor) == 2 * len(load_config("smoke").pretrain.tasks)  # first and carried over
     stored = yaml.safe_load((out / "config.yaml").read_text().split("\n", 1)[1])
     assert stored["identification"]["descriptor"]["stand_steps"] == 2
     assert "descriptor" in (out / "index.html").read_text()

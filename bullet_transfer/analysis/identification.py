@@ -89,8 +89,12 @@ def identification_claims(cfg: Config, results: Sequence[IdentificationResult],
         if not res.episode_measured:
             continue
         when = "in the second episode, estimate carried over" if res.carried else "in the first episode"
+        method = res.method.removesuffix("_carried")
+        # Several identifiers may measure their own episodes (online and descriptor side by side):
+        # each claim names its own; online's text is the one every earlier run has.
+        who = "online identification" if method == "online" else f"online identification by {method}"
         for i, t in enumerate(res.tasks):
-            out.append(Claim(claim=f"online identification: task {t} solved under {res.hardware} {when} "
+            out.append(Claim(claim=f"{who}: task {t} solved under {res.hardware} {when} "
                                    f"(<= {max(res.env_steps)} env steps on the robot, nothing trained)",
                              value=res.success[i], low=res.low[i], high=res.high[i],
                              passed=bool(res.success[i] >= target),
