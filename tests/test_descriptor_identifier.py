@@ -98,8 +98,12 @@ def _online_run(identifier_options: dict, heading_bias: float, episodes: int = 6
     return res, before, after, steps
 
 
-def test_the_descriptor_trains_nothing_on_the_robot_bit_for_bit():
-    modes = DescriptorIdentifier().modes(load_config("mixed"))
+@pytest.mark.parametrize("odometry", ["command", "shadow"])
+def test_the_descriptor_trains_nothing_on_the_robot_bit_for_bit(odometry):
+    from bullet_transfer.config import with_overrides
+
+    modes = DescriptorIdentifier().modes(with_overrides(load_config("mixed"), {"identification.descriptor.odometry": odometry}))
+    assert modes["shadow_odometry"] == (odometry == "shadow")
     res, before, after, steps = _online_run({k: v for k, v in modes.items() if k != "calibrate"}, heading_bias=-0.3)
     assert steps == [], "an optimizer stepped during online identification"
     assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)
@@ -154,7 +158,7 @@ def test_the_descriptors_settings_are_config_fields_hashed_only_where_it_runs():
                                                  "stand_steps": 2,
                                                  "stand_z": 1.0, "heading_z": 3.0, "noise_prior_weight": 10.0,
                                                  "noise_differential": False,
-                                                 "drive": DriveFitConfig()}
+                                                 "drive": DriveFitConfig(), "shadow_odometry": False}
     assert OnlineIdentifier().modes(cfg) == {"calibrate": False}  # mixed's adapter is the paper's p_rho
     # Unused, the settings are not part of the experiment: every earlier config keeps its hash.
     assert "descriptor" not in cfg.to_dict()["identification"]

@@ -24,6 +24,7 @@ from bullet_transfer.adapt.estimator import (BiasToLatent, GaussianPosterior, Ha
                                              jittered, new_estimator, posterior_nll)
 from bullet_transfer.adapt.drive_fit import DriveFit, FittedOdometry
 from bullet_transfer.adapt.heading_fit import PathHeading, heading_reader
+from bullet_transfer.adapt.shadow_odometry import ShadowOdometry
 from bullet_transfer.adapt.sensor_fit import RunningNoise, pretrained_covariance, pretrained_heading_std
 from bullet_transfer.envs.correction import CommandOdometry, CorrectionFilter, ObservationCorrection
 from bullet_transfer.envs.nav_batch import NavBatch
@@ -78,7 +79,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                heading_from_start: bool = False, stand_steps: int = 0, heading_z: float = 3.0,
                noise_prior_weight: float | None = None, stand_z: float = 0.0,
                noise_differential: bool = True, drive_fit: DriveFit | None = None,
-               path_heading: PathHeading | None = None) -> OnlineRollout:
+               path_heading: PathHeading | None = None, odometry: CommandOdometry | None = None) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
@@ -94,10 +95,15 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     (sensor_fit.RunningNoise) and matched to the pretrained one at every step (the calibration
     adapter's gain; None: none; ``noise_differential`` False: on holonomic robots only).
     ``drive_fit`` (adapt/drive_fit.py, on ``batch``): the differential robots' drive gain fitted
-    from their headings; the odometry drives at it, a stronger drive gets scaled-down commands."""
+    from their headings; the odometry drives at it, a stronger drive gets scaled-down commands.
+    ``odometry``: what the position readings are read against, on ``batch`` and started here
+    (adapt/shadow_odometry.py's ShadowOdometry, with ``drive_fit``'s shadows where given); None:
+    the command odometry (at the drive fit's gain where given)."""
     T, B = batch.episode_length, batch.n
     groups = _latent_groups(batch)
-    odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
+    if odometry is None:
+        odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
+    refits = hasattr(odometry, "rebuild")  # every reading so far again, against the path as it reads now
     posterior = prior.clone()
     obs_np = batch.reset(task_ids, seed=seed)
     correction = correction or ObservationCorrection()
@@ -114,9 +120,9 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     def absorb(t: int) -> None:
         residual = batch.reading[:, :2] - odometry.xy
         features[t] = estimator.features(residual, t / T, batch.holonomic)
-        if drive_fit is None:
+        if not refits:
             posterior.update(*estimator(features[t]))
-        else:  # every reading so far again, against the odometry at the drive gain fitted now
+        else:  # the drive fit's gain or the shadows' path, as it reads now
             odometry.rebuild(posterior, prior, features, t, estimator)
         if noise is not None:
             noise.add(residual)
@@ -234,11 +240,14 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     every episode (each robot reads its own heading bias); an identifier's ``modes(cfg)``.
     ``drive`` among them (a DriveFitConfig; no gains: no fit): one DriveFit on the batch, fitted
     anew in every episode, the carried one included. ``heading_path`` True: one PathHeading on the
-    batch (``heading_z`` and ``noise_prior_weight`` its settings), read anew in every episode."""
+    batch (``heading_z`` and ``noise_prior_weight`` its settings), read anew in every episode.
+    ``shadow_odometry`` True: one ShadowOdometry on the batch (the drive fit's shadows, where it
+    is on), for every episode."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
     to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
     prior = centroid_prior(list(cfg.pretrain_profiles), [profile.drive] * episodes, ec.prior_std_scale)
     drive, path = modes.pop("drive", None), modes.pop("heading_path", False)
+    shadow = modes.pop("shadow_odometry", False)
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)
     gains: list[np.ndarray] = []
@@ -250,6 +259,8 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
             modes["path_heading"] = PathHeading.from_config(
                 batch, cfg, modes.get("heading_z", 3.0),
                 modes.get("noise_prior_weight") or DescriptorConfig.noise_weight, modes.get("drive_fit"))
+        if shadow:
+            modes["odometry"] = ShadowOdometry(batch, ec.diff_accel_limit, modes.get("drive_fit"))
         warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
                           task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
                           ec.diff_accel_limit, **modes) if carry else None
@@ -264,7 +275,7 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
                 carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
                                         warm.posterior, ec.diff_accel_limit, **modes).success
     finally:
-        for helper in ("path_heading", "drive_fit"):
+        for helper in ("odometry", "path_heading", "drive_fit"):
             if modes.get(helper) is not None:
                 modes[helper].close()
         batch.close()
@@ -344,7 +355,9 @@ class DescriptorIdentifier(OnlineIdentifier):
       pseudo-readings of the pretrained one) and matched to the pretrained noise at every step
       (``match_differential_noise``: differential robots too);
     - a bias outside the pretrained range is taken off the readings at every step, whatever
-      the run's adapter."""
+      the run's adapter;
+    - with ``odometry: shadow``, a differential robot's position readings are read against a
+      shadow of its body sent the same commands (adapt/shadow_odometry.py)."""
 
     label = "descriptor"
 
@@ -353,4 +366,5 @@ class DescriptorIdentifier(OnlineIdentifier):
         path = dc.heading == "path"
         return {"calibrate": True, "heading_from_start": not path, "heading_path": path, "stand_steps": dc.stand_steps,
                 "stand_z": dc.stand_z, "heading_z": dc.heading_z, "noise_prior_weight": dc.noise_weight,
-                "noise_differential": dc.match_differential_noise, "drive": dc.drive}
+                "noise_differential": dc.match_differential_noise, "drive": dc.drive,
+                "shadow_odometry": dc.odometry == "shadow"}

@@ -62,6 +62,14 @@ class DescriptorConfig:
     this far (in normal stds of the chi-square) beyond the pretrained heading noise, the shadow
     does not turn as the robot does (a drive unlike its spec sheet, without the drive fit); the
     slot then keeps the readings from before its shadow turned."""
+    odometry: str = field(default="command", metadata={"choices": ("command", "shadow")})
+    """What a differential robot's position readings are read against: ``command``, the command
+    odometry (a hand model of the drive) through the trained estimator, or ``shadow``: a shadow of
+    its body at its spec sheet's drive (with the drive fit: at the fitted gain) sent the same
+    commands, whose position is the robot's own, so that each reading minus it is the bias plus
+    one draw of the sensor noise, and the bias posterior takes it as such (adapt/shadow_odometry.py).
+    Holonomic robots keep the command odometry, which is exact for them. Left out of the config's
+    dict and hash while ``command``."""
 
 
 @dataclass(frozen=True)
@@ -164,7 +172,8 @@ class EstimatorConfig:
 def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) -> None:
     """Leave settings a config does not use out of ``d`` (``ident`` as a dict, for the hash):
     the descriptor's where it is not run, its drive fit's while it has no gains, its heading's while
-    it reads it standing. The hash of every config written before them stays."""
+    it reads it standing, its odometry's while it is the command odometry. The hash of every
+    config written before them stays."""
     if "descriptor" not in (*ident.methods, *ident.comparisons):
         d.pop("descriptor")
         return
@@ -173,3 +182,5 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
     if ident.descriptor.heading == "standing":
         d["descriptor"].pop("heading")
         d["descriptor"].pop("path_lost_z")
+    if ident.descriptor.odometry == "command":
+        d["descriptor"].pop("odometry")
