@@ -70,6 +70,18 @@ def _reheading(view: CorrectionFilter, odometry: CommandOdometry, bias: np.ndarr
         odometry.reheading(batch.reading[:, 2] - bias)
 
 
+def _read(batch: NavBatch, odometry: CommandOdometry, estimator: HardwareEstimator, posterior: GaussianPosterior,
+          prior: GaussianPosterior, features: torch.Tensor, t: int) -> np.ndarray:
+    """Reading ``t`` into ``features[t]`` and ``posterior``; returns its residual."""
+    residual = batch.reading[:, :2] - odometry.xy
+    features[t] = estimator.features(residual, t / batch.episode_length, batch.holonomic)
+    if hasattr(odometry, "rebuild"):  # every reading so far again: the drive fit's gain or the shadows' path now
+        odometry.rebuild(posterior, prior, features, t, estimator)
+    else:
+        posterior.update(*estimator(features[t]))
+    return residual
+
+
 @torch.no_grad()
 def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task: torch.Tensor,
                estimator: HardwareEstimator, to_latent: BiasToLatent, prior: GaussianPosterior,
@@ -103,7 +115,6 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     groups = _latent_groups(batch)
     if odometry is None:
         odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
-    refits = hasattr(odometry, "rebuild")  # every reading so far again, against the path as it reads now
     posterior = prior.clone()
     obs_np = batch.reset(task_ids, seed=seed)
     correction = correction or ObservationCorrection()
@@ -118,12 +129,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     outside = torch.zeros(B, 2)  # calibrate: the estimate's part outside the pretrained range
 
     def absorb(t: int) -> None:
-        residual = batch.reading[:, :2] - odometry.xy
-        features[t] = estimator.features(residual, t / T, batch.holonomic)
-        if not refits:
-            posterior.update(*estimator(features[t]))
-        else:  # the drive fit's gain or the shadows' path, as it reads now
-            odometry.rebuild(posterior, prior, features, t, estimator)
+        residual = _read(batch, odometry, estimator, posterior, prior, features, t)
         if noise is not None:
             noise.add(residual)
         mean = posterior.mean
