@@ -21,7 +21,8 @@ of random commands). The posterior over the candidates gives
   posterior rebuilt from its residuals, so the first steps, read before the gain was known,
   do not keep a wrong bias in it. The shadows' own positions are exact, but the estimator was
   trained on the command odometry's residuals, and fed exact ones it lost 31 points on a
-  gain-0.7 robot's task 1 (mixed grid, seed 0, 100 robots);
+  gain-0.7 robot's task 1 (mixed grid, seed 0, 100 robots). ``descriptor.odometry: shadow``
+  (adapt/shadow_odometry.py) reads them without the estimator, as bias plus sensor noise;
 - the command compensation: a drive stronger than the pretrained one is sent every command
   scaled down to the pretrained drive (per axis, never up: a weaker drive would need commands
   beyond the limit the policy saturates at), by the gain at a quantile of the posterior
