@@ -14,11 +14,16 @@ which pretrain the same grid); the check is that the pretrained profiles match.
                                                              override, or several joined by ';';
                                                              repeatable)
         [--no-online] [--no-descriptor]                      (leave the online or plain descriptor column out)
+
+Seeds run as separate invocations (one per core) are pooled from their printed lines:
+
+    python benchmarks/descriptor_robots.py --pool LOG [LOG ...] [--episodes 500]
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 
 import numpy as np
 
@@ -31,10 +36,58 @@ from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
 
 
+LINE = re.compile(r"^seed (\d+) (\S+)\s+(.*?)\s+first \[(.*?)\] carried \[(.*?)\]$")
+
+
+def pooled_from_logs(paths: list[str], episodes: int) -> tuple[list, dict, dict]:
+    """(robots, methods, counts) from the per-seed lines of earlier invocations' output: each
+    fraction times ``episodes`` is its count (exact: the lines print 3 decimals of k / 500)."""
+    names: dict = {}
+    methods: dict = {}
+    counts: dict = {}
+    seen: set = set()
+    for path in paths:
+        for line in open(path, encoding="utf-8"):
+            m = LINE.match(line.strip())
+            if not m:
+                continue
+            seed, name, method, first, carried = m.groups()
+            if (seed, name, method) in seen:  # logs of two pretrainings with the same seed number
+                raise SystemExit(f"{path}: seed {seed}, {name}, {method} is in the logs twice")
+            seen.add((seed, name, method))
+            names[name], methods[method] = None, None
+            slot = counts.setdefault(name, {}).setdefault(method, ([], []))
+            for i, text in enumerate((first, carried)):
+                slot[i].append(np.rint(np.array(text.split(), dtype=float) * episodes).astype(int))
+    return list(names), methods, counts
+
+
+def print_table(names, methods, counts: dict, n: int) -> None:
+    """The pooled table with the acceptance (first >= 0.95 pooled and >= 0.9 per seed-task cell,
+    carried over >= 0.97 pooled), rows for the (robot, method) pairs measured."""
+    print("\n| robot | method | first episode, tasks 0-3 (pooled) | worst seed-task cell | carried over (pooled) | accepted |")
+    print("|---|---|---|---:|---|---|")
+    for name in names:
+        for m in methods:
+            if m not in counts.get(name, {}):
+                continue
+            first, carried = np.array(counts[name][m][0]), np.array(counts[name][m][1])
+            seeds = len(first)
+            pooled = first.sum(0) / (seeds * n)
+            cis = [wilson_interval(int(k), seeds * n) for k in first.sum(0)]
+            worst = float((first / n).min())
+            carried_pooled = carried.sum(0) / (seeds * n)
+            ok = bool(pooled.min() >= 0.95 and worst >= 0.9 and carried_pooled.min() >= 0.97)
+            cells = " / ".join(f"{p:.3f} [{lo:.2f}, {hi:.2f}]" for p, (lo, hi) in zip(pooled, cis))
+            print(f"| {name} | {m} ({seeds} seeds) | {cells} | {worst:.3f} | "
+                  f"{' / '.join(f'{p:.3f}' for p in carried_pooled)} | {'yes' if ok else 'no'} |")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("config")
-    ap.add_argument("seed_dirs", nargs="+")
+    ap.add_argument("config", nargs="?")
+    ap.add_argument("seed_dirs", nargs="*")
+    ap.add_argument("--pool", nargs="+", metavar="LOG", help="pool the per-seed lines of these outputs instead")
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--robots", default="", help="comma-separated names (default: every new robot)")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
@@ -43,6 +96,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--no-online", action="store_true", help="leave the online column out")
     ap.add_argument("--no-descriptor", action="store_true", help="leave the plain descriptor column out (variants only)")
     args = ap.parse_args(argv)
+    if args.pool:
+        print_table(*pooled_from_logs(args.pool, args.episodes), args.episodes)
+        return
+    if not args.config or not args.seed_dirs:
+        ap.error("a config and at least one seed folder (or --pool LOG ...)")
     cfg = with_overrides(load_config(args.config), parse_overrides(args.set))
     pretrained = [p.name for p in cfg.pretrain_profiles]
     names = args.robots.split(",") if args.robots else [p.name for p in cfg.hardware if p.name not in pretrained]
@@ -69,21 +127,7 @@ def main(argv: list[str] | None = None) -> None:
                 counts[name][m][1].append(res.carried.sum(1))
                 print(f"seed {seed} {name:14s} {m:10s} first {np.round(res.first.mean(1), 3)} "
                       f"carried {np.round(res.carried.mean(1), 3)}", flush=True)
-    n = args.episodes
-    print("\n| robot | method | first episode, tasks 0-3 (pooled) | worst seed-task cell | carried over (pooled) | accepted |")
-    print("|---|---|---|---:|---|---|")
-    for name in names:
-        for m in methods:
-            first, carried = np.array(counts[name][m][0]), np.array(counts[name][m][1])
-            seeds = len(first)
-            pooled = first.sum(0) / (seeds * n)
-            cis = [wilson_interval(int(k), seeds * n) for k in first.sum(0)]
-            worst = float((first / n).min())
-            carried_pooled = carried.sum(0) / (seeds * n)
-            ok = bool(pooled.min() >= 0.95 and worst >= 0.9 and carried_pooled.min() >= 0.97)
-            cells = " / ".join(f"{p:.3f} [{lo:.2f}, {hi:.2f}]" for p, (lo, hi) in zip(pooled, cis))
-            print(f"| {name} | {m} | {cells} | {worst:.3f} | {' / '.join(f'{p:.3f}' for p in carried_pooled)} | "
-                  f"{'yes' if ok else 'no'} |")
+    print_table(names, methods, counts, args.episodes)
 
 
 if __name__ == "__main__":
