@@ -36,7 +36,8 @@ from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
 
 
-LINE = re.compile(r"^seed (\d+) (\S+)\s+(.*?)\s+first \[(.*?)\] carried \[(.*?)\]$")
+# Searched, not matched: PyBullet's C code prints URDF warnings without a newline before a line.
+LINE = re.compile(r"seed (\d+) (\S+)\s+(.*?)\s+first \[(.*?)\] carried \[(.*?)\]\s*$")
 
 
 def pooled_from_logs(paths: list[str], episodes: int) -> tuple[list, dict, dict]:
@@ -48,7 +49,7 @@ def pooled_from_logs(paths: list[str], episodes: int) -> tuple[list, dict, dict]
     seen: set = set()
     for path in paths:
         for line in open(path, encoding="utf-8"):
-            m = LINE.match(line.strip())
+            m = LINE.search(line)
             if not m:
                 continue
             seed, name, method, first, carried = m.groups()
