@@ -95,3 +95,14 @@ learner:
   eval_min_train_success: 0.85
   eval_margin: 0.06
   max_env_steps: 6000000
+identification:
+  # The descriptor's settings for these robots; they take effect (and enter the hash) only where
+  # the descriptor runs: --set 'identification.methods=[online, descriptor]'. Each differential
+  # robot's position readings are read against shadows of its body (adapt/shadow_odometry.py),
+  # one per candidate drive gain, so that diff_weak's drive, off its spec sheet, is fitted; the
+  # heading bias is read along the path. benchmarks/RESULTS.md, "Identification", has the numbers.
+  descriptor:
+    heading: path
+    odometry: shadow
+    drive:
+      gains: [0.5, 0.6, 0.7, 0.85, 1.0, 1.2, 1.4, 1.7, 2.0]
