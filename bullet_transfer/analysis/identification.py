@@ -15,9 +15,13 @@ from dataclasses import dataclass
 
 from bullet_transfer.analysis.results import Claim
 from bullet_transfer.config import Config
+from bullet_transfer.config.identification import IdentificationConfig
 from bullet_transfer.core.stats import wilson_interval
 from bullet_transfer.pipeline.layout import SeedFolder
 from bullet_transfer.pipeline.validate import Expect, load_checked_estimator, read_identification
+
+# The identifiers a config runs when it names none (the schema's default).
+DEFAULT_IDENTIFIERS = IdentificationConfig().methods
 
 
 @dataclass(frozen=True)
@@ -91,8 +95,9 @@ def identification_claims(cfg: Config, results: Sequence[IdentificationResult],
         when = "in the second episode, estimate carried over" if res.carried else "in the first episode"
         method = res.method.removesuffix("_carried")
         # Several identifiers may measure their own episodes (online and descriptor side by side):
-        # each claim names its own; online's text is the one every earlier run has.
-        who = "online identification" if method == "online" else f"online identification by {method}"
+        # each claim names its own, but the schema's default identifier's keep the text every
+        # earlier run has.
+        who = "online identification" if method in DEFAULT_IDENTIFIERS else f"online identification by {method}"
         for i, t in enumerate(res.tasks):
             out.append(Claim(claim=f"{who}: task {t} solved under {res.hardware} {when} "
                                    f"(<= {max(res.env_steps)} env steps on the robot, nothing trained)",
