@@ -222,8 +222,4 @@ class FittedOdometry(ReplayableOdometry):
         T, holonomic = self.batch.episode_length, self.batch.holonomic
         for k, (reading, xy) in enumerate(zip(self.seen, self.replayed(scale))):
             features[k] = estimator.features(reading - xy, k / T, holonomic)
-        mean, log_std = estimator(features[:t + 1])
-        rebuilt = prior.clone()
-        for k in range(t + 1):
-            rebuilt.update(mean[k], log_std[k])
-        posterior.precision, posterior.eta = rebuilt.precision, rebuilt.eta
+        posterior.rebuild(prior, *estimator(features[:t + 1]))

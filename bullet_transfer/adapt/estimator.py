@@ -198,6 +198,14 @@ class GaussianPosterior:
     def clone(self) -> "GaussianPosterior":
         return GaussianPosterior(self.precision.clone(), self.eta.clone())
 
+    def rebuild(self, prior: "GaussianPosterior", mean: torch.Tensor, log_std: torch.Tensor) -> None:
+        """In place: ``prior`` times the factors (mean[k], log_std[k]) of every reading k so far,
+        multiplied in reading order (so the same factors give the same bits as one update each)."""
+        rebuilt = prior.clone()
+        for k in range(mean.shape[0]):
+            rebuilt.update(mean[k], log_std[k])
+        self.precision, self.eta = rebuilt.precision, rebuilt.eta
+
 
 def centroid_prior(pretrained: Sequence[HardwareProfile], drives: Sequence[str], std_scale: float) -> GaussianPosterior:
     """The online start of each slot: the same-drive centroid of the pretrained biases, with

@@ -82,12 +82,16 @@ class PathHeading:
     ``step``, ``bias_at``."""
 
     def __init__(self, batch: NavBatch, heading_std: float, z: float, prior_weight: float,
-                 lost_z: float = DescriptorConfig.path_lost_z, drive_fit: DriveFit | None = None):
+                 lost_z: float = DescriptorConfig.path_lost_z, drive_fit: DriveFit | None = None,
+                 stepped_shadow: NavBatch | None = None):
         self.slots = np.flatnonzero(~batch.holonomic)
         self.sigma0 = max(float(heading_std), 0.01)  # a noiseless heading still leaves the physics' own spread
         self.z, self.weight, self.lost_z = float(z), float(prior_weight), float(lost_z)
         self.drive_fit = drive_fit
-        own = drive_fit is None and len(self.slots)
+        # ``stepped_shadow``: the same spec-sheet shadows, reset and stepped by another helper before
+        # this one reads them (the shadow odometry's): not built, stepped or closed twice.
+        self.stepped_shadow = stepped_shadow
+        own = drive_fit is None and stepped_shadow is None and len(self.slots)
         self.shadow = NavBatch(batch.cfg, [shadow_profile(batch.profiles[s], 1.0) for s in self.slots],
                                tasks=batch.tasks, rng=np.random.default_rng(0)) if own else None
         self.base: np.ndarray = np.zeros(batch.n)
@@ -95,10 +99,10 @@ class PathHeading:
 
     @classmethod
     def from_config(cls, batch: NavBatch, cfg, z: float, prior_weight: float,
-                    drive_fit: DriveFit | None = None) -> "PathHeading":
+                    drive_fit: DriveFit | None = None, stepped_shadow: NavBatch | None = None) -> "PathHeading":
         """The reader of ``batch`` with ``cfg``'s pretrained heading noise and drive check."""
         return cls(batch, pretrained_heading_std(cfg.pretrain_profiles), z, prior_weight,
-                   cfg.identification.descriptor.path_lost_z, drive_fit)
+                   cfg.identification.descriptor.path_lost_z, drive_fit, stepped_shadow)
 
     def _reset_sums(self) -> None:
         k = len(self.slots)
@@ -127,6 +131,8 @@ class PathHeading:
             fit = self.drive_fit
             poses = fit.shadow.true_pose[:, 2].reshape(-1, fit.K)
             predicted = poses[np.arange(len(self.slots)), np.argmax(fit.posterior(), 1)]
+        elif self.stepped_shadow is not None:  # stepped already (ShadowOdometry.step)
+            predicted = self.stepped_shadow.true_pose[:, 2]
         else:
             self.shadow.step(np.asarray(sent, dtype=np.float64)[self.slots])
             predicted = self.shadow.true_pose[:, 2]

@@ -261,12 +261,13 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
         if drive is not None and drive.gains:
             modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
                                           drive.prior_std, drive.compensation_quantile)
-        if path:
-            modes["path_heading"] = PathHeading.from_config(
-                batch, cfg, modes.get("heading_z", 3.0),
-                modes.get("noise_prior_weight") or DescriptorConfig.noise_weight, modes.get("drive_fit"))
         if shadow:
             modes["odometry"] = ShadowOdometry(batch, ec.diff_accel_limit, modes.get("drive_fit"))
+        if path:  # the shadow odometry's spec-sheet shadows serve it too, where it has them
+            modes["path_heading"] = PathHeading.from_config(
+                batch, cfg, modes.get("heading_z", 3.0),
+                modes.get("noise_prior_weight") or DescriptorConfig.noise_weight, modes.get("drive_fit"),
+                modes["odometry"].shadow if shadow else None)
         warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
                           task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
                           ec.diff_accel_limit, **modes) if carry else None

@@ -100,10 +100,7 @@ class ShadowOdometry(CommandOdometry):
             r = torch.from_numpy(residual).float()
             features[:t + 1, self.slots, :2] = r / estimator.position_scale
             mean[:, self.slots], log_std[:, self.slots] = r, self.log_std
-        rebuilt = prior.clone()
-        for k in range(t + 1):
-            rebuilt.update(mean[k], log_std[k])
-        posterior.precision, posterior.eta = rebuilt.precision, rebuilt.eta
+        posterior.rebuild(prior, mean, log_std)
 
     def close(self) -> None:
         if self.shadow is not None:
