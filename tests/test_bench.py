@@ -116,7 +116,9 @@ def test_the_ray_backend_gives_the_local_numbers(reference, tmp_path):
 
 
 def test_ctrl_c_is_one_line_exit_130_and_leaves_no_process(tmp_path):
-    """SIGINT to the process group (a terminal's Ctrl-C) while both job workers run."""
+    """SIGINT to the process group (a terminal's Ctrl-C) early: with three processes up (the bench,
+    the resource tracker and the fork server, which may still be importing torch while the first
+    worker is asked of it; core/processes.py), or the workers too."""
     proc = subprocess.Popen(_cmd(*SMOKE, "--out", str(tmp_path / "b")), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True,
                             # as a terminal starts it: a shell's background job (nohup, &) inherits

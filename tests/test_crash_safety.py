@@ -231,11 +231,15 @@ def test_non_finite_reward_stops_pretraining_and_keeps_last_good_checkpoint(tmp_
     _check_folder(tmp_path)
 
 
-def _children(pid: int) -> list[int]:
+def _descendants(pid: int) -> list[int]:
+    """Children, theirs and so on: the pool's workers are the fork server's children."""
     kids = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        kids += [int(k) for k in (task / "children").read_text().split()]
-    return kids
+    try:
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            kids += [int(k) for k in (task / "children").read_text().split()]
+    except FileNotFoundError:  # it exited while being read
+        pass
+    return kids + [d for k in kids for d in _descendants(k)]
 
 
 def _alive(pid: int) -> bool:
@@ -255,8 +259,8 @@ def test_sigkilled_parallel_run_leaves_no_worker_behind_and_reruns(tmp_path, ref
     while not (out / "seed_0" / "checkpoint.pt").exists():
         assert proc.poll() is None and time.time() < deadline, proc.stderr.read() if proc.poll() else "timeout"
         time.sleep(0.05)
-    workers = [k for k in _children(proc.pid) if "python" in Path(f"/proc/{k}/cmdline").read_text()]
-    assert workers, "the run should have spawned worker processes"
+    workers = [k for k in _descendants(proc.pid) if "python" in Path(f"/proc/{k}/cmdline").read_text()]
+    assert len(workers) >= 2, "the run should have started worker processes"
     proc.send_signal(signal.SIGKILL)
     assert proc.wait(timeout=30) == -9
     deadline = time.time() + 10

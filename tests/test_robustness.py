@@ -266,8 +266,9 @@ def test_ctrl_c_with_workers_alive_is_one_line_exit_130_and_leaves_no_process(tm
     def group() -> list[str]:
         return subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()
 
+    # the run, multiprocessing's resource tracker and fork server (core/processes.py), 2 workers
     deadline = time.time() + 120
-    while len(group()) < 3 and proc.poll() is None and time.time() < deadline:
+    while len(group()) < 5 and proc.poll() is None and time.time() < deadline:
         time.sleep(0.1)
     assert proc.poll() is None, "the run ended before its workers started"
     time.sleep(2.0)  # the workers are past their start-up, inside their stages

@@ -1,8 +1,8 @@
 """Worker processes shared by `run`, `sweep` and the evaluation workers: how many cores, how many torch threads
-per worker, and the spawned process pools whose workers all get the same set-up.
+per worker, and the process pools whose workers all get the same set-up.
 
-Do not import torch, numpy or the simulator at module level here: a spawned worker imports
-this module before its initializer limits the thread pools.
+Do not import torch, numpy or the simulator at module level here: a spawned worker (and the
+fork server) imports this module before the thread limits are in place.
 """
 
 from __future__ import annotations
@@ -17,8 +17,20 @@ from typing import Any
 
 THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
-# pybullet and torch do not survive fork: every worker process is spawned.
-SPAWN = multiprocessing.get_context("spawn")
+# pybullet and torch do not survive the fork of a process that has used them, so no worker is a
+# fork of the process that asks for it. On Linux workers come from multiprocessing's fork server:
+# a process started (spawned) once per parent, which imports PRELOAD and nothing else runs
+# there, then forks each worker. A worker is ready in milliseconds instead of the seconds a
+# spawned one spends importing torch again (tens of workers in the tests; benchmarks/RESULTS.md,
+# "Test suite"). Elsewhere every worker is spawned. Not pybullet: it prints its build time on
+# stderr when imported (the CLI's own import silences it, which a worker repeats), and costs
+# milliseconds.
+PRELOAD = ["__main__", "numpy", "torch", "gymnasium", "matplotlib.figure"]
+if sys.platform.startswith("linux"):
+    WORKERS = multiprocessing.get_context("forkserver")
+    WORKERS.set_forkserver_preload(PRELOAD)
+else:
+    WORKERS = multiprocessing.get_context("spawn")
 
 
 def available_cpus() -> int:
@@ -57,11 +69,18 @@ def progress_queue() -> Any:
     return _progress_queue
 
 
-def init_worker(threads: int, progress: Any = None) -> None:
-    """Set-up of every spawned worker (sweep and ``run``): thread limits, the parent's
-    progress queue, and on Linux die with the parent. A worker that outlived a killed driver
-    would keep writing its run folder while a rerun works on it too."""
+def init_worker(threads: int, progress: Any = None, environ: dict[str, str] | None = None,
+                owner: int | None = None) -> None:
+    """Set-up of every worker (sweep and ``run``): the environment of the pool's creator
+    (``environ``: a fork server's worker would otherwise have the server's, from its start),
+    thread limits, the parent's progress queue, and on Linux die with ``owner``, the process
+    that made the pool. A worker that outlived a killed driver would keep writing its run
+    folder while a rerun works on it too."""
     import signal
+
+    if environ is not None:
+        os.environ.clear()
+        os.environ.update(environ)
 
     # Ctrl-C reaches every process of the terminal's group: the parent alone handles it (one
     # line, exit 130) and kills its workers (kill_children), which would otherwise each print
@@ -73,13 +92,28 @@ def init_worker(threads: int, progress: Any = None) -> None:
     import torch
 
     torch.set_num_threads(threads)
-    if sys.platform.startswith("linux"):
-        import ctypes
+    if owner is not None and hasattr(os, "pidfd_open"):
+        _die_with(owner)
 
-        PR_SET_PDEATHSIG = 1
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-        if os.getppid() == 1:  # the parent died before the call took effect
-            os._exit(1)
+
+def _die_with(owner: int) -> None:
+    """SIGKILL this process as soon as ``owner`` exits, however it exits. Not PR_SET_PDEATHSIG: a
+    fork server's worker has the server as its parent, and the server waits for its workers
+    (each holds its "alive" pipe) before it exits, so neither would ever go."""
+    import select
+    import signal
+    import threading
+
+    try:
+        pidfd = os.pidfd_open(owner)
+    except ProcessLookupError:  # the owner died before this worker was set up
+        os._exit(1)
+
+    def watch() -> None:
+        select.select([pidfd], [], [])  # readable once the owner has exited
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    threading.Thread(target=watch, name="die-with-owner", daemon=True).start()
 
 
 @contextlib.contextmanager
@@ -108,11 +142,35 @@ def worker_threads(threads: int) -> Iterator[None]:
 
 
 def process_pool(max_workers: int, threads: int, progress: Any = None) -> ProcessPoolExecutor:
-    """A pool of up to ``max_workers`` spawned workers, each set up by :func:`init_worker`
-    for ``threads`` threads (and ``progress``, a ``SPAWN.Queue()``, as its
-    :func:`progress_queue`). Create and use it inside :func:`worker_threads`."""
-    return ProcessPoolExecutor(max_workers=max_workers, mp_context=SPAWN,
-                               initializer=init_worker, initargs=(threads, progress))
+    """A pool of up to ``max_workers`` workers, each set up by :func:`init_worker` for
+    ``threads`` threads (and ``progress``, a ``WORKERS.Queue()``, as its
+    :func:`progress_queue`), with this process's environment as it is now. Create and use it
+    inside :func:`worker_threads`."""
+    if WORKERS.get_start_method() == "forkserver":
+        _start_fork_server()
+    return ProcessPoolExecutor(max_workers=max_workers, mp_context=WORKERS, initializer=init_worker,
+                               initargs=(threads, progress, dict(os.environ), os.getpid()))
+
+
+def _start_fork_server() -> None:
+    """Start the fork server (once; then a no-op) with SIGINT ignored, which it inherits: it
+    spends seconds importing PRELOAD before it ignores SIGINT itself, and a Ctrl-C then would
+    print its traceback. SIGINT is blocked here meanwhile, so one that comes is delivered after,
+    not lost (Linux keeps a blocked signal pending even while it is ignored)."""
+    import signal
+    import threading
+    from multiprocessing import forkserver
+
+    if threading.current_thread() is not threading.main_thread():  # signal.signal's rule
+        forkserver.ensure_running()
+        return
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 # One spawned helper process shared by the evaluation workers (learn/eval_workers.py) and the
@@ -124,7 +182,8 @@ _helper_threads = 0
 
 def helper_pool(threads: int) -> ProcessPoolExecutor:
     """The shared helper (one worker with ``threads`` torch threads), started on first use;
-    asked for with another thread count, it is replaced."""
+    asked for with another thread count, it is replaced. It keeps the working directory it
+    started in: send it absolute paths."""
     global _helper, _helper_threads
     if _helper is not None and _helper_threads != threads:
         stop_helper()
@@ -170,5 +229,19 @@ def kill_children() -> None:
     the pools' exit handlers do not wait for tasks that will never finish."""
     for child in multiprocessing.active_children():
         child.kill()
+    _kill_fork_server()
     for child in multiprocessing.active_children():
         child.join(timeout=5)
+
+
+def _kill_fork_server() -> None:
+    """SIGKILL the fork server: a worker asked for while it was still importing PRELOAD is not
+    among the active children yet, and would otherwise be forked after this process is gone,
+    fail to open the pool's semaphores and print a traceback."""
+    import signal
+    from multiprocessing import forkserver
+
+    pid = getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None)
+    if pid is not None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)

@@ -51,7 +51,7 @@ from bullet_transfer.pipeline.validate import ArtifactError, Incomplete, config_
 from bullet_transfer.report.build import build_report
 from bullet_transfer.run.claim import claim_folder
 from bullet_transfer.run.progress import RowReporter, SeedLines, send
-from bullet_transfer.core.processes import SPAWN, drop_helper, process_pool, progress_queue, worker_threads
+from bullet_transfer.core.processes import WORKERS, drop_helper, process_pool, progress_queue, worker_threads
 from bullet_transfer.run.overlap import AsideLane, can_overlap, run_overlapped
 from bullet_transfer.sim.parallel import physics_workers
 
@@ -226,7 +226,7 @@ class Runner:
         variants = variants_to_pretrain(self.folder, variant_seed) if self.baselines else []
         threads = self.cfg.learner.torch_threads
         errors: list[tuple[str, BaseException]] = []
-        queue, self.seed_lines = SPAWN.Queue(), SeedLines(list(todo), enabled=self.progress)
+        queue, self.seed_lines = WORKERS.Queue(), SeedLines(list(todo), enabled=self.progress)
         jobs = max(1, len(todo) + len(variants))
         with worker_threads(threads), process_pool(min(self.workers, jobs), threads, queue) as pool:
             args = (self.cfg.to_dict(), self.cfg.source, str(self.run_dir))
@@ -262,7 +262,7 @@ class Runner:
             return None
         if self.cfg.learner.max_env_steps < ASIDE_MIN_BUDGET:  # seconds of stages: not worth a spawn
             return None
-        return AsideLane(lambda st: (_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir),
+        return AsideLane(lambda st: (_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir.absolute()),
                                      st.seed, [st.name], self.tensorboard, self.baselines),
                          self.cfg.learner.torch_threads)
 
