@@ -3,6 +3,7 @@
     python benchmarks/cores.py --old 9d59284 --rounds 2 -- run configs/paper.yaml
     python benchmarks/cores.py --old 9d59284 --rounds 2 --new-too "--sim-workers 0" -- run configs/paper.yaml
     python benchmarks/cores.py --old 9d59284 --rounds 1 --pytest
+    python benchmarks/cores.py --old 9d59284 --rounds 2 --pytest --new-too "--dist worksteal"
 
 The old commit is checked out in a temporary git worktree and run with PYTHONPATH pointing at
 it; the new one is this checkout. Variants run in alternation (A B A B ...), because this
@@ -51,7 +52,8 @@ def main() -> None:
     ap.add_argument("--old", required=True, help="git ref of the old version")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--new-too", default=None, metavar="ARGS",
-                    help="also time the new version with these extra arguments (e.g. '--sim-workers 0')")
+                    help="also time the new version with these extra arguments (e.g. '--sim-workers 0'; "
+                         "with --pytest, pytest's)")
     ap.add_argument("--pytest", action="store_true", help="time the README's test command instead")
     ap.add_argument("command", nargs="*", help="bullet-transfer arguments, e.g. run configs/paper.yaml")
     args = ap.parse_args()
@@ -73,7 +75,7 @@ def main() -> None:
                 env = {**os.environ, "PYTHONPATH": str(tree), "MPLBACKEND": "Agg"}
                 env.pop("BULLET_TRANSFER_SIM_WORKERS", None)
                 out = work / f"{label.replace(' ', '_')}_{rnd}"
-                cmd = (TEST_COMMAND if args.pytest else
+                cmd = ([*TEST_COMMAND, *extra] if args.pytest else
                        [sys.executable, "-m", "bullet_transfer.cli", *args.command, *extra, "--out", str(out), "--quiet"])
                 t0, cpu0 = time.perf_counter(), _children_cpu()
                 proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)

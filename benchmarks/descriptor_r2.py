@@ -11,6 +11,9 @@ bias (read while standing, or along the path) and the noise variance (the runnin
 
     python benchmarks/descriptor_r2.py RUN/seed_0 [RUN/seed_1 ...] --robots 256
         [--set identification.descriptor.heading=path]   (the CLI's --set, on each folder's config)
+
+The identifier runs as the config sets it, its drive fit and shadow odometry included (each robot
+here has its grid's spec-sheet drive; the fitted gain's R^2 is benchmarks/descriptor_drive.py's).
 """
 
 from __future__ import annotations
@@ -22,8 +25,7 @@ import numpy as np
 import torch
 
 from bullet_transfer.adapt.estimator import BiasToLatent, GaussianPosterior, load_estimator
-from bullet_transfer.adapt.heading_fit import PathHeading
-from bullet_transfer.adapt.online import DescriptorIdentifier, run_online
+from bullet_transfer.adapt.online import DescriptorIdentifier, descriptor_helpers, run_online
 from bullet_transfer.cli import parse_overrides
 from bullet_transfer.config import with_overrides
 from bullet_transfer.envs.nav_batch import NavBatch
@@ -62,17 +64,13 @@ def measure(folder: SeedFolder, drive: str, args) -> dict[str, float]:
     grid_tasks = [list(cfg.pretrain.tasks).index(int(t)) for t in tasks]
     flat = GaussianPosterior.from_moments(torch.zeros(args.robots, 2), torch.full((args.robots, 2), 1e3))
     batch = NavBatch(cfg, bots, rng=rng)
-    modes = DescriptorIdentifier().modes(cfg)
-    modes.pop("drive")  # evaluate_online's; the drive fit's R^2 is benchmarks/descriptor_drive.py's
-    if modes.pop("heading_path"):  # as evaluate_online builds it
-        modes["path_heading"] = PathHeading.from_config(batch, cfg, modes["heading_z"], modes["noise_prior_weight"])
     try:
-        ro = run_online(model, batch, tasks, model.task_embedding.mean.detach()[grid_tasks], estimator,
-                        BiasToLatent(model, profiles), flat, cfg.estimator.diff_accel_limit, acting_z_e=acting,
-                        **modes)
+        # the identifier's helpers as evaluate_online builds them (drive fit, shadow odometry, path heading)
+        with descriptor_helpers(batch, cfg, DescriptorIdentifier().modes(cfg)) as modes:
+            ro = run_online(model, batch, tasks, model.task_embedding.mean.detach()[grid_tasks], estimator,
+                            BiasToLatent(model, profiles), flat, cfg.estimator.diff_accel_limit, acting_z_e=acting,
+                            **modes)
     finally:
-        if modes.get("path_heading") is not None:
-            modes["path_heading"].close()
         batch.close()
     true_bias = np.array([p.sensor.bias for p in bots])
     true_noise = np.array([p.sensor.covariance[0][0] for p in bots])

@@ -9,8 +9,9 @@ z_e). ``train_estimator`` fits the estimator after pretraining, every pretrained
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -235,6 +236,35 @@ class OnlineResult:
     drive_gain: np.ndarray | None = None       # (T, episodes): the drive fit's gain after each first episode
 
 
+@contextlib.contextmanager
+def descriptor_helpers(batch: NavBatch, cfg: Config, modes: dict) -> Iterator[dict]:
+    """run_online's keyword arguments from an identifier's ``modes(cfg)``, with the helpers they
+    name built on ``batch`` (and closed on the way out). ``drive`` (a DriveFitConfig; no gains: no
+    fit): one DriveFit, fitted anew in every episode. ``shadow_odometry`` True: one ShadowOdometry
+    (on the drive fit's shadows, where it is on). ``heading_path`` True: one PathHeading
+    (``heading_z`` and ``noise_prior_weight`` its settings; the shadow odometry's spec-sheet
+    shadows serve it too, where it has them), read anew in every episode."""
+    modes = dict(modes)
+    drive, path = modes.pop("drive", None), modes.pop("heading_path", False)
+    shadow = modes.pop("shadow_odometry", False)
+    try:
+        if drive is not None and drive.gains:
+            modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
+                                          drive.prior_std, drive.compensation_quantile)
+        if shadow:
+            modes["odometry"] = ShadowOdometry(batch, cfg.estimator.diff_accel_limit, modes.get("drive_fit"))
+        if path:
+            modes["path_heading"] = PathHeading.from_config(
+                batch, cfg, modes.get("heading_z", 3.0),
+                modes.get("noise_prior_weight") or DescriptorConfig.noise_weight, modes.get("drive_fit"),
+                modes["odometry"].shadow if shadow else None)
+        yield modes
+    finally:
+        for helper in ("odometry", "path_heading", "drive_fit"):
+            if modes.get(helper) is not None:
+                modes[helper].close()
+
+
 def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
                     episodes: int, seed: int, carry: bool = True, **modes) -> OnlineResult:
     """Every episode is a fresh robot starting from the same-drive centroid prior; with
@@ -243,48 +273,30 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     (``run_online(calibrate=True)``). Carry-over (``carry``; else ``carried`` stays all False):
     episode 1 on the transfer task, then episode 2 on each task from episode 1's posterior.
     ``modes``: run_online's keyword arguments (``calibrate``, ``heading_from_start``, ...), in
-    every episode (each robot reads its own heading bias); an identifier's ``modes(cfg)``.
-    ``drive`` among them (a DriveFitConfig; no gains: no fit): one DriveFit on the batch, fitted
-    anew in every episode, the carried one included. ``heading_path`` True: one PathHeading on the
-    batch (``heading_z`` and ``noise_prior_weight`` its settings), read anew in every episode.
-    ``shadow_odometry`` True: one ShadowOdometry on the batch (the drive fit's shadows, where it
-    is on), for every episode."""
+    every episode (each robot reads its own heading bias); an identifier's ``modes(cfg)``, its
+    helpers built once on the batch (:func:`descriptor_helpers`)."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
     to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
     prior = centroid_prior(list(cfg.pretrain_profiles), [profile.drive] * episodes, ec.prior_std_scale)
-    drive, path = modes.pop("drive", None), modes.pop("heading_path", False)
-    shadow = modes.pop("shadow_odometry", False)
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)
     gains: list[np.ndarray] = []
     try:
-        if drive is not None and drive.gains:
-            modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
-                                          drive.prior_std, drive.compensation_quantile)
-        if shadow:
-            modes["odometry"] = ShadowOdometry(batch, ec.diff_accel_limit, modes.get("drive_fit"))
-        if path:  # the shadow odometry's spec-sheet shadows serve it too, where it has them
-            modes["path_heading"] = PathHeading.from_config(
-                batch, cfg, modes.get("heading_z", 3.0),
-                modes.get("noise_prior_weight") or DescriptorConfig.noise_weight, modes.get("drive_fit"),
-                modes["odometry"].shadow if shadow else None)
-        warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
-                          task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
-                          ec.diff_accel_limit, **modes) if carry else None
-        for i, t in enumerate(tasks):
-            z_task = task_latent(model, cfg, t, episodes)
-            ro = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent, prior,
-                            ec.diff_accel_limit, **modes)
-            first[i] = ro.success
-            if ro.drive_gain is not None:
-                gains.append(ro.drive_gain)
-            if warm is not None:
-                carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
-                                        warm.posterior, ec.diff_accel_limit, **modes).success
+        with descriptor_helpers(batch, cfg, modes) as modes:
+            warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
+                              task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
+                              ec.diff_accel_limit, **modes) if carry else None
+            for i, t in enumerate(tasks):
+                z_task = task_latent(model, cfg, t, episodes)
+                ro = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent, prior,
+                                ec.diff_accel_limit, **modes)
+                first[i] = ro.success
+                if ro.drive_gain is not None:
+                    gains.append(ro.drive_gain)
+                if warm is not None:
+                    carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
+                                            warm.posterior, ec.diff_accel_limit, **modes).success
     finally:
-        for helper in ("odometry", "path_heading", "drive_fit"):
-            if modes.get(helper) is not None:
-                modes[helper].close()
         batch.close()
     T = cfg.episode_length
     final = None if warm is None else warm.estimate[-1]
