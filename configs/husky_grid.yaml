@@ -101,6 +101,8 @@ identification:
   # robot's position readings are read against shadows of its body (adapt/shadow_odometry.py),
   # one per candidate drive gain, so that diff_weak's drive, off its spec sheet, is fitted; the
   # heading bias is read along the path. benchmarks/RESULTS.md, "Identification", has the numbers.
+  # On a drive that varies per episode (diff0-2's jitter) the shadows' single gain does not fit it:
+  # the no-shortcut R^2 of the bias there is 0.32-0.36 (command odometry 0.78).
   descriptor:
     heading: path
     odometry: shadow
