@@ -69,8 +69,7 @@ def progress_queue() -> Any:
     return _progress_queue
 
 
-def init_worker(threads: int, progress: Any = None, environ: dict[str, str] | None = None,
-                owner: int | None = None) -> None:
+def init_worker(threads: int, progress: Any, environ: dict[str, str], owner: int) -> None:
     """Set-up of every worker (sweep and ``run``): the environment of the pool's creator
     (``environ``: a fork server's worker would otherwise have the server's, from its start),
     thread limits, the parent's progress queue, and on Linux die with ``owner``, the process
@@ -78,9 +77,8 @@ def init_worker(threads: int, progress: Any = None, environ: dict[str, str] | No
     folder while a rerun works on it too."""
     import signal
 
-    if environ is not None:
-        os.environ.clear()
-        os.environ.update(environ)
+    os.environ.clear()
+    os.environ.update(environ)
 
     # Ctrl-C reaches every process of the terminal's group: the parent alone handles it (one
     # line, exit 130) and kills its workers (kill_children), which would otherwise each print
@@ -92,7 +90,7 @@ def init_worker(threads: int, progress: Any = None, environ: dict[str, str] | No
     import torch
 
     torch.set_num_threads(threads)
-    if owner is not None and hasattr(os, "pidfd_open"):
+    if hasattr(os, "pidfd_open"):  # Linux
         _die_with(owner)
 
 
@@ -141,15 +139,35 @@ def worker_threads(threads: int) -> Iterator[None]:
         yield
 
 
-def process_pool(max_workers: int, threads: int, progress: Any = None) -> ProcessPoolExecutor:
+class WorkerPool(ProcessPoolExecutor):
+    """A ProcessPoolExecutor whose tasks each run in the working directory their submitter had
+    when submitting. A worker otherwise keeps the directory it started in, and the shared helper
+    outlives any one run: a later run with relative paths from another directory would have it
+    read and write the wrong folder."""
+
+    def submit(self, fn, /, *args, **kwargs):  # map() submits through here too
+        try:
+            here: str | None = os.getcwd()
+        except FileNotFoundError:  # this process's directory was removed: leave the worker's
+            here = None
+        return super().submit(_in_directory, here, fn, *args, **kwargs)
+
+
+def _in_directory(path: str | None, fn, *args, **kwargs):
+    if path is not None and path != os.getcwd():
+        os.chdir(path)
+    return fn(*args, **kwargs)
+
+
+def process_pool(max_workers: int, threads: int, progress: Any = None) -> WorkerPool:
     """A pool of up to ``max_workers`` workers, each set up by :func:`init_worker` for
     ``threads`` threads (and ``progress``, a ``WORKERS.Queue()``, as its
     :func:`progress_queue`), with this process's environment as it is now. Create and use it
     inside :func:`worker_threads`."""
     if WORKERS.get_start_method() == "forkserver":
         _start_fork_server()
-    return ProcessPoolExecutor(max_workers=max_workers, mp_context=WORKERS, initializer=init_worker,
-                               initargs=(threads, progress, dict(os.environ), os.getpid()))
+    return WorkerPool(max_workers=max_workers, mp_context=WORKERS, initializer=init_worker,
+                      initargs=(threads, progress, dict(os.environ), os.getpid()))
 
 
 def _start_fork_server() -> None:
@@ -176,14 +194,13 @@ def _start_fork_server() -> None:
 # One spawned helper process shared by the evaluation workers (learn/eval_workers.py) and the
 # stages run aside (run/overlap.py): they are never busy at once, and one torch import costs
 # seconds of a core the run needs.
-_helper: ProcessPoolExecutor | None = None
+_helper: WorkerPool | None = None
 _helper_threads = 0
 
 
-def helper_pool(threads: int) -> ProcessPoolExecutor:
+def helper_pool(threads: int) -> WorkerPool:
     """The shared helper (one worker with ``threads`` torch threads), started on first use;
-    asked for with another thread count, it is replaced. It keeps the working directory it
-    started in: send it absolute paths."""
+    asked for with another thread count, it is replaced."""
     global _helper, _helper_threads
     if _helper is not None and _helper_threads != threads:
         stop_helper()
@@ -199,7 +216,7 @@ def helper_running() -> bool:
     return _helper is not None
 
 
-def running_helper() -> ProcessPoolExecutor | None:
+def running_helper() -> WorkerPool | None:
     """The helper if it is up (whatever its thread count), else None: for work that is worth
     sending only to a process already started (the report's figures, report/build.py)."""
     return _helper

@@ -101,8 +101,7 @@ def _draw_aside(run_dir: Path, names: list[str]) -> Future | None:
     helper = running_helper()
     if helper is None or len(names) < 2:
         return None
-    # absolute: the helper keeps the working directory it started in, which may not be ours now
-    return helper.submit(draw_figures, str(Path(run_dir).absolute()), names[:1])
+    return helper.submit(draw_figures, str(run_dir), names[:1])
 
 
 def draw_figures(run_dir: str, names: list[str]) -> None:

@@ -262,7 +262,7 @@ class Runner:
             return None
         if self.cfg.learner.max_env_steps < ASIDE_MIN_BUDGET:  # seconds of stages: not worth a spawn
             return None
-        return AsideLane(lambda st: (_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir.absolute()),
+        return AsideLane(lambda st: (_run_seed_stages, self.cfg.to_dict(), self.cfg.source, str(self.run_dir),
                                      st.seed, [st.name], self.tensorboard, self.baselines),
                          self.cfg.learner.torch_threads)
 
