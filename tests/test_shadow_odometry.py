@@ -13,7 +13,7 @@ import torch
 from bullet_transfer.adapt.drive_fit import DriveFit
 from bullet_transfer.adapt.estimator import BiasToLatent, GaussianPosterior, centroid_prior, new_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, run_online
-from bullet_transfer.adapt.shadow_odometry import ShadowOdometry
+from bullet_transfer.adapt.shadow_odometry import ShadowOdometry, speed_ratio, steered
 from bullet_transfer.config import ConfigError, load_config, with_overrides
 from bullet_transfer.envs.correction import CommandOdometry
 from bullet_transfer.envs.nav_batch import NavBatch
@@ -160,3 +160,92 @@ def test_a_posterior_rebuilt_twice_is_the_same():
     torch.testing.assert_close(posterior.precision, once.precision, rtol=0, atol=0)
     torch.testing.assert_close(posterior.eta, once.eta, rtol=0, atol=0)
     torch.testing.assert_close(once.precision, prior.precision + 4 / 0.5)
+
+
+def test_the_turn_and_speed_corrections_recover_a_turned_and_scaled_path():
+    """Synthetic: the robot turns 1.2 times as far as its shadow and drives 0.8 times as fast.
+    ``steered`` recovers the turn correction from the headings alone, and ``speed_ratio`` the
+    speed from the positions, with the bias unknown."""
+    rng = np.random.default_rng(0)
+    T, n, c, s, bias, heading_bias = 41, 16, 0.2, 0.8, np.array([0.4, -0.3]), 0.1
+    shadow_heading = np.concatenate([np.zeros((1, n)), np.cumsum(rng.uniform(-0.1, 0.3, (T - 1, n)), 0)])
+    mid = 0.5 * (shadow_heading[1:] + shadow_heading[:-1])
+
+    def walk(angle, speed):
+        steps = speed * 0.25 * np.stack([np.cos(angle), np.sin(angle)], -1)
+        return np.concatenate([np.zeros((1, n, 2)), np.cumsum(steps, 0)])
+
+    shadow_path, truth = walk(mid, 1.0), walk((1 + c) * mid, s)
+    seen_heading = (1 + c) * shadow_heading + heading_bias + rng.normal(0, 0.01, (T, n))
+    steered_path, fitted_c = steered(shadow_path, shadow_heading, seen_heading, 0.01, 1.0)
+    np.testing.assert_allclose(fitted_c, c, atol=0.01)
+    assert np.abs(steered_path * s - truth).max() < 0.1 < np.abs(shadow_path * s - truth).max()
+    seen = truth + bias + rng.normal(0, 0.05, (T, n, 2))
+    ratio = speed_ratio(seen, steered_path, np.array([0.05 ** 2] * 2), np.full((n, 2), 1e-6), np.zeros((n, 2)), 1.0)
+    np.testing.assert_allclose(ratio, s, atol=0.03)
+    # As an average with s = 1: a path this far off its shadows' keeps the fitted ratio, while a
+    # robot at its shadows' speed keeps s near 1 (the free fit moves it by its noise).
+    noise = np.array([0.05 ** 2] * 2)
+    flat, zero = np.full((n, 2), 1e-6), np.zeros((n, 2))
+    np.testing.assert_allclose(speed_ratio(seen, steered_path, noise, flat, zero, 1.0, same_prior=0.9), s, atol=0.03)
+    at_speed = steered_path + bias + rng.normal(0, 0.3, (T, n, 2))
+    free = speed_ratio(at_speed, steered_path, np.array([0.3 ** 2] * 2), flat, zero, 0.15)
+    averaged = speed_ratio(at_speed, steered_path, np.array([0.3 ** 2] * 2), flat, zero, 0.15, same_prior=0.9)
+    assert np.abs(averaged - 1).mean() < 0.5 * np.abs(free - 1).mean(), (averaged, free)
+    # a prior std near 0 holds the ratio at 1: the correction is off
+    np.testing.assert_allclose(speed_ratio(seen, steered_path, np.array([0.05 ** 2] * 2), np.full((n, 2), 1e-6),
+                                           np.zeros((n, 2)), 1e-6), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("axis", ["speed", "turn"])
+def test_a_drive_off_its_shadow_in_speed_or_turn_is_followed_with_the_corrections(axis):
+    """Real bodies whose speed (or turn rate) is weaker than their spec sheet's by 0-60 % per
+    episode, the other axis exact: the shadow's path, corrected, is far closer to where the robot is."""
+    cfg = load_config("mixed")
+    n = 8
+    base = _diff(cfg)
+    sensor = dataclasses.replace(base.sensor, covariance=((0.01, 0.0), (0.0, 0.01)))
+    actuator = dataclasses.replace(base.actuator, **{f"{axis}_jitter": 0.6})
+    batch = NavBatch(cfg, [dataclasses.replace(base, sensor=sensor, actuator=actuator)] * n, rng=np.random.default_rng(6))
+    plain, corrected = ShadowOdometry(batch, 5.0), ShadowOdometry(batch, 5.0, turn_std=0.5, speed_std=0.5)
+    prior = GaussianPosterior.from_moments(torch.zeros(n, 2), torch.ones(n, 2))
+    rng = np.random.default_rng(7)
+    try:
+        batch.reset(np.zeros(n, dtype=int))
+        for odometry in (plain, corrected):
+            odometry.start(batch.reading[:, 2])
+        for _ in range(25):
+            action = np.column_stack([rng.uniform(0.3, 1.0, n), rng.uniform(-1.0, 1.0, n)])
+            batch.step(action)
+            for odometry in (plain, corrected):
+                odometry.step(action, batch.reading[:, 2])
+        truth = batch.true_pose[:, :2]
+        err_plain = np.linalg.norm(plain.path(25, prior)[-1] - truth, axis=1)
+        err_corrected = np.linalg.norm(corrected.path(25, prior)[-1] - truth, axis=1)
+    finally:
+        for closing in (plain, corrected, batch):
+            closing.close()
+    assert err_plain.mean() > 0.3, err_plain
+    assert err_corrected.mean() < 0.4 * err_plain.mean(), (err_corrected, err_plain)  # measured 0.20 (speed), 0.30 (turn)
+
+
+def test_the_corrections_are_checked_fields_hashed_only_when_on():
+    cfg = with_overrides(load_config("mixed"), {"identification.methods": ["online", "descriptor"],
+                                                "identification.descriptor.odometry": "shadow"})
+    descriptor = cfg.to_dict()["identification"]["descriptor"]
+    assert "shadow_turn_std" not in descriptor and "shadow_speed_std" not in descriptor  # earlier hashes stay
+    on = with_overrides(cfg, {"identification.descriptor.shadow_speed_std": 0.15})
+    assert on.to_dict()["identification"]["descriptor"]["shadow_speed_std"] == 0.15 and on.hash() != cfg.hash()
+    assert DescriptorIdentifier().modes(on)["shadow_speed_std"] == 0.15
+    assert "shadow_speed_same_prior" not in on.to_dict()["identification"]["descriptor"]
+    averaged = with_overrides(on, {"identification.descriptor.shadow_speed_same_prior": 0.8})
+    assert averaged.to_dict()["identification"]["descriptor"]["shadow_speed_same_prior"] == 0.8
+    assert averaged.hash() != on.hash()
+    ratio_off = with_overrides(cfg, {"identification.descriptor.shadow_speed_same_prior": 0.8})
+    assert ratio_off.hash() == cfg.hash()  # without the ratio it changes nothing
+    with pytest.raises(ConfigError, match=r"identification\.descriptor\.shadow_speed_same_prior"):
+        with_overrides(cfg, {"identification.descriptor.shadow_speed_same_prior": 1.0})
+    command = with_overrides(on, {"identification.descriptor.odometry": "command"})
+    assert "shadow_speed_std" not in command.to_dict()["identification"]["descriptor"]  # unused there
+    with pytest.raises(ConfigError, match=r"identification\.descriptor\.shadow_turn_std"):
+        with_overrides(cfg, {"identification.descriptor.shadow_turn_std": -1.0})

@@ -241,18 +241,22 @@ def descriptor_helpers(batch: NavBatch, cfg: Config, modes: dict) -> Iterator[di
     """run_online's keyword arguments from an identifier's ``modes(cfg)``, with the helpers they
     name built on ``batch`` (and closed on the way out). ``drive`` (a DriveFitConfig; no gains: no
     fit): one DriveFit, fitted anew in every episode. ``shadow_odometry`` True: one ShadowOdometry
-    (on the drive fit's shadows, where it is on). ``heading_path`` True: one PathHeading
+    (on the drive fit's shadows, where it is on; ``shadow_turn_std``, ``shadow_speed_std`` and
+    ``shadow_speed_same_prior`` its corrections). ``heading_path`` True: one PathHeading
     (``heading_z`` and ``noise_prior_weight`` its settings; the shadow odometry's spec-sheet
     shadows serve it too, where it has them), read anew in every episode."""
     modes = dict(modes)
     drive, path = modes.pop("drive", None), modes.pop("heading_path", False)
     shadow = modes.pop("shadow_odometry", False)
+    corrections = {"turn_std": modes.pop("shadow_turn_std", 0.0), "speed_std": modes.pop("shadow_speed_std", 0.0),
+                   "speed_same_prior": modes.pop("shadow_speed_same_prior", 0.0)}
     try:
         if drive is not None and drive.gains:
             modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
                                           drive.prior_std, drive.compensation_quantile)
         if shadow:
-            modes["odometry"] = ShadowOdometry(batch, cfg.estimator.diff_accel_limit, modes.get("drive_fit"))
+            modes["odometry"] = ShadowOdometry(batch, cfg.estimator.diff_accel_limit, modes.get("drive_fit"),
+                                               **corrections)
         if path:
             modes["path_heading"] = PathHeading.from_config(
                 batch, cfg, modes.get("heading_z", 3.0),
@@ -386,4 +390,5 @@ class DescriptorIdentifier(OnlineIdentifier):
         return {"calibrate": True, "heading_from_start": not path, "heading_path": path, "stand_steps": dc.stand_steps,
                 "stand_z": dc.stand_z, "heading_z": dc.heading_z, "noise_prior_weight": dc.noise_weight,
                 "noise_differential": dc.match_differential_noise, "drive": dc.drive,
-                "shadow_odometry": dc.odometry == "shadow"}
+                "shadow_odometry": dc.odometry == "shadow", "shadow_turn_std": dc.shadow_turn_std,
+                "shadow_speed_std": dc.shadow_speed_std, "shadow_speed_same_prior": dc.shadow_speed_same_prior}

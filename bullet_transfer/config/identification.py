@@ -70,6 +70,22 @@ class DescriptorConfig:
     one draw of the sensor noise, and the bias posterior takes it as such (adapt/shadow_odometry.py).
     Holonomic robots keep the command odometry, which is exact for them. Left out of the config's
     dict and hash while ``command``."""
+    shadow_turn_std: float = field(default=0.0, metadata=_rng(0.0, 10.0))
+    """``odometry: shadow``: prior std of a correction of the shadows' turn rate, fitted per robot
+    from its heading readings (their offset from the shadows' heading, regressed on how far the
+    shadows have turned), by which each step of the shadows' path is turned. It reaches a turn
+    rate between the drive fit's candidates, or off the spec sheet without them. 0: the shadows'
+    path as it is. Left out of the config's dict and hash while 0."""
+    shadow_speed_std: float = field(default=0.0, metadata=_rng(0.0, 10.0))
+    """``odometry: shadow``: prior std of the robot's speed over its shadows' (a ratio, around 1),
+    fitted per robot with its bias from the position readings: a drive whose speed and turn rate
+    differ by other factors than the drive fit's one gain (husky_grid's per-episode jitter draws
+    them apart). 0: the shadows' speed. Left out of the config's dict and hash while 0."""
+    shadow_speed_same_prior: float = field(default=0.0, metadata=_rng(0.0, 0.999))
+    """``shadow_speed_std`` > 0: prior probability that the robot drives at its shadows' speed.
+    The ratio is then the evidence-weighted average of the fitted one and 1, so a robot whose path
+    fits its shadows' keeps them as they are (0: always the fitted ratio). Left out of the config's
+    dict and hash while 0 or while the ratio is off."""
 
 
 @dataclass(frozen=True)
@@ -172,8 +188,8 @@ class EstimatorConfig:
 def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) -> None:
     """Leave settings a config does not use out of ``d`` (``ident`` as a dict, for the hash):
     the descriptor's where it is not run, its drive fit's while it has no gains, its heading's while
-    it reads it standing, its odometry's while it is the command odometry. The hash of every
-    config written before them stays."""
+    it reads it standing, its odometry's while it is the command odometry, the shadow odometry's
+    corrections while 0. The hash of every config written before them stays."""
     if "descriptor" not in (*ident.methods, *ident.comparisons):
         d.pop("descriptor")
         return
@@ -184,3 +200,7 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
         d["descriptor"].pop("path_lost_z")
     if ident.descriptor.odometry == "command":
         d["descriptor"].pop("odometry")
+    for key in ("shadow_turn_std", "shadow_speed_std", "shadow_speed_same_prior"):
+        off = key == "shadow_speed_same_prior" and not ident.descriptor.shadow_speed_std
+        if off or ident.descriptor.odometry == "command" or not getattr(ident.descriptor, key):
+            d["descriptor"].pop(key)
