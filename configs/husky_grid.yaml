@@ -104,7 +104,7 @@ identification:
   # On a drive that varies per episode (diff0-2's jitter) the shadows' single gain does not fit it:
   # the no-shortcut R^2 of the bias there is 0.32-0.36 (command odometry 0.78). The turn correction
   # (shadow_turn_std) takes it to 0.41-0.44 at no cost to the new robots; the speed ratio
-  # (shadow_speed_std: 0.15, shadow_speed_same_prior: 0.8) to 0.82-0.83, at 0.2-2 points of their
+  # (shadow_speed_std: 0.15, shadow_speed_same_prior: 0.8) to 0.82-0.83, at 0.2-4 points of their
   # first episode, so it is left off here.
   descriptor:
     heading: path

@@ -37,9 +37,9 @@ a robot whose path fits its shadows' keeps s near 1. On husky_grid (seeds 0-2, 2
 wrong z_e) the no-shortcut R^2 of the bias on its jittered diff0 is 0.32-0.36 without either
 correction, 0.41-0.44 with the turn, 0.82-0.84 with both (speed std 0.15), 0.82-0.83 with the
 average (same prior 0.8); on diff0 without the jitter (seed 0) 0.93, 0.93, 0.87 and 0.91. The turn
-correction leaves the new robots' first episode within a point; the speed ratio, even averaged,
-costs them 0.2-2 points (fixed drives: its variance is all it adds), so configs/husky_grid.yaml
-sets only the turn (benchmarks/RESULTS.md, "Identification").
+correction leaves the new robots' first episode within a point (3 seeds); the speed ratio, even
+averaged, costs them 0.2-4 points (fixed drives: its variance is all it adds), so
+configs/husky_grid.yaml sets only the turn (benchmarks/RESULTS.md, "Identification").
 
 Holonomic slots keep the command odometry and the trained estimator: their odometry is exact already.
 """
