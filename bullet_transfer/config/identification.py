@@ -200,7 +200,9 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
         d["descriptor"].pop("path_lost_z")
     if ident.descriptor.odometry == "command":
         d["descriptor"].pop("odometry")
-    for key in ("shadow_turn_std", "shadow_speed_std", "shadow_speed_same_prior"):
-        off = key == "shadow_speed_same_prior" and not ident.descriptor.shadow_speed_std
-        if off or ident.descriptor.odometry == "command" or not getattr(ident.descriptor, key):
+    dc = ident.descriptor
+    unused = {"shadow_turn_std": not dc.shadow_turn_std, "shadow_speed_std": not dc.shadow_speed_std,
+              "shadow_speed_same_prior": not (dc.shadow_speed_std and dc.shadow_speed_same_prior)}
+    for key, off in unused.items():
+        if off or dc.odometry == "command":
             d["descriptor"].pop(key)
