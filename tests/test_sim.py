@@ -232,6 +232,71 @@ def test_determinism(drive):
             w.close()
 
 
+def _physics_world(drive: str, n: int) -> BatchedWorld:
+    """A world as the envs build them: without visual shapes, so closing it keeps it."""
+    return BatchedWorld(drive, n, timestep=PHYSICS.timestep(drive), substeps=PHYSICS.substeps(drive),
+                        solver_iterations=PHYSICS.solver_iterations, visual_shapes=False)
+
+
+def _random_episode(w: BatchedWorld, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    w.reset(np.arange(w.n), rng.uniform(-2, 2, size=(w.n, 3)))
+    traj = []
+    for _ in range(40):
+        w.apply_commands(rng.uniform(-3, 3, size=(w.n, 2)))
+        w.step()
+        traj.append(w.poses())
+    return np.array(traj)
+
+
+@pytest.mark.parametrize("drive", ["holonomic", "differential"])
+def test_a_kept_world_gives_the_trajectories_of_a_new_one_bit_for_bit(drive):
+    from bullet_transfer.sim import world_pool
+
+    def disconnect(parts):
+        parts[0].disconnect()
+
+    fresh = []
+    for seed in range(3):  # each in a new client: nothing kept when it is built
+        world_pool.clear(disconnect)
+        w = _physics_world(drive, 4)
+        fresh.append(_random_episode(w, seed))
+        w.close()
+    world_pool.clear(disconnect)
+    w = _physics_world(drive, 4)
+    _random_episode(w, 99)  # the kept world has a history of its own
+    w.close()
+    assert world_pool.kept_robots() == 4
+    for seed in range(3):
+        reused = _physics_world(drive, 4)
+        assert world_pool.kept_robots() == 0, "the closed world was not taken over"
+        assert np.allclose(reused.poses(), 0.0, atol=1e-9)  # reset like a new world: at the origin
+        assert np.array_equal(_random_episode(reused, seed), fresh[seed]), seed
+        reused.close()
+
+
+def test_the_pool_keeps_only_finite_physics_worlds_and_bounds_its_size():
+    from bullet_transfer.sim import world_pool
+
+    freed = []
+    world_pool.clear(lambda parts: parts[0].disconnect())
+    world("holonomic", 2).close()  # visual shapes: rendering tints them, never kept
+    assert world_pool.kept_robots() == 0
+    w = _physics_world("holonomic", 2)
+    w.reset(np.arange(2), np.array([[np.nan, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+    w.close()  # a non-finite pose: disconnected
+    assert world_pool.kept_robots() == 0
+    worlds = [_physics_world("holonomic", k) for k in range(1, world_pool.MAX_WORLDS + 2)]
+    for w in worlds:
+        w.close()
+    assert world_pool.kept_robots() == sum(range(2, world_pool.MAX_WORLDS + 2))  # the oldest went first
+    clients = [w.client for w in worlds[1:]]
+    assert world_pool.clear(lambda parts: freed.append(parts[0])) == world_pool.MAX_WORLDS
+    assert freed == clients and world_pool.kept_robots() == 0
+    for c in freed:
+        c.disconnect()
+
+
 # --------------------------------------------------------------------------- misc
 def test_close_idempotent():
     w = world("differential", 2)

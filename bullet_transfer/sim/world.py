@@ -7,10 +7,13 @@ only with the ground plane; holonomic robots collide with nothing.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pybullet
 
 from .bodies import DEFAULT_BODIES, Body
+from .world_pool import keep as keep_closed_world, take as take_closed_world
 from .client import direct_client
 from .robots import DifferentialRobot, HolonomicRobot
 
@@ -40,6 +43,13 @@ ROBOT_CLASSES = {"holonomic": HolonomicRobot, "differential": DifferentialRobot}
 # so robot-robot pairs are filtered out in the broadphase.
 _GROUND_GROUP = 1
 _ROBOT_GROUP = 2
+
+
+def _disconnect(parts) -> None:
+    try:
+        parts[0].disconnect()
+    except Exception:  # pragma: no cover - already gone (interpreter shutdown)
+        pass
 
 
 class BatchedWorld:
@@ -72,7 +82,31 @@ class BatchedWorld:
         if self.timestep <= 0 or self.substeps < 1:
             raise ValueError("timestep must be > 0 and substeps >= 1")
         self.solver_iterations = int(solver_iterations)
+        self.visual_shapes = bool(visual_shapes)
         self._closed = True
+        kept = take_closed_world(self._pool_key) if not self.visual_shapes else None
+        if kept is not None:  # a closed world of this shape: reset below like a new one
+            self.client, self.ground, self.robots = kept
+            self._closed = False
+        else:
+            self._build(body)
+
+        # Hot path: one raw pybullet call per robot with physicsClientId passed directly
+        # (BulletClient wraps every call in a new functools.partial), and the per-robot
+        # arithmetic done once for the whole batch in numpy: same IEEE operations as
+        # robot.command()/robot.pose(), so the results are bit-identical to them.
+        c = self.client
+        self._cid = c._client
+        self._step_sim = c.stepSimulation
+        self._motor_calls = [(r.body, r.motor_joints, r.motor_forces) for r in self.robots]
+        self._body_ids = [r.body for r in self.robots]
+        if drive == "holonomic":
+            self._joint_ids = self.robots[0].motor_joints
+            self._base_xy = np.array([r.base_xy for r in self.robots], dtype=np.float64)
+        self.reset(np.arange(self.n), np.zeros((self.n, 3)))
+
+    def _build(self, body: Body) -> None:
+        """A new client with the ground and the robots."""
         self.client = direct_client()
         self._closed = False
         c = self.client
@@ -90,26 +124,17 @@ class BatchedWorld:
                          spinningFriction=0.0)
         c.setCollisionFilterGroupMask(self.ground, -1, _GROUND_GROUP, _ROBOT_GROUP)
 
-        cls = ROBOT_CLASSES[drive]
-        self.robots = [cls(c, body=body, visual_shapes=visual_shapes) for _ in range(self.n)]
-        if drive == "differential":
+        cls = ROBOT_CLASSES[self.drive]
+        self.robots = [cls(c, body=body, visual_shapes=self.visual_shapes) for _ in range(self.n)]
+        if self.drive == "differential":
             for r in self.robots:
                 for link in range(-1, c.getNumJoints(r.body)):
                     c.setCollisionFilterGroupMask(r.body, link, _ROBOT_GROUP, _GROUND_GROUP)
         # (holonomic robots already set group/mask 0/0: no collisions at all)
 
-        # Hot path: one raw pybullet call per robot with physicsClientId passed directly
-        # (BulletClient wraps every call in a new functools.partial), and the per-robot
-        # arithmetic done once for the whole batch in numpy: same IEEE operations as
-        # robot.command()/robot.pose(), so the results are bit-identical to them.
-        self._cid = c._client
-        self._step_sim = c.stepSimulation
-        self._motor_calls = [(r.body, r.motor_joints, r.motor_forces) for r in self.robots]
-        self._body_ids = [r.body for r in self.robots]
-        if drive == "holonomic":
-            self._joint_ids = self.robots[0].motor_joints
-            self._base_xy = np.array([r.base_xy for r in self.robots], dtype=np.float64)
-        self.reset(np.arange(self.n), np.zeros((self.n, 3)))
+    @property
+    def _pool_key(self) -> tuple:
+        return (self.drive, self.n, self.timestep, self.substeps, self.solver_iterations, self.body)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -170,13 +195,20 @@ class BatchedWorld:
         return np.array([r.pose() for r in self.robots], dtype=np.float64)
 
     def close(self) -> None:
+        """Close the world: kept for the next world of its shape (sim/world_pool.py) when it has
+        no visual shapes and every pose is finite, else disconnected. Idempotent."""
         if self._closed:
             return
         self._closed = True
         try:
-            self.client.disconnect()
-        except Exception:  # pragma: no cover - already gone (interpreter shutdown)
-            pass
+            reusable = (not self.visual_shapes and self.client._pid == os.getpid()
+                        and bool(np.isfinite(self.poses()).all()))
+        except Exception:  # half built (a URDF that failed to load), or the client is gone
+            reusable = False
+        if reusable:
+            keep_closed_world(self._pool_key, self.n, (self.client, self.ground, self.robots), _disconnect)
+        else:
+            _disconnect((self.client, None, None))
 
     def __enter__(self):
         return self
