@@ -84,3 +84,10 @@ identification:
     # the bias was about 2 of them: on this grid's 3 seeds x 200 robots, paired, 2 lifted
     # diff_out_heading from 0.717 / 0.712 / 0.947 / 0.772 to 0.838 / 0.832 / 0.962 / 0.858.
     heading_z: 2.0
+    # Position readings read against shadows of the body sent the same commands, with the turn-rate
+    # correction (adapt/shadow_odometry.py), instead of the command odometry. 3 seeds x 500 robots,
+    # first episode, worst seed-task cell, command -> shadow: diff_new 0.964 -> 0.996, diff_heading
+    # 0.960 -> 0.996, diff_out_heading 0.966 -> 0.994, diff_out_a 0.964 -> 0.994, diff_out_b
+    # 0.976 -> 0.980 (benchmarks/RESULTS.md, "Identification").
+    odometry: shadow
+    shadow_turn_std: 0.3
