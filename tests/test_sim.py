@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 import subprocess
 import sys
@@ -285,6 +286,10 @@ def test_the_pool_keeps_only_finite_physics_worlds_and_bounds_its_size():
     w = _physics_world("holonomic", 2)
     w.reset(np.arange(2), np.array([[np.nan, 0.0, 0.0], [0.0, 0.0, 0.0]]))
     w.close()  # a non-finite pose: disconnected
+    assert world_pool.kept_robots() == 0
+    w = _physics_world("holonomic", 3)
+    del w  # never closed: garbage collection disconnects it (it may run inside the pool's lock)
+    gc.collect()
     assert world_pool.kept_robots() == 0
     worlds = [_physics_world("holonomic", k) for k in range(1, world_pool.MAX_WORLDS + 2)]
     for w in worlds:

@@ -197,11 +197,14 @@ class BatchedWorld:
     def close(self) -> None:
         """Close the world: kept for the next world of its shape (sim/world_pool.py) when it has
         no visual shapes and every pose is finite, else disconnected. Idempotent."""
+        self._release(keep=True)
+
+    def _release(self, keep: bool) -> None:
         if self._closed:
             return
         self._closed = True
         try:
-            reusable = (not self.visual_shapes and self.client._pid == os.getpid()
+            reusable = (keep and not self.visual_shapes and self.client._pid == os.getpid()
                         and bool(np.isfinite(self.poses()).all()))
         except Exception:  # half built (a URDF that failed to load), or the client is gone
             reusable = False
@@ -217,7 +220,9 @@ class BatchedWorld:
         self.close()
 
     def __del__(self):
+        # Garbage collection can run this inside the pool's own lock (any allocation may collect),
+        # so a world nobody closed is disconnected, never kept.
         try:
-            self.close()
+            self._release(keep=False)
         except Exception:
             pass
