@@ -42,14 +42,3 @@ def test_workers_are_forks_of_one_server_not_children_of_this_process():
     assert len(pids) == 1 and os.getpid() not in pids  # the same server both times
 
 
-
-def _modules_loaded(names: tuple[str, ...]) -> list[bool]:
-    return [name in sys.modules for name in names]
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the fork server is used on Linux")
-def test_a_worker_starts_with_what_an_optimizer_step_imports():
-    """Each torch.optim step imports torch._dynamo (1.3-1.4 s of a core): a forked worker has it
-    before it runs anything, so a worker that trains does not pay it again."""
-    with processes.worker_threads(1), processes.process_pool(1, 1) as pool:
-        assert pool.submit(_modules_loaded, ("torch", "torch._dynamo")).result() == [True, True]

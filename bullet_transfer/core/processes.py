@@ -24,10 +24,10 @@ THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 # spawned one spends importing torch again (tens of workers in the tests; benchmarks/RESULTS.md,
 # "Test suite"). Elsewhere every worker is spawned. Not pybullet: it prints its build time on
 # stderr when imported (the CLI's own import silences it, which a worker repeats), and costs
-# milliseconds. torch._dynamo: every torch.optim step imports it (Optimizer.step's grad-mode
-# wrapper calls its graph_break), 1.3-1.4 s of each worker that trains; imported here once per
-# server instead (it starts no thread, so forking after it is as safe as after torch).
-PRELOAD = ["__main__", "numpy", "torch", "torch._dynamo", "gymnasium", "matplotlib.figure"]
+# milliseconds. Not torch._dynamo either, though every torch.optim step imports it (1.3-1.4 s of
+# each worker that trains): the first worker waits for the whole preload, and in the default run
+# that is the physics worker, which never trains (benchmarks/RESULTS.md, "Test suite", session 24).
+PRELOAD = ["__main__", "numpy", "torch", "gymnasium", "matplotlib.figure"]
 if sys.platform.startswith("linux"):
     WORKERS = multiprocessing.get_context("forkserver")
     WORKERS.set_forkserver_preload(PRELOAD)
