@@ -40,5 +40,3 @@ def test_workers_are_forks_of_one_server_not_children_of_this_process():
         with processes.worker_threads(1), processes.process_pool(1, 1) as pool:
             pids.add(pool.submit(os.getppid).result())
     assert len(pids) == 1 and os.getpid() not in pids  # the same server both times
-
-

@@ -13,7 +13,7 @@ import numpy as np
 import pybullet
 
 from .bodies import DEFAULT_BODIES, Body
-from .world_pool import keep as keep_closed_world, take as take_closed_world
+from .world_pool import free as free_world, keep as keep_closed_world, take as take_closed_world
 from .client import direct_client
 from .robots import DifferentialRobot, HolonomicRobot
 
@@ -43,13 +43,6 @@ ROBOT_CLASSES = {"holonomic": HolonomicRobot, "differential": DifferentialRobot}
 # so robot-robot pairs are filtered out in the broadphase.
 _GROUND_GROUP = 1
 _ROBOT_GROUP = 2
-
-
-def _disconnect(parts) -> None:
-    try:
-        parts[0].disconnect()
-    except Exception:  # pragma: no cover - already gone (interpreter shutdown)
-        pass
 
 
 class BatchedWorld:
@@ -209,9 +202,9 @@ class BatchedWorld:
         except Exception:  # half built (a URDF that failed to load), or the client is gone
             reusable = False
         if reusable:
-            keep_closed_world(self._pool_key, self.n, (self.client, self.ground, self.robots), _disconnect)
-        else:
-            _disconnect((self.client, None, None))
+            keep_closed_world(self._pool_key, self.n, (self.client, self.ground, self.robots))
+        else:  # a half-built world has a client and maybe nothing else
+            free_world((self.client,))
 
     def __enter__(self):
         return self

@@ -43,9 +43,17 @@ def take(key: Hashable) -> Any | None:
     return None
 
 
-def keep(key: Hashable, robots: int, parts: Any, disconnect) -> None:
-    """Keep ``parts`` of a closed world of ``key`` with ``robots`` robots; ``disconnect(parts)``
-    frees a world that does not fit (and those it pushes out)."""
+def free(parts: Any) -> None:
+    """Disconnect a world's client (``parts[0]``)."""
+    try:
+        parts[0].disconnect()
+    except Exception:  # pragma: no cover - already gone (interpreter shutdown)
+        pass
+
+
+def keep(key: Hashable, robots: int, parts: Any) -> None:
+    """Keep ``parts`` (client, ground, robots) of a closed world of ``key`` with ``robots`` robots;
+    a world that does not fit is freed, and so are those it pushes out."""
     global _ticket
     evicted = []
     with _lock:
@@ -58,10 +66,10 @@ def keep(key: Hashable, robots: int, parts: Any, disconnect) -> None:
             while len(_kept) > MAX_WORLDS or sum(n for _, n, _ in _kept.values()) > MAX_ROBOTS:
                 evicted.append(_kept.popitem(last=False)[1][2])
     for old in evicted:
-        disconnect(old)
+        free(old)
 
 
-def clear(disconnect) -> int:
+def clear(disconnect=free) -> int:
     """Free every kept world (``disconnect(parts)`` each); returns how many there were."""
     with _lock:
         _forget_if_forked()
