@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tempfile
 
 import numpy as np
 import pytest
@@ -11,8 +12,11 @@ from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.run.runner import Runner
 
 
-def test_sb3_from_scratch_runs_on_the_batched_pybullet_env():
+def test_sb3_from_scratch_runs_on_the_batched_pybullet_env(tmp_path, monkeypatch):
     pytest.importorskip("stable_baselines3")
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where SB3's default logger makes its folders
     from bullet_transfer.pipeline.baselines.sb3 import NavBatchVecEnv, from_scratch
 
     cfg = load_config("smoke")
@@ -32,6 +36,7 @@ def test_sb3_from_scratch_runs_on_the_batched_pybullet_env():
     else:
         assert res["solved_at"] == res["history"][-1]["env_steps"] and len(res["history"]) <= 2
     assert all(0.0 <= s <= 1.0 for s in res["history"][-1]["success"])
+    assert list(scratch.glob("SB3-*")) == []  # no empty SB3-<time> log folder left behind per learn()
 
 
 def test_transfer_map_covers_the_grid(tmp_path):

@@ -18,6 +18,7 @@ from bullet_transfer.envs.nav_batch import NavBatch
 
 try:
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import VecEnv
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError("the from-scratch baseline needs Stable-Baselines3: pip install 'bullet-transfer[sb3]'") from exc
@@ -102,6 +103,9 @@ def from_scratch(cfg: Config, profile: HardwareProfile, seed: int, budget: int, 
                 learning_rate=L.lr, gamma=L.gamma, gae_lambda=L.gae_lambda, clip_range=L.clip,
                 vf_coef=L.value_coef, max_grad_norm=L.max_grad_norm, seed=seed, verbose=0, device="cpu",
                 policy_kwargs={"net_arch": list(L.hidden), "log_std_init": L.init_log_std})
+    # A logger that writes nothing: SB3's default makes an empty tempdir/SB3-<time> folder on every
+    # learn() call and leaves it behind; the run's own records are the history below.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     history: list[dict[str, Any]] = []
     solved_at = None
     try:
