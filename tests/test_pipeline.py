@@ -21,7 +21,9 @@ from bullet_transfer.pipeline.transfer import run_transfer
 from bullet_transfer.core.io import OutputError, read_csv
 from bullet_transfer.pipeline.pretrain import pretrain_run
 from bullet_transfer.adapt.paper import transfer
+from bullet_transfer.run import runner as runner_module
 from bullet_transfer.run.runner import RunLock, Runner, parse_seeds
+from bullet_transfer.sim import parallel
 
 
 TIMING = {"wall_seconds", "sim_seconds", "update_seconds"}
@@ -148,10 +150,18 @@ def test_pretrain_refuses_to_overwrite_a_checkpoint_without_resume(tmp_path, cap
     assert (tmp_path / "checkpoint.pt").read_bytes() == b"earlier work"
 
 
-def test_run_seeds_in_parallel_workers_match_one_after_another(tmp_path, smoke):
+def test_run_seeds_in_parallel_workers_match_one_after_another(tmp_path, smoke, monkeypatch):
     seq, par = tmp_path / "seq", tmp_path / "par"
+    smoke = with_overrides(smoke, {"physics.bodies_per_client": 16})  # 4 worlds a batch: 2 go to a physics worker
     Runner(smoke, seq, seeds=(0, 1), progress=False, workers=1).run()
-    record = Runner(smoke, par, seeds=(0, 1), progress=False, workers=2).run()
+    # The freed cores taken (run/freed_cores.py) as in a run with a real budget: the seed left
+    # alone moves its batches onto a physics worker, whenever that happens.
+    monkeypatch.setattr(runner_module, "ASIDE_MIN_BUDGET", 0)
+    monkeypatch.setattr(parallel, "_wanted", 1)
+    try:
+        record = Runner(smoke, par, seeds=(0, 1), progress=False, workers=2).run()
+    finally:
+        parallel.shutdown()  # any this process started (the seed workers' end with the pool)
     assert {f"seed_{s}/{st}" for s in (0, 1) for st in ("pretrain", "estimator", "evaluate", "identify/new")} \
         <= set(record["stages"])
     for s in (0, 1):

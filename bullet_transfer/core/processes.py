@@ -63,8 +63,10 @@ def thread_env(threads: int) -> dict[str, str]:
     return {name: str(threads) for name in THREAD_ENV}
 
 
-# The parent's progress queue in a worker of a pool made with one (run/progress.py).
+# The parent's progress queue in a worker of a pool made with one (run/progress.py), and the
+# shared integer of a pool made with one (``process_pool(..., value=)``).
 _progress_queue: Any = None
+_pool_value: Any = None
 
 
 def progress_queue() -> Any:
@@ -72,7 +74,13 @@ def progress_queue() -> Any:
     return _progress_queue
 
 
-def init_worker(threads: int, progress: Any, environ: dict[str, str], owner: int) -> None:
+def pool_value() -> int | None:
+    """The integer this worker's pool creator shares with it, as the creator has set it now;
+    None outside a pool made with one."""
+    return None if _pool_value is None else int(_pool_value.value)
+
+
+def init_worker(threads: int, progress: Any, environ: dict[str, str], owner: int, value: Any = None) -> None:
     """Set-up of every worker (sweep and ``run``): the environment of the pool's creator
     (``environ``: a fork server's worker would otherwise have the server's, from its start),
     thread limits, the parent's progress queue, and on Linux die with ``owner``, the process
@@ -87,8 +95,8 @@ def init_worker(threads: int, progress: Any, environ: dict[str, str], owner: int
     # line, exit 130) and kills its workers (kill_children), which would otherwise each print
     # a KeyboardInterrupt traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    global _progress_queue
-    _progress_queue = progress
+    global _progress_queue, _pool_value
+    _progress_queue, _pool_value = progress, value
     os.environ.update(thread_env(threads))
     import torch
 
@@ -162,15 +170,15 @@ def _in_directory(path: str | None, fn, *args, **kwargs):
     return fn(*args, **kwargs)
 
 
-def process_pool(max_workers: int, threads: int, progress: Any = None) -> WorkerPool:
+def process_pool(max_workers: int, threads: int, progress: Any = None, value: Any = None) -> WorkerPool:
     """A pool of up to ``max_workers`` workers, each set up by :func:`init_worker` for
     ``threads`` threads (and ``progress``, a ``WORKERS.Queue()``, as its
-    :func:`progress_queue`), with this process's environment as it is now. Create and use it
-    inside :func:`worker_threads`."""
+    :func:`progress_queue`; ``value``, a ``WORKERS.Value("i")``, as its :func:`pool_value`),
+    with this process's environment as it is now. Create and use it inside :func:`worker_threads`."""
     if WORKERS.get_start_method() == "forkserver":
         _start_fork_server()
     return WorkerPool(max_workers=max_workers, mp_context=WORKERS, initializer=init_worker,
-                      initargs=(threads, progress, dict(os.environ), os.getpid()))
+                      initargs=(threads, progress, dict(os.environ), os.getpid(), value))
 
 
 def _start_fork_server() -> None:

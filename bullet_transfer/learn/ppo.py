@@ -48,7 +48,7 @@ from torch import nn
 
 from bullet_transfer.config import Config
 from bullet_transfer.core import seeds
-from bullet_transfer.envs.nav_batch import observation_size
+from bullet_transfer.envs.nav_batch import NavBatch, observation_size
 from bullet_transfer.learn.evaluate import BatchPool, ProfileJob, evaluate_cells, evaluate_jobs
 from bullet_transfer.learn.grid import TrainingGrid, grid_slots
 from bullet_transfer.learn.lagged import LaggedRollouts, proximal
@@ -318,6 +318,14 @@ class Trainer:
         if self.eval_pool is None:
             self.eval_pool = BatchPool(self.cfg)
         return self.eval_pool
+
+    def renew_batch(self) -> None:
+        """Build the training batch anew, as a resumed pretraining does: after the physics
+        workers' setting changed (sim/parallel.py), its worlds are placed by the new one. Every
+        iteration resets every robot and draws from ``self.rng`` alone, so no number changes."""
+        old = self.grid.batch
+        old.close()  # first: the new batch takes over its closed worlds (sim/world_pool.py)
+        self.grid.batch = NavBatch(self.cfg, old.profiles, rng=self.rng)
 
     def close(self) -> None:
         if self._threads is not None:

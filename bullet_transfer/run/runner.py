@@ -50,6 +50,7 @@ from bullet_transfer.pipeline.layout import move_aside
 from bullet_transfer.pipeline.validate import ArtifactError, Incomplete, config_file_hash, read_run_record
 from bullet_transfer.report.build import build_report
 from bullet_transfer.run.claim import claim_folder
+from bullet_transfer.run.freed_cores import FreedCores, physics_allowance, take_freed_cores
 from bullet_transfer.run.progress import RowReporter, SeedLines, send
 from bullet_transfer.core.processes import WORKERS, drop_helper, process_pool, progress_queue, worker_threads
 from bullet_transfer.run.overlap import AsideLane, can_overlap, run_overlapped
@@ -95,10 +96,11 @@ def _run_seed_stages(config_dict: dict, source: str, run_dir: str, seed: int, na
     queue = progress_queue()
     runner = Runner(config_from_dict(config_dict, source), Path(run_dir), seeds=(seed,), progress=False,
                     tensorboard=tensorboard, baselines=baselines)
-    runner.pretrain_callbacks = (RowReporter(queue, seed),) if queue is not None else ()
+    runner.pretrain_callbacks = (*((RowReporter(queue, seed),) if queue is not None else ()), FreedCores())
     todo = [stage for stage in runner.stages() if stage.name in names]
     done = []
     for k, stage in enumerate(todo, 1):
+        take_freed_cores()
         send(queue, {"seed": seed, "stage": stage.name, "index": k, "stages": len(todo)})
         t0 = time.perf_counter()
         stage.action()
@@ -228,7 +230,10 @@ class Runner:
         errors: list[tuple[str, BaseException]] = []
         queue, self.seed_lines = WORKERS.Queue(), SeedLines(list(todo), enabled=self.progress)
         jobs = max(1, len(todo) + len(variants))
-        with worker_threads(threads), process_pool(min(self.workers, jobs), threads, queue) as pool:
+        # Physics workers per seed worker, raised as jobs finish (run/freed_cores.py).
+        enabled = physics_workers() > 0 and self.cfg.learner.max_env_steps >= ASIDE_MIN_BUDGET
+        allowance = WORKERS.Value("i", physics_allowance(jobs, enabled), lock=False)
+        with worker_threads(threads), process_pool(min(self.workers, jobs), threads, queue, allowance) as pool:
             args = (self.cfg.to_dict(), self.cfg.source, str(self.run_dir))
             futures = {pool.submit(_run_seed_stages, *args, seed, names, self.tensorboard, self.baselines):
                        f"seed {seed}" for seed, names in todo.items()}
@@ -239,6 +244,7 @@ class Runner:
             pending = set(futures)
             while pending:
                 finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                allowance.value = physics_allowance(len(pending), enabled)
                 self.seed_lines.drain(queue)
                 for fut in finished:
                     try:
