@@ -119,7 +119,7 @@ def test_placement_keeps_clients_here_without_workers_and_shares_them_with():
     try:
         parallel.set_physics_workers(1)
         assert parallel.place_worlds(1) == [None]       # one client: nothing to share
-        assert parallel.place_worlds(4) == [None, None, 0, 0]
+        assert parallel.place_worlds(4) == [None, 0, None, 0]  # dealt in turn: each drive's clients split
         assert parallel.place_worlds(7).count(None) == 4
         parallel.set_physics_workers(3)
         assert parallel.place_worlds(2) == [None, 0]    # never more workers than clients - 1

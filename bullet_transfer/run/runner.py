@@ -113,7 +113,8 @@ def _pretrain_baseline_variant(config_dict: dict, source: str, run_dir: str, var
     """One model variant of ``--baselines`` pretrained, transferred and evaluated in a worker
     process beside the seeds; the baselines stage here then finds it done. Nothing is recorded
     for it in run.json: the baselines stage is, when it has run."""
-    pretrain_variant(config_from_dict(config_dict, source), RunFolder(run_dir), variant, seed)
+    take_freed_cores()
+    pretrain_variant(config_from_dict(config_dict, source), RunFolder(run_dir), variant, seed, callbacks=(FreedCores(),))
     return []
 
 

@@ -159,12 +159,16 @@ def place_worlds(n_worlds: int) -> list[int | None]:
     The clients are shared out evenly, this process taking the larger share: it also runs the
     policy, the sensors and the observation window, but a worker pays for the messages. On the
     2-core VM, 2 + 2 clients of 64 holonomic robots step in 2.1-2.3 ms, 1 + 3 in 3.1 ms, all 4
-    here in 3.5 ms (measured with benchmarks/iteration.py's physics-worker rows)."""
+    here in 3.5 ms (measured with benchmarks/iteration.py's physics-worker rows).
+
+    They are dealt in turn (here, worker 0, ..., here, ...) because a batch lists its clients
+    grouped by drive and body, whose costs differ: the mixed grid's 6 clients, 3 holonomic then
+    3 differential, took 1.71-1.94 s an iteration with the last 3 in the worker and 1.51-1.55 s
+    dealt in turn (the paper grid's 4 alike clients: 0.54-0.62 s and 0.49-0.60 s)."""
     workers = min(_wanted, n_worlds - 1)
     if workers <= 0:
         return [None] * n_worlds
-    remote = n_worlds * workers // (workers + 1)
-    return [None] * (n_worlds - remote) + [k % workers for k in range(remote)]
+    return [None if i % (workers + 1) == 0 else i % (workers + 1) - 1 for i in range(n_worlds)]
 
 
 # PyBullet's C module prints its build time on stderr when imported (before any bullet_transfer

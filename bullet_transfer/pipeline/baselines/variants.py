@@ -29,6 +29,7 @@ from bullet_transfer.learn.evaluate import BatchPool, evaluate_cells
 from bullet_transfer.adapt.base import AdaptContext
 from bullet_transfer.adapt.finetune import FinetuneAdapter
 from bullet_transfer.learn.latents import cell_latents, grid_task_index
+from bullet_transfer.learn.ppo import Callback
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.evaluate import run_evaluation
 from bullet_transfer.pipeline.layout import PRETRAIN_PREFIX, RunFolder, SeedFolder, cells_key, transfer_prefix
@@ -108,13 +109,16 @@ def variant_config(cfg: Config, variant: str) -> Config:
     return with_overrides(cfg, {"learner.variant": variant})
 
 
-def pretrain_variant(cfg: Config, run: RunFolder, variant: str, seed: int, progress: bool = False) -> SeedFolder:
+def pretrain_variant(cfg: Config, run: RunFolder, variant: str, seed: int, progress: bool = False,
+                     callbacks: Sequence[Callback] = ()) -> SeedFolder:
     """Pretrain, transfer and evaluate one model variant under baselines/<variant>/ (resumed if
     it was interrupted; nothing to do once evaluated). It reads nothing of the method's own
-    seed folders, so the runner can pretrain the variants beside the seeds (run/runner.py)."""
+    seed folders, so the runner can pretrain the variants beside the seeds (run/runner.py).
+    ``callbacks``: the pretraining's (pipeline/pretrain.pretrain_run)."""
     vdir = run.baseline_seed(variant, seed)
     if not vdir.cells.exists():
-        pretrain_run(variant_config(cfg, variant), vdir.path, seed, resume=True, progress=progress)
+        pretrain_run(variant_config(cfg, variant), vdir.path, seed, resume=True, progress=progress,
+                     callbacks=callbacks)
         run_transfer(vdir)
         run_evaluation(vdir)
     return vdir
