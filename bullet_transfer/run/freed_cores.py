@@ -27,7 +27,7 @@ __all__ = ["FreedCores", "physics_allowance", "take_freed_cores"]
 def physics_allowance(jobs_left: int, enabled: bool, cpus: int | None = None) -> int:
     """Physics workers each of ``jobs_left`` unfinished jobs may use (0 when not ``enabled``:
     ``--sim-workers 0``, or stages too short to pay for a worker's start)."""
-    return physics_workers_for(max(1, jobs_left), cpus) if enabled else 0
+    return physics_workers_for(jobs_left, cpus) if enabled else 0
 
 
 def take_freed_cores() -> bool:
