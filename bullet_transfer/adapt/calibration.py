@@ -34,6 +34,7 @@ from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.core import seeds
 from bullet_transfer.envs.correction import ObservationCorrection
 from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.learn.adam import Adam
 from bullet_transfer.learn.latents import grid_task_index, task_latent
 from bullet_transfer.learn.losses import clipped_surrogate, normalised_returns
 from bullet_transfer.learn.networks import GaussianEmbedding, SkillModel
@@ -123,7 +124,7 @@ def _adapt(ctx: AdaptContext, estimator: HardwareEstimator) -> Adaptation:
         # history.csv: numbers only, one row per iteration; the first is the identification.
         budget.history.append({"iteration": 1, "env_steps": steps, **numbered("bias_estimate", bias.tolist()),
                                "heading_bias": heading, **numbered("noise_gain", [] if gain is None else gain.ravel())})
-        opt = torch.optim.Adam([*emb.parameters(), *offset.parameters()], lr=tc.embedding_lr)
+        opt = Adam([*emb.parameters(), *offset.parameters()], lr=tc.embedding_lr)
         n, k = tc.episodes_per_iter, tc.probe_episodes
         while budget.fits(k):
             ro = run_episodes(model, probe, np.full(k, task),

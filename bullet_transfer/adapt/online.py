@@ -29,6 +29,7 @@ from bullet_transfer.adapt.shadow_odometry import ShadowOdometry
 from bullet_transfer.adapt.sensor_fit import RunningNoise, pretrained_covariance, pretrained_heading_std
 from bullet_transfer.envs.correction import CommandOdometry, CorrectionFilter, ObservationCorrection
 from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.learn.adam import Adam
 from bullet_transfer.learn.latents import task_latent
 from bullet_transfer.learn.networks import SkillModel
 
@@ -173,7 +174,7 @@ def train_estimator(model: SkillModel, cfg: Config, seed: int) -> tuple[Hardware
     ec, profiles = cfg.estimator, list(cfg.pretrain_profiles)
     rng = np.random.default_rng(seeds.estimator_profiles(seed))
     est = new_estimator(ec, model.spec.position_scale)
-    opt = torch.optim.Adam(est.parameters(), lr=ec.lr)
+    opt = Adam(est.parameters(), lr=ec.lr)
     n = ec.episodes_per_round
     base = [profiles[i % len(profiles)] for i in range(n)]
     batch = NavBatch(cfg, base, rng=np.random.default_rng(seeds.estimator_rollouts(seed)))

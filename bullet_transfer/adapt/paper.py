@@ -18,6 +18,7 @@ from bullet_transfer.adapt.base import Adaptation, AdaptContext
 from bullet_transfer.adapt.probe import ProbeBudget, new_embedding
 from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.core import seeds
+from bullet_transfer.learn.adam import Adam
 from bullet_transfer.learn.latents import grid_task_index, task_latent
 from bullet_transfer.learn.losses import embedding_loss, normalised_returns
 from bullet_transfer.learn.networks import SkillModel
@@ -53,7 +54,7 @@ def _adapt(ctx: AdaptContext) -> Adaptation:
     # Without a learnable hardware latent (oracle: the bias is given; no_hardware: there is
     # none) transfer is only the probe evaluation of the first iteration.
     trainable = model.spec.variant not in ("oracle", "no_hardware")
-    opt = torch.optim.Adam(emb.parameters(), lr=tc.embedding_lr) if trainable else None
+    opt = Adam(emb.parameters(), lr=tc.embedding_lr) if trainable else None
     n = tc.episodes_per_iter + probe
     batch = ctx.make_batch(n, np.random.default_rng(seeds.transfer_rollouts(ctx.seed)))
     zt = task_latent(model, cfg, task, n)

@@ -24,10 +24,10 @@ THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 # spawned one spends importing torch again (tens of workers in the tests; benchmarks/RESULTS.md,
 # "Test suite"). Elsewhere every worker is spawned. Not pybullet: it prints its build time on
 # stderr when imported (the CLI's own import silences it, which a worker repeats), and costs
-# milliseconds. Not torch._dynamo either, though every torch.optim step imports it (1.3-1.4 s of
-# each worker that trains): the first worker waits for the whole preload, and in the default run
-# that is the physics worker, which never trains; the run measured 1.06 x slower with it
-# (benchmarks/RESULTS.md, "Test suite").
+# milliseconds. Not torch._dynamo either: torch.optim's optimizers import it (1.3-1.4 s), and
+# preloading it made the default run 1.06 x slower (its first worker, the physics worker, waits
+# for the whole preload and never trains); the project's optimizer, learn/adam.py, never imports
+# it (benchmarks/RESULTS.md, "Test suite").
 PRELOAD = ["__main__", "numpy", "torch", "gymnasium", "matplotlib.figure"]
 if sys.platform.startswith("linux"):
     WORKERS = multiprocessing.get_context("forkserver")

@@ -49,6 +49,7 @@ from torch import nn
 from bullet_transfer.config import Config
 from bullet_transfer.core import seeds
 from bullet_transfer.envs.nav_batch import NavBatch, observation_size
+from bullet_transfer.learn.adam import Adam
 from bullet_transfer.learn.evaluate import BatchPool, ProfileJob, evaluate_cells, evaluate_jobs
 from bullet_transfer.learn.grid import TrainingGrid, grid_slots
 from bullet_transfer.learn.lagged import LaggedRollouts, proximal
@@ -99,10 +100,10 @@ class Trainer:
         L = cfg.learner
         self.cfg, self.seed, self.rng = cfg, seed, rng
         self.model = m = model if model is not None else pretraining_model(cfg)
-        self.opt = torch.optim.Adam([*m.policy.parameters(), m.policy_log_std, *m.critic.parameters()], lr=L.lr)
+        self.opt = Adam([*m.policy.parameters(), m.policy_log_std, *m.critic.parameters()], lr=L.lr)
         emb_params = [p for e in (m.task_embedding, m.hw_embedding) for p in e.parameters() if p.requires_grad]
-        self.emb_opt = torch.optim.Adam(emb_params, lr=L.embedding_lr)
-        self.q_opt = torch.optim.Adam(m.inference.parameters(), lr=L.inference_lr)
+        self.emb_opt = Adam(emb_params, lr=L.embedding_lr)
+        self.q_opt = Adam(m.inference.parameters(), lr=L.inference_lr)
         self.grid = grid if grid is not None else TrainingGrid.pretraining(cfg, m.spec, rng)
         # Pretraining only: the fine-tuning baseline's one-cell grid stays on-policy.
         self.lag = LaggedRollouts(cfg, m.spec, seed, self.grid) if L.policy_lag and grid is None else None
