@@ -12,6 +12,7 @@ import math
 import os
 import pickle
 import re
+import signal
 import subprocess
 import sys
 import tempfile
@@ -484,9 +485,14 @@ def test_second_run_on_a_busy_folder_is_refused(tmp_path):
             assert first.poll() is None, first.communicate()
             assert time.time() < deadline, "first run never took the lock"
             time.sleep(0.02)
-        second = subprocess.run([*CLI, "run", "smoke", "--out", str(out), "--quiet", *FAST],
-                                capture_output=True, text=True, timeout=120)
-        assert first.poll() is None, "the first run ended before the second started: test is vacuous"
+        # Paused while it holds the lock, so that it is still running whatever the second's speed.
+        os.kill(first.pid, signal.SIGSTOP)
+        try:
+            second = subprocess.run([*CLI, "run", "smoke", "--out", str(out), "--quiet", *FAST],
+                                    capture_output=True, text=True, timeout=120)
+            assert first.poll() is None, "the first run ended before the second started: test is vacuous"
+        finally:
+            os.kill(first.pid, signal.SIGCONT)
         assert second.returncode == 2, second.stderr
         _assert_one_line_error(second.stderr, "in use", str(out))
         _, stderr = first.communicate(timeout=300)

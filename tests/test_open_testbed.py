@@ -193,4 +193,4 @@ def test_no_string_dispatch_on_method_names_outside_the_registry():
 def test_learn_holds_the_learner_only():
     modules = {p.stem for p in (PACKAGE / "learn").glob("*.py")} - {"__init__"}
     assert modules == {"networks", "latents", "rollout", "losses", "ppo", "stopping", "metrics", "evaluate",
-                       "eval_workers", "checkpoint", "grid", "lagged"}, modules
+                       "eval_workers", "checkpoint", "grid", "lagged", "adam"}, modules
