@@ -11,14 +11,12 @@ helper with lag) and how long each lagged iteration waited for its rollout.
 
 from __future__ import annotations
 
-import argparse
 import time
 
 from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.core.seeds import seed_everything
-from bullet_transfer.learn import eval_workers
 from bullet_transfer.learn.ppo import Trainer
-from bullet_transfer.sim import parallel
+from trainer_timing import cli_workers, iteration_arguments, mean, timed_iterations
 
 
 def measure(cfg, iterations: int) -> tuple[float, float, float, float]:
@@ -36,39 +34,22 @@ def measure(cfg, iterations: int) -> tuple[float, float, float, float]:
 
         trainer.lag.take = timed_take
     try:
-        for _ in range(3):
-            trainer.iterate()
-        waits.clear()
-        t0 = time.perf_counter()
-        rows = [trainer.iterate() for _ in range(iterations)]
-        per_iter = (time.perf_counter() - t0) / iterations
-        mean = lambda key: sum(r[key] for r in rows) / iterations  # noqa: E731
-        return per_iter, mean("update_seconds"), mean("sim_seconds"), sum(waits) / iterations if waits else 0.0
+        per_iter, _, rows = timed_iterations(trainer, iterations, timing_starts=waits.clear)
+        return per_iter, mean(rows, "update_seconds"), mean(rows, "sim_seconds"), sum(waits) / iterations if waits else 0.0
     finally:
         trainer.close()
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="paper")
-    ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--iterations", type=int, default=8)
-    args = ap.parse_args()
-    parallel.set_physics_workers(1)
-    eval_workers.set_eval_workers(1)
-    eval_workers.prewarm()
+    args = iteration_arguments(__doc__, rounds=2, iterations=8)
     print("| round | policy_lag | iteration s | update s | rollout s | waited for the rollout s |")
     print("|---:|---:|---:|---:|---:|---:|")
-    try:
+    with cli_workers():
         for rnd in range(args.rounds):
             for lag in (0, 1):
                 cfg = with_overrides(load_config(args.config), {"learner.policy_lag": lag})
                 it, upd, ro, wait = measure(cfg, args.iterations)
                 print(f"| {rnd} | {lag} | {it:.3f} | {upd:.3f} | {ro:.3f} | {wait:.3f} |", flush=True)
-    finally:
-        eval_workers.shutdown()
-        parallel.shutdown()
-
 
 if __name__ == "__main__":
     main()

@@ -18,7 +18,6 @@ rollout's.
 
 from __future__ import annotations
 
-import argparse
 import platform
 import time
 
@@ -27,9 +26,8 @@ from torch import nn
 
 from bullet_transfer.config import load_config
 from bullet_transfer.core.seeds import seed_everything
-from bullet_transfer.learn import eval_workers
 from bullet_transfer.learn.ppo import Trainer
-from bullet_transfer.sim import parallel
+from trainer_timing import cli_workers, iteration_arguments, mean, timed_iterations
 
 DEFAULT_TANH = nn.Tanh.forward
 DEFAULT_ADAM = torch.optim.Adam.__init__
@@ -98,39 +96,23 @@ def iterations(cfg, rounds: int, n: int) -> None:
             use(variant)
             trainer = Trainer(cfg, 0, seed_everything(0, 1))
             try:
-                for _ in range(3):
-                    trainer.iterate()
-                t0 = time.perf_counter()
-                rows = [trainer.iterate() for _ in range(n)]
-                wall = (time.perf_counter() - t0) / n
+                wall, _, rows = timed_iterations(trainer, n)
             finally:
                 trainer.close()
-            mean = lambda key: sum(row[key] for row in rows) / n  # noqa: E731
-            print(f"| {r} | {variant} | {wall:.3f} | {mean('update_seconds'):.3f} | {mean('sim_seconds'):.3f} |",
-                  flush=True)
+            print(f"| {r} | {variant} | {wall:.3f} | {mean(rows, 'update_seconds'):.3f} | "
+                  f"{mean(rows, 'sim_seconds'):.3f} |", flush=True)
     use("default")
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="paper")
-    ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--iterations", type=int, default=10)
-    args = ap.parse_args()
+    args = iteration_arguments(__doc__, rounds=3, iterations=10)
     cfg = load_config(args.config)
     print(f"machine: {platform.machine()}, torch {torch.__version__} ({torch.backends.cpu.get_cpu_capability()}), "
           f"config {args.config}")
     torch.set_num_threads(1)  # the learner's setting (learner.torch_threads)
     operations(cfg.learner.hidden[0])
-    parallel.set_physics_workers(1)
-    eval_workers.set_eval_workers(1)
-    eval_workers.prewarm()
-    try:
+    with cli_workers():
         iterations(cfg, args.rounds, args.iterations)
-    finally:
-        parallel.shutdown()
-        eval_workers.shutdown()
-
 
 if __name__ == "__main__":
     main()

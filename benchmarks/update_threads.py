@@ -11,18 +11,15 @@ not), and whether the weights and optimizer moments equal the first variant's, b
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import platform
-import time
 
 import torch
 
 from bullet_transfer.config import load_config
 from bullet_transfer.core.seeds import seed_everything
-from bullet_transfer.learn import eval_workers
 from bullet_transfer.learn.ppo import Trainer
-from bullet_transfer.sim import parallel
+from trainer_timing import cli_workers, iteration_arguments, mean, timed_iterations
 
 
 def state_digest(trainer: Trainer) -> str:
@@ -40,40 +37,26 @@ def measure(cfg, threads: bool, iterations: int) -> tuple[float, float, float, f
     trainer = Trainer(cfg, 0, seed_everything(0, 1))
     trainer.update_threads = threads
     try:
-        for _ in range(3):
-            trainer.iterate()
-        t0, c0 = time.perf_counter(), time.process_time()
-        rows = [trainer.iterate() for _ in range(iterations)]
-        wall, cpu = (time.perf_counter() - t0) / iterations, (time.process_time() - c0) / iterations
-        mean = lambda key: sum(r[key] for r in rows) / iterations  # noqa: E731
-        return wall, mean("update_seconds"), mean("sim_seconds"), cpu, state_digest(trainer)
+        wall, cpu, rows = timed_iterations(trainer, iterations)
+        return wall, mean(rows, "update_seconds"), mean(rows, "sim_seconds"), cpu, state_digest(trainer)
     finally:
         trainer.close()
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="paper")
-    ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--iterations", type=int, default=10)
-    args = ap.parse_args()
-    parallel.set_physics_workers(1)
-    eval_workers.set_eval_workers(1)
-    eval_workers.prewarm()
+    args = iteration_arguments(__doc__, rounds=3, iterations=10)
     cfg = load_config(args.config)
     print(f"machine: {platform.machine()}, config {args.config}, {args.iterations} timed iterations")
     print("| round | update threads | iteration s | update s | rollout s | CPU s here | same state |")
     print("|---:|---|---:|---:|---:|---:|---|")
     first = None
-    for r in range(args.rounds):
-        for threads in (False, True):
-            wall, update, rollout, cpu, digest = measure(cfg, threads, args.iterations)
-            first = first or digest
-            print(f"| {r} | {'yes' if threads else 'no'} | {wall:.3f} | {update:.3f} | {rollout:.3f} | {cpu:.3f} | "
-                  f"{'yes' if digest == first else 'NO'} |", flush=True)
-    parallel.shutdown()
-    eval_workers.shutdown()
-
+    with cli_workers():
+        for r in range(args.rounds):
+            for threads in (False, True):
+                wall, update, rollout, cpu, digest = measure(cfg, threads, args.iterations)
+                first = first or digest
+                print(f"| {r} | {'yes' if threads else 'no'} | {wall:.3f} | {update:.3f} | {rollout:.3f} | {cpu:.3f} | "
+                      f"{'yes' if digest == first else 'NO'} |", flush=True)
 
 if __name__ == "__main__":
     main()
