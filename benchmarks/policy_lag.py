@@ -51,5 +51,6 @@ def main() -> None:
                 it, upd, ro, wait = measure(cfg, args.iterations)
                 print(f"| {rnd} | {lag} | {it:.3f} | {upd:.3f} | {ro:.3f} | {wait:.3f} |", flush=True)
 
+
 if __name__ == "__main__":
     main()

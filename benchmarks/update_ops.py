@@ -89,7 +89,7 @@ def operations(width: int) -> None:
 
 
 def iterations(cfg, rounds: int, n: int) -> None:
-    print(f"\n| round | variant | iteration s | update s | rollout s |")
+    print("\n| round | variant | iteration s | update s | rollout s |")
     print("|---:|---|---:|---:|---:|")
     for r in range(rounds):
         for variant in VARIANTS:
@@ -113,6 +113,7 @@ def main() -> None:
     operations(cfg.learner.hidden[0])
     with cli_workers():
         iterations(cfg, args.rounds, args.iterations)
+
 
 if __name__ == "__main__":
     main()

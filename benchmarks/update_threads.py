@@ -58,5 +58,6 @@ def main() -> None:
                 print(f"| {r} | {'yes' if threads else 'no'} | {wall:.3f} | {update:.3f} | {rollout:.3f} | {cpu:.3f} | "
                       f"{'yes' if digest == first else 'NO'} |", flush=True)
 
+
 if __name__ == "__main__":
     main()
