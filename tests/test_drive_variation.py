@@ -178,6 +178,28 @@ def test_a_body_gets_its_own_intercept_and_shares_the_bias_slope():
                        0.5 * (b_diff + b_husky), atol=1e-5)
 
 
+def test_the_nearest_profile_anchor_is_a_pretrained_profiles_own_bias_and_mean():
+    """``identification.descriptor.anchor: profile``: a bias estimate is anchored at the nearest
+    pretrained profile of its drive, on its body where one has it, with that profile's z_e mean
+    exactly (not the affine map's value there)."""
+    cfg = load_config(ROOT / "configs" / "husky.yaml")
+    diff, husky = cfg.profile("diff0"), cfg.profile("husky")
+    grid = [(diff, (0.0, 0.0)), (diff, (1.0, 0.0)), (diff, (0.0, 1.0)), (husky, (0.0, 0.0)), (husky, (1.0, 0.0))]
+    pre = [_sensor(p, b) for p, b in grid]
+    means = np.random.default_rng(3).normal(size=(len(pre), 3))  # far from affine in the bias
+    to_latent = BiasToLatent(_embedding_model(means), pre)
+    bias = torch.tensor([[0.1, 0.8], [0.9, -0.4], [-2.0, -1.0]])
+    point, z = to_latent.nearest_profile(bias, "differential", diff.body)
+    assert point.tolist() == [[0.0, 1.0], [1.0, 0.0], [0.0, 0.0]]
+    assert torch.equal(z, torch.tensor(means[[2, 1, 0]], dtype=torch.float32))
+    # Husky's profiles only, though (0, 1) is the nearest bias of the drive.
+    point, z = to_latent.nearest_profile(bias[:1], "differential", husky.body)
+    assert point.tolist() == [[0.0, 0.0]] and torch.equal(z, torch.tensor(means[[3]], dtype=torch.float32))
+    # A body none of them has: every profile of the drive.
+    other = dataclasses.replace(husky.body, track=1.0)
+    assert to_latent.nearest_profile(bias[:1], "differential", other)[0].tolist() == [[0.0, 1.0]]
+
+
 def test_the_husky_grid_config_varies_drives_and_holds_three_new_pairs():
     cfg, old = load_config(ROOT / "configs" / "husky_grid.yaml"), load_config(ROOT / "configs" / "husky.yaml")
     pre = list(cfg.pretrain_profiles)

@@ -63,6 +63,8 @@ class BiasToLatent:
         self.low: dict[str, torch.Tensor] = {}
         self.high: dict[str, torch.Tensor] = {}
         self.hull: dict[str, np.ndarray | None] = {}
+        # The pretrained profiles of each drive, for :meth:`nearest_profile`.
+        self._profiles: dict[str, tuple[torch.Tensor, torch.Tensor, list[Any]]] = {}
         # Per drive; and ANY_DRIVE, fitted on every pretrained profile, for a new robot whose
         # drive no pretrained robot has (as p_rho then starts from all of them: probe.new_embedding).
         for drive in [*sorted({p.drive for p in pretrained}), ANY_DRIVE]:
@@ -78,6 +80,7 @@ class BiasToLatent:
             self.intercepts.update(((drive, b), solution[2 + k]) for k, b in enumerate(bodies))
             self.low[drive], self.high[drive] = bias.min(0).values.float(), bias.max(0).values.float()
             self.hull[drive] = None if _fills_box(bias) else convex_hull(bias.numpy())
+            self._profiles[drive] = (bias.float(), means[idx].float(), [pretrained[j].body for j in idx])
 
     def _drive(self, drive: str) -> str:
         return drive if drive in self.weights else ANY_DRIVE
@@ -93,6 +96,19 @@ class BiasToLatent:
         points = bias.detach().double().numpy().reshape(-1, 2)
         inside = np.stack([nearest_in_hull(p, hull) for p in points])
         return torch.as_tensor(inside, dtype=bias.dtype).reshape(bias.shape)
+
+    def nearest_profile(self, bias: torch.Tensor, drive: str, body: Any = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(its sensor bias (B, 2), its z_e mean (B, z_hw_dim)) of the pretrained profile nearest
+        to each of ``bias`` (B, 2) among those of ``drive`` on ``body`` (every body of the drive
+        where none has it): the robot anchored at a profile the policy was trained on, the rest of
+        its bias an offset taken off its readings (``identification.descriptor.anchor: profile``),
+        instead of the map's z_e at an in-range point the policy may never have acted at."""
+        points, means, bodies = self._profiles[self._drive(drive)]
+        if body in bodies:
+            keep = torch.tensor([b == body for b in bodies])
+            points, means = points[keep], means[keep]
+        nearest = torch.cdist(bias.float().reshape(-1, 2), points).argmin(1)
+        return points[nearest].to(bias.dtype), means[nearest]
 
     def __call__(self, bias: torch.Tensor, drive: str, body: Any = None) -> torch.Tensor:
         """z_e for the in-range part of ``bias`` (the policy never saw z_e outside that range) on

@@ -93,7 +93,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                heading_from_start: bool = False, stand_steps: int = 0, heading_z: float = 3.0,
                noise_prior_weight: float | None = None, stand_z: float = 0.0,
                noise_differential: bool = True, drive_fit: DriveFit | None = None,
-               path_heading: PathHeading | None = None, odometry: CommandOdometry | None = None) -> OnlineRollout:
+               path_heading: PathHeading | None = None, odometry: CommandOdometry | None = None,
+               anchor: str = "hull") -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
@@ -112,7 +113,10 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     from their headings; the odometry drives at it, a stronger drive gets scaled-down commands.
     ``odometry``: what the position readings are read against, on ``batch`` and started here
     (adapt/shadow_odometry.py's ShadowOdometry, with ``drive_fit``'s shadows where given); None:
-    the command odometry (at the drive fit's gain where given)."""
+    the command odometry (at the drive fit's gain where given).
+    ``anchor``: ``hull``, z_e is the map's at the bias estimate's nearest in-range point (``calibrate``
+    takes off the rest); ``profile``, the z_e mean of the nearest pretrained profile of the slot's
+    drive (and body), ``calibrate`` taking off the estimate's offset from that profile's bias."""
     T, B = batch.episode_length, batch.n
     groups = _latent_groups(batch)
     if odometry is None:
@@ -136,8 +140,11 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
             noise.add(residual)
         mean = posterior.mean
         for (d, body), idx in groups.items():
-            estimate[t, idx] = to_latent(mean[idx], d, body)
-            outside[idx] = mean[idx] - to_latent.clip(mean[idx], d)
+            if anchor == "profile":
+                point, estimate[t, idx] = to_latent.nearest_profile(mean[idx], d, body)
+            else:
+                point, estimate[t, idx] = to_latent.clip(mean[idx], d), to_latent(mean[idx], d, body)
+            outside[idx] = mean[idx] - point
 
     absorb(0)
     info: dict = {}
@@ -392,4 +399,5 @@ class DescriptorIdentifier(OnlineIdentifier):
                 "stand_z": dc.stand_z, "heading_z": dc.heading_z, "noise_prior_weight": dc.noise_weight,
                 "noise_differential": dc.match_differential_noise, "drive": dc.drive,
                 "shadow_odometry": dc.odometry == "shadow", "shadow_turn_std": dc.shadow_turn_std,
-                "shadow_speed_std": dc.shadow_speed_std, "shadow_speed_same_prior": dc.shadow_speed_same_prior}
+                "shadow_speed_std": dc.shadow_speed_std, "shadow_speed_same_prior": dc.shadow_speed_same_prior,
+                "anchor": dc.anchor}

@@ -86,6 +86,13 @@ class DescriptorConfig:
     The ratio is then the evidence-weighted average of the fitted one and 1, so a robot whose path
     fits its shadows' keeps them as they are (0: always the fitted ratio). Left out of the config's
     dict and hash while 0 or while the ratio is off."""
+    anchor: str = field(default="hull", metadata={"choices": ("hull", "profile")})
+    """What z_e the policy acts with for a bias estimate: ``hull``, the calibration map's z_e at the
+    estimate's nearest point of the pretrained range (the convex hull of the pretrained biases), the
+    rest taken off the readings; ``profile``, the z_e mean of the nearest pretrained profile of the
+    robot's drive (and body), the estimate's whole offset from that profile's bias taken off the
+    readings: the robot then looks to the policy like a robot it was trained on. Left out of the
+    config's dict and hash while ``hull``."""
 
 
 @dataclass(frozen=True)
@@ -189,7 +196,7 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
     """Leave settings a config does not use out of ``d`` (``ident`` as a dict, for the hash):
     the descriptor's where it is not run, its drive fit's while it has no gains, its heading's while
     it reads it standing, its odometry's while it is the command odometry, the shadow odometry's
-    corrections while 0. The hash of every config written before them stays."""
+    corrections while 0, its anchor while ``hull``. The hash of every config written before them stays."""
     if "descriptor" not in (*ident.methods, *ident.comparisons):
         d.pop("descriptor")
         return
@@ -206,3 +213,5 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
     for key, off in unused.items():
         if off or dc.odometry == "command":
             d["descriptor"].pop(key)
+    if dc.anchor == "hull":
+        d["descriptor"].pop("anchor")
