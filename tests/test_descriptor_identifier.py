@@ -197,6 +197,39 @@ def test_a_holonomic_robot_is_identified_exactly_as_by_online():
     torch.testing.assert_close(outs[0].features, outs[1].features, rtol=0, atol=0)
 
 
+def test_the_profile_anchor_acts_only_with_pretrained_means_and_takes_off_the_rest():
+    """``anchor: profile``: at every step each robot acts with the z_e mean of a pretrained profile
+    of its own drive, the one nearest its bias estimate at that step; ``hull`` acts with the map's
+    z_e, which is none of the means here."""
+    cfg = load_config("mixed")
+    torch.manual_seed(0)
+    model = pretraining_model(cfg)
+    est = new_estimator(cfg.estimator, model.spec.position_scale)
+    pretrained = list(cfg.pretrain_profiles)
+    profiles = [cfg.profile("diff_new"), cfg.profile("holo_new")] * 2
+    means = model.hw_embedding.mean.detach()[:len(pretrained)]
+    rollouts = {}
+    for anchor in ("profile", "hull"):
+        batch = NavBatch(cfg, profiles, rng=np.random.default_rng(4))
+        try:
+            rollouts[anchor] = run_online(model, batch, np.arange(4) % 4, model.task_embedding.mean.detach()[np.arange(4) % 4],
+                                          est, BiasToLatent(model, pretrained),
+                                          centroid_prior(pretrained, [p.drive for p in profiles], cfg.estimator.prior_std_scale),
+                                          cfg.estimator.diff_accel_limit, calibrate=True, anchor=anchor)
+        finally:
+            batch.close()
+    for anchor, ro in rollouts.items():
+        for slot, robot in enumerate(profiles):
+            own = means[[j for j, q in enumerate(pretrained) if q.drive == robot.drive]]
+            is_mean = (ro.estimate[:, slot, None, :] == own[None]).all(-1).any(-1)
+            assert bool(is_mean.all()) == (anchor == "profile"), (anchor, robot.name)
+    # The last step's z_e: the mean of the profile nearest the final bias estimate.
+    ro, to_latent = rollouts["profile"], BiasToLatent(model, pretrained)
+    for slot, robot in enumerate(profiles):
+        _, z = to_latent.nearest_profile(ro.posterior.mean[slot:slot + 1], robot.drive, robot.body)
+        assert torch.equal(z[0], ro.estimate[-1, slot])
+
+
 def test_running_noise_starts_at_the_pretrained_covariance_and_converges_to_the_robots():
     from bullet_transfer.adapt.sensor_fit import RunningNoise
 
