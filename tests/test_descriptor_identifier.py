@@ -160,7 +160,8 @@ def test_the_descriptors_settings_are_config_fields_hashed_only_where_it_runs():
                                                  "noise_differential": False,
                                                  "drive": DriveFitConfig(), "shadow_odometry": False,
                                                  "shadow_turn_std": 0.0, "shadow_speed_std": 0.0,
-                                                 "shadow_speed_same_prior": 0.0, "anchor": "hull"}
+                                                 "shadow_speed_same_prior": 0.0, "anchor": "hull",
+                                                 "anchor_margin": 0.0}
     assert OnlineIdentifier().modes(cfg) == {"calibrate": False}  # mixed's adapter is the paper's p_rho
     # Unused, the settings are not part of the experiment: every earlier config keeps its hash.
     assert "descriptor" not in cfg.to_dict()["identification"]
@@ -226,7 +227,7 @@ def test_the_profile_anchor_acts_only_with_pretrained_means_and_takes_off_the_re
     # The last step's z_e: the mean of the profile nearest the final bias estimate.
     ro, to_latent = rollouts["profile"], BiasToLatent(model, pretrained)
     for slot, robot in enumerate(profiles):
-        _, z = to_latent.nearest_profile(ro.posterior.mean[slot:slot + 1], robot.drive, robot.body)
+        _, z, _ = to_latent.nearest_profile(ro.posterior.mean[slot:slot + 1], robot.drive, robot.body)
         assert torch.equal(z[0], ro.estimate[-1, slot])
 
 

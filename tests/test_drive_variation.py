@@ -189,15 +189,21 @@ def test_the_nearest_profile_anchor_is_a_pretrained_profiles_own_bias_and_mean()
     means = np.random.default_rng(3).normal(size=(len(pre), 3))  # far from affine in the bias
     to_latent = BiasToLatent(_embedding_model(means), pre)
     bias = torch.tensor([[0.1, 0.8], [0.9, -0.4], [-2.0, -1.0]])
-    point, z = to_latent.nearest_profile(bias, "differential", diff.body)
-    assert point.tolist() == [[0.0, 1.0], [1.0, 0.0], [0.0, 0.0]]
+    point, z, index = to_latent.nearest_profile(bias, "differential", diff.body)
+    assert point.tolist() == [[0.0, 1.0], [1.0, 0.0], [0.0, 0.0]] and index.tolist() == [2, 1, 0]
     assert torch.equal(z, torch.tensor(means[[2, 1, 0]], dtype=torch.float32))
     # Husky's profiles only, though (0, 1) is the nearest bias of the drive.
-    point, z = to_latent.nearest_profile(bias[:1], "differential", husky.body)
+    point, z, _ = to_latent.nearest_profile(bias[:1], "differential", husky.body)
     assert point.tolist() == [[0.0, 0.0]] and torch.equal(z, torch.tensor(means[[3]], dtype=torch.float32))
     # A body none of them has: every profile of the drive.
     other = dataclasses.replace(husky.body, track=1.0)
     assert to_latent.nearest_profile(bias[:1], "differential", other)[0].tolist() == [[0.0, 1.0]]
+    # Held: a slot keeps its profile until another is nearer by more than the margin.
+    near_both = torch.tensor([[0.45, 0.55], [0.2, 0.9]])  # 0.07 and 0.78 nearer (0, 1) than (1, 0)
+    held = torch.tensor([1, 1])
+    assert to_latent.nearest_profile(near_both, "differential", diff.body, held, 0.2)[2].tolist() == [1, 2]
+    assert to_latent.nearest_profile(near_both, "differential", diff.body, held, 0.0)[2].tolist() == [2, 2]
+    assert to_latent.nearest_profile(near_both, "differential", diff.body, torch.tensor([-1, -1]), 0.2)[2].tolist() == [2, 2]
 
 
 def test_the_husky_grid_config_varies_drives_and_holds_three_new_pairs():

@@ -97,18 +97,26 @@ class BiasToLatent:
         inside = np.stack([nearest_in_hull(p, hull) for p in points])
         return torch.as_tensor(inside, dtype=bias.dtype).reshape(bias.shape)
 
-    def nearest_profile(self, bias: torch.Tensor, drive: str, body: Any = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(its sensor bias (B, 2), its z_e mean (B, z_hw_dim)) of the pretrained profile nearest
-        to each of ``bias`` (B, 2) among those of ``drive`` on ``body`` (every body of the drive
-        where none has it): the robot anchored at a profile the policy was trained on, the rest of
-        its bias an offset taken off its readings (``identification.descriptor.anchor: profile``),
-        instead of the map's z_e at an in-range point the policy may never have acted at."""
+    def nearest_profile(self, bias: torch.Tensor, drive: str, body: Any = None, held: torch.Tensor | None = None,
+                        margin: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(its sensor bias (B, 2), its z_e mean (B, z_hw_dim), its index among the drive's
+        profiles (B,)) of the pretrained profile nearest to each of ``bias`` (B, 2) among those of
+        ``drive`` on ``body`` (every body of the drive where none has it): the robot anchored at a
+        profile the policy was trained on, the rest of its bias an offset taken off its readings
+        (``identification.descriptor.anchor: profile``), instead of the map's z_e at an in-range
+        point the policy may never have acted at. ``held`` (B,), the index each slot is anchored
+        at so far (-1: none yet): it is kept unless another profile is nearer by more than
+        ``margin``, so that a bias about as near to two profiles does not switch between them
+        (and the policy's z_e and view with it) at every step."""
         points, means, bodies = self._profiles[self._drive(drive)]
-        if body in bodies:
-            keep = torch.tensor([b == body for b in bodies])
-            points, means = points[keep], means[keep]
-        nearest = torch.cdist(bias.float().reshape(-1, 2), points).argmin(1)
-        return points[nearest].to(bias.dtype), means[nearest]
+        allowed = torch.tensor([b == body for b in bodies]) if body in bodies else torch.ones(len(bodies), dtype=torch.bool)
+        dist = torch.cdist(bias.float().reshape(-1, 2), points).masked_fill(~allowed, float("inf"))
+        nearest = dist.argmin(1)
+        if held is not None:
+            kept = held.clamp_min(0)
+            keep = (held >= 0) & (dist.gather(1, kept[:, None])[:, 0] <= dist.gather(1, nearest[:, None])[:, 0] + margin)
+            nearest = torch.where(keep, kept, nearest)
+        return points[nearest].to(bias.dtype), means[nearest], nearest
 
     def __call__(self, bias: torch.Tensor, drive: str, body: Any = None) -> torch.Tensor:
         """z_e for the in-range part of ``bias`` (the policy never saw z_e outside that range) on

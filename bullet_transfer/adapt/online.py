@@ -94,7 +94,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                noise_prior_weight: float | None = None, stand_z: float = 0.0,
                noise_differential: bool = True, drive_fit: DriveFit | None = None,
                path_heading: PathHeading | None = None, odometry: CommandOdometry | None = None,
-               anchor: str = "hull") -> OnlineRollout:
+               anchor: str = "hull", anchor_margin: float = 0.0) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
@@ -116,7 +116,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     the command odometry (at the drive fit's gain where given).
     ``anchor``: ``hull``, z_e is the map's at the bias estimate's nearest in-range point (``calibrate``
     takes off the rest); ``profile``, the z_e mean of the nearest pretrained profile of the slot's
-    drive (and body), ``calibrate`` taking off the estimate's offset from that profile's bias."""
+    drive (and body), ``calibrate`` taking off the estimate's offset from that profile's bias; a slot
+    keeps its profile until another is nearer by more than ``anchor_margin``."""
     T, B = batch.episode_length, batch.n
     groups = _latent_groups(batch)
     if odometry is None:
@@ -133,6 +134,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     features = torch.empty(T + 1, B, 4)
     estimate = torch.empty(T + 1, B, model.spec.z_hw_dim)
     outside = torch.zeros(B, 2)  # calibrate: the estimate's part outside the pretrained range
+    anchored = torch.full((B,), -1, dtype=torch.long)  # anchor "profile": the profile each slot is anchored at
 
     def absorb(t: int) -> None:
         residual = _read(batch, odometry, estimator, posterior, prior, features, t)
@@ -141,7 +143,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         mean = posterior.mean
         for (d, body), idx in groups.items():
             if anchor == "profile":
-                point, estimate[t, idx] = to_latent.nearest_profile(mean[idx], d, body)
+                point, estimate[t, idx], anchored[idx] = to_latent.nearest_profile(mean[idx], d, body, anchored[idx],
+                                                                                  anchor_margin)
             else:
                 point, estimate[t, idx] = to_latent.clip(mean[idx], d), to_latent(mean[idx], d, body)
             outside[idx] = mean[idx] - point
@@ -400,4 +403,4 @@ class DescriptorIdentifier(OnlineIdentifier):
                 "noise_differential": dc.match_differential_noise, "drive": dc.drive,
                 "shadow_odometry": dc.odometry == "shadow", "shadow_turn_std": dc.shadow_turn_std,
                 "shadow_speed_std": dc.shadow_speed_std, "shadow_speed_same_prior": dc.shadow_speed_same_prior,
-                "anchor": dc.anchor}
+                "anchor": dc.anchor, "anchor_margin": dc.anchor_margin}

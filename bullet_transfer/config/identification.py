@@ -93,6 +93,11 @@ class DescriptorConfig:
     robot's drive (and body), the estimate's whole offset from that profile's bias taken off the
     readings: the robot then looks to the policy like a robot it was trained on. Left out of the
     config's dict and hash while ``hull``."""
+    anchor_margin: float = field(default=0.0, metadata=_rng(0.0, 10.0))
+    """``anchor: profile``: how much nearer (in bias units) another pretrained profile must be
+    than the one a robot is anchored at before it is re-anchored there. A bias about as near to
+    two profiles (the middle of the triangle) otherwise switches the policy's z_e and view between
+    them from one step to the next. Left out of the config's dict and hash while ``hull``."""
 
 
 @dataclass(frozen=True)
@@ -215,3 +220,4 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
             d["descriptor"].pop(key)
     if dc.anchor == "hull":
         d["descriptor"].pop("anchor")
+        d["descriptor"].pop("anchor_margin")
