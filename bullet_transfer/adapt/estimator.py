@@ -58,6 +58,7 @@ class BiasToLatent:
 
     def __init__(self, model: SkillModel, pretrained: Sequence[HardwareProfile]):
         means = model.hw_embedding.mean.detach()[:len(pretrained)].double()
+        self.z_hw_dim = means.shape[1]
         self.weights: dict[str, torch.Tensor] = {}
         self.intercepts: dict[tuple[str, Any], torch.Tensor] = {}
         self.low: dict[str, torch.Tensor] = {}
@@ -192,6 +193,34 @@ class HardwareEstimator(nn.Module):
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mean, log_std = self.net(features).chunk(2, -1)
         return mean + features[..., :2] * self.position_scale, log_std.clamp(self.min_log_std, self.max_log_std)
+
+
+class ActingLatent:
+    """What each slot of a batch of ``profiles`` acts with for its bias estimate: (z_e (B, z_hw_dim),
+    the part of the estimate taken off its readings (B, 2)). ``anchor`` ``hull``: the map's z_e at
+    the estimate's nearest in-range point and the rest; ``profile``: the z_e mean of a pretrained
+    profile of the slot's drive (and body) and the estimate's offset from that profile's bias, the
+    profile kept until another is nearer by more than ``margin`` (:meth:`BiasToLatent.nearest_profile`).
+    Holds the anchors of one episode: a new one per rollout."""
+
+    def __init__(self, to_latent: BiasToLatent, profiles: Sequence[HardwareProfile], anchor: str = "hull",
+                 margin: float = 0.0):
+        kinds = [(p.drive, p.body) for p in profiles]
+        # The slots of each (drive, body): z_e = W bias + b_body per group.
+        self.groups = {k: torch.tensor([i for i, x in enumerate(kinds) if x == k]) for k in dict.fromkeys(kinds)}
+        self.to_latent, self.anchor, self.margin = to_latent, anchor, margin
+        self.anchored = torch.full((len(profiles),), -1, dtype=torch.long)
+
+    def __call__(self, mean: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = torch.empty(mean.shape[0], self.to_latent.z_hw_dim)
+        point = torch.empty_like(mean)
+        for (drive, body), idx in self.groups.items():
+            if self.anchor == "profile":
+                point[idx], z[idx], self.anchored[idx] = self.to_latent.nearest_profile(
+                    mean[idx], drive, body, self.anchored[idx], self.margin)
+            else:
+                point[idx], z[idx] = self.to_latent.clip(mean[idx], drive), self.to_latent(mean[idx], drive, body)
+        return z, mean - point
 
 
 @dataclass

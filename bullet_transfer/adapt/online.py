@@ -21,8 +21,8 @@ from bullet_transfer.config import Config, HardwareProfile
 from bullet_transfer.config.identification import DescriptorConfig
 from bullet_transfer.core import seeds
 from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
-from bullet_transfer.adapt.estimator import (BiasToLatent, GaussianPosterior, HardwareEstimator, centroid_prior,
-                                             jittered, new_estimator, posterior_nll)
+from bullet_transfer.adapt.estimator import (ActingLatent, BiasToLatent, GaussianPosterior, HardwareEstimator,
+                                             centroid_prior, jittered, new_estimator, posterior_nll)
 from bullet_transfer.adapt.drive_fit import DriveFit, FittedOdometry
 from bullet_transfer.adapt.heading_fit import PathHeading, heading_reader
 from bullet_transfer.adapt.shadow_odometry import ShadowOdometry
@@ -56,12 +56,6 @@ def _noise_matching(batch: NavBatch, correction: ObservationCorrection, weight: 
         correction = dataclasses.replace(correction, gain=np.eye(2), bias=np.zeros(2), diff_accel_limit=diff_accel_limit)
     pre = [pretrained_covariance(batch.cfg.pretrain_profiles, p.drive) for p in batch.profiles]
     return correction, RunningNoise(np.stack(pre), weight)
-
-
-def _latent_groups(batch: NavBatch) -> dict[tuple[str, str], torch.Tensor]:
-    """The slots of each (drive, body): z_e = W bias + b_body (BiasToLatent) per group."""
-    kinds = [(p.drive, p.body) for p in batch.profiles]
-    return {k: torch.tensor([i for i, x in enumerate(kinds) if x == k]) for k in dict.fromkeys(kinds)}
 
 
 def _reheading(view: CorrectionFilter, odometry: CommandOdometry, bias: np.ndarray, batch: NavBatch) -> None:
@@ -114,12 +108,10 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     ``odometry``: what the position readings are read against, on ``batch`` and started here
     (adapt/shadow_odometry.py's ShadowOdometry, with ``drive_fit``'s shadows where given); None:
     the command odometry (at the drive fit's gain where given).
-    ``anchor``: ``hull``, z_e is the map's at the bias estimate's nearest in-range point (``calibrate``
-    takes off the rest); ``profile``, the z_e mean of the nearest pretrained profile of the slot's
-    drive (and body), ``calibrate`` taking off the estimate's offset from that profile's bias; a slot
-    keeps its profile until another is nearer by more than ``anchor_margin``."""
+    ``anchor``, ``anchor_margin``: which z_e each slot acts with for its estimate and which part of
+    the estimate ``calibrate`` takes off (estimator.ActingLatent: the map's in-range, or a profile's)."""
     T, B = batch.episode_length, batch.n
-    groups = _latent_groups(batch)
+    acting = ActingLatent(to_latent, batch.profiles, anchor, anchor_margin)
     if odometry is None:
         odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
     posterior = prior.clone()
@@ -133,21 +125,13 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     odometry.start(batch.reading[:, 2] - view.heading_bias)
     features = torch.empty(T + 1, B, 4)
     estimate = torch.empty(T + 1, B, model.spec.z_hw_dim)
-    outside = torch.zeros(B, 2)  # calibrate: the estimate's part outside the pretrained range
-    anchored = torch.full((B,), -1, dtype=torch.long)  # anchor "profile": the profile each slot is anchored at
+    outside = torch.zeros(B, 2)  # calibrate: the estimate's part outside the pretrained range (or its anchor)
 
     def absorb(t: int) -> None:
         residual = _read(batch, odometry, estimator, posterior, prior, features, t)
         if noise is not None:
             noise.add(residual)
-        mean = posterior.mean
-        for (d, body), idx in groups.items():
-            if anchor == "profile":
-                point, estimate[t, idx], anchored[idx] = to_latent.nearest_profile(mean[idx], d, body, anchored[idx],
-                                                                                  anchor_margin)
-            else:
-                point, estimate[t, idx] = to_latent.clip(mean[idx], d), to_latent(mean[idx], d, body)
-            outside[idx] = mean[idx] - point
+        estimate[t], outside[:] = acting(posterior.mean)
 
     absorb(0)
     info: dict = {}
@@ -391,7 +375,9 @@ class DescriptorIdentifier(OnlineIdentifier):
     - a bias outside the pretrained range is taken off the readings at every step, whatever
       the run's adapter;
     - with ``odometry: shadow``, a differential robot's position readings are read against a
-      shadow of its body sent the same commands (adapt/shadow_odometry.py)."""
+      shadow of its body sent the same commands (adapt/shadow_odometry.py);
+    - with ``anchor: profile``, the robot acts with a pretrained profile's own z_e, the rest of its
+      bias estimate taken off its readings (adapt/estimator.py's ActingLatent)."""
 
     label = "descriptor"
 
