@@ -65,3 +65,27 @@ learner:
   eval_min_train_success: 0.85
   eval_margin: 0.06
   max_env_steps: 6000000
+identification:
+  # The descriptor's settings for these robots; they take effect (and enter the hash) only where
+  # the descriptor runs: --set 'identification.methods=[online, descriptor]'. 3 seeds x 500
+  # robots, first episode, worst seed-task cell (benchmarks/RESULTS.md, "Identification"):
+  # with the settings of configs/mixed4_extended.yaml alone, diff_new 0.742, diff_heading 0.742,
+  # diff_out_heading 0.648, diff_out_a 0.664 (all seed 1, task 0); with the profile anchor as well,
+  # 0.972, 0.970, 0.988, 0.988, and every new robot passes issue 29's acceptance.
+  descriptor:
+    # The heading bias read along the path against a shadow of the body, applied where 2
+    # standard errors from 0 (configs/mixed4_extended.yaml has the measurements).
+    heading: path
+    heading_z: 2.0
+    # Position readings read against shadows of the body, with the turn-rate correction.
+    odometry: shadow
+    shadow_turn_std: 0.3
+    # Act with a pretrained profile's own z_e and take the rest of the bias estimate off the
+    # readings. This grid's three differential sensors are a triangle; the policy of seed 1 fails
+    # at the map's z_e inside it (diff1 itself, identified with the map: 0.58 on task 0; at its
+    # own z_e 0.995). A margin beyond the grid's size keeps the profile chosen at the first
+    # reading all episode: re-anchored as the estimate moves, the robot's view jumps by a metre
+    # between profiles (diff_new, as near to all three: 0.815 at margin 0.1, 1.000 held;
+    # seed 1, 200 robots).
+    anchor: profile
+    anchor_margin: 10.0

@@ -170,6 +170,13 @@ def test_the_descriptors_settings_are_config_fields_hashed_only_where_it_runs():
     used = with_overrides(cfg, {"identification.methods": ["online", "descriptor"]})
     assert used.to_dict()["identification"]["descriptor"]["stand_steps"] == 2
     assert with_overrides(used, {"identification.descriptor.stand_z": 2.0}).hash() != used.hash()
+    # The anchor's settings are left out while ``hull``; ``profile`` enters the hash with its margin.
+    assert "anchor" not in used.to_dict()["identification"]["descriptor"]
+    assert with_overrides(used, {"identification.descriptor.anchor_margin": 5.0}).hash() == used.hash()
+    anchored = with_overrides(used, {"identification.descriptor.anchor": "profile"})
+    assert anchored.to_dict()["identification"]["descriptor"]["anchor_margin"] == 0.0
+    assert anchored.hash() != used.hash()
+    assert DescriptorIdentifier().modes(anchored)["anchor"] == "profile"
     # A bad value names the key and the range.
     from bullet_transfer.config import ConfigError
     with pytest.raises(ConfigError, match=r"identification\.descriptor\.stand_steps.*10"):
