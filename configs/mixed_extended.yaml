@@ -71,7 +71,7 @@ identification:
   # robots, first episode, worst seed-task cell (benchmarks/RESULTS.md, "Identification"):
   # with the settings of configs/mixed4_extended.yaml alone, diff_new 0.742, diff_heading 0.742,
   # diff_out_heading 0.648, diff_out_a 0.664 (all seed 1, task 0); with the profile anchor as well,
-  # 0.972, 0.970, 0.988, 0.988, and every new robot passes issue 29's acceptance.
+  # 0.972, 0.970, 0.988, 0.988, and every new robot is at 0.95 or more pooled on every task.
   descriptor:
     # The heading bias read along the path against a shadow of the body, applied where 2
     # standard errors from 0 (configs/mixed4_extended.yaml has the measurements).

@@ -65,7 +65,7 @@ class BiasToLatent:
         self.high: dict[str, torch.Tensor] = {}
         self.hull: dict[str, np.ndarray | None] = {}
         # The pretrained profiles of each drive, for :meth:`nearest_profile`.
-        self._profiles: dict[str, tuple[torch.Tensor, torch.Tensor, list[Any]]] = {}
+        self._profiles: dict[str, tuple[torch.Tensor, torch.Tensor, dict[Any, torch.Tensor]]] = {}
         # Per drive; and ANY_DRIVE, fitted on every pretrained profile, for a new robot whose
         # drive no pretrained robot has (as p_rho then starts from all of them: probe.new_embedding).
         for drive in [*sorted({p.drive for p in pretrained}), ANY_DRIVE]:
@@ -81,7 +81,10 @@ class BiasToLatent:
             self.intercepts.update(((drive, b), solution[2 + k]) for k, b in enumerate(bodies))
             self.low[drive], self.high[drive] = bias.min(0).values.float(), bias.max(0).values.float()
             self.hull[drive] = None if _fills_box(bias) else convex_hull(bias.numpy())
-            self._profiles[drive] = (bias.float(), means[idx].float(), [pretrained[j].body for j in idx])
+            bodies = [pretrained[j].body for j in idx]
+            # Which of them a robot of each pretrained body is anchored among.
+            of_body = {b: torch.tensor([x == b for x in bodies]) for b in dict.fromkeys(bodies)}
+            self._profiles[drive] = (bias.float(), means[idx].float(), of_body)
 
     def _drive(self, drive: str) -> str:
         return drive if drive in self.weights else ANY_DRIVE
@@ -109,8 +112,8 @@ class BiasToLatent:
         at so far (-1: none yet): it is kept unless another profile is nearer by more than
         ``margin``, so that a bias about as near to two profiles does not switch between them
         (and the policy's z_e and view with it) at every step."""
-        points, means, bodies = self._profiles[self._drive(drive)]
-        allowed = torch.tensor([b == body for b in bodies]) if body in bodies else torch.ones(len(bodies), dtype=torch.bool)
+        points, means, of_body = self._profiles[self._drive(drive)]
+        allowed = of_body[body] if body in of_body else torch.ones(len(points), dtype=torch.bool)
         dist = torch.cdist(bias.float().reshape(-1, 2), points).masked_fill(~allowed, float("inf"))
         nearest = dist.argmin(1)
         if held is not None:
