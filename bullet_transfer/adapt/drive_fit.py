@@ -24,11 +24,15 @@ of random commands). The posterior over the candidates gives
   gain-0.7 robot's task 1 (mixed grid, seed 0, 100 robots). ``descriptor.odometry: shadow``
   (adapt/shadow_odometry.py) reads them without the estimator, as bias plus sensor noise;
 - the command compensation: a drive stronger than the pretrained one is sent every command
-  scaled down to the pretrained drive (per axis, never up: a weaker drive would need commands
-  beyond the limit the policy saturates at), by the gain at a quantile of the posterior
+  scaled down to the pretrained drive (per axis), by the gain at a quantile of the posterior
   (``compensation_quantile``: lower ones slow a stronger drive's first turns, higher ones let an
   early over-estimate slow a robot with the pretrained drive). With the TRUE gain, the mixed
   grid's diff_new at gain 1.4 (3 seeds, 100 robots) gets exactly the nominal robot's success.
+  A weaker drive is sent scaled-up commands only with ``compensate_up``: the policy's saturated
+  commands stay at its limit, so only its turns and its approach change. The pretrained drive is
+  the spec sheet times the gain, or (``reference: episode_mean``) that times the mean of the
+  pretraining's per-episode drive draws: husky_grid's policy, trained on drives weakened by a
+  random 0-35 %, stops short of task 2's goal on a robot at the spec sheet's turn rate.
 
 Holonomic robots are not fitted: their command odometry (exact for a known drive) still reads
 the configured gain.
@@ -62,14 +66,25 @@ def spec_scale(profile: HardwareProfile) -> np.ndarray:
     return np.array([a.max_speed, a.max_speed if profile.drive == "holonomic" else a.max_turn_rate])
 
 
-def pretrained_scale(pretrained: Sequence[HardwareProfile], profile: HardwareProfile) -> np.ndarray:
-    """The mean drive (spec times gain) of the pretrained robots of ``profile``'s drive and body
-    (of its drive alone where no pretrained robot has its body): the drive the policy knows."""
+def episode_mean_scale(profile: HardwareProfile) -> np.ndarray:
+    """The mean of ``profile``'s per-episode drive draws, per axis, as a factor on its drive:
+    each episode weakens it by a uniform 0-jitter (a holonomic robot's two axes share the speed's)."""
+    a = profile.actuator
+    turn = a.speed_jitter if profile.drive == "holonomic" else a.turn_jitter
+    return 1.0 - 0.5 * np.array([a.speed_jitter, turn])
+
+
+def pretrained_scale(pretrained: Sequence[HardwareProfile], profile: HardwareProfile,
+                     episode_mean: bool = False) -> np.ndarray:
+    """The mean drive (spec times gain; with ``episode_mean`` also times the mean per-episode
+    draw) of the pretrained robots of ``profile``'s drive and body (of its drive alone where no
+    pretrained robot has its body): the drive the policy knows."""
     same = [p for p in pretrained if (p.drive, p.body) == (profile.drive, profile.body)] or \
         [p for p in pretrained if p.drive == profile.drive]
     if not same:
         raise ValueError(f"no pretrained {profile.drive} robot to compare {profile.name!r}'s drive with")
-    return np.mean([spec_scale(p) * p.actuator.gain for p in same], axis=0)
+    return np.mean([spec_scale(p) * p.actuator.gain * (episode_mean_scale(p) if episode_mean else 1.0)
+                    for p in same], axis=0)
 
 
 class DriveFit:
@@ -79,15 +94,20 @@ class DriveFit:
 
     def __init__(self, batch: NavBatch, gains: Sequence[float], heading_std: float,
                  prior_std: float = DriveFitConfig.prior_std,
-                 compensation_quantile: float = DriveFitConfig.compensation_quantile):
+                 compensation_quantile: float = DriveFitConfig.compensation_quantile,
+                 reference: str = DriveFitConfig.reference, compensate_up: bool = DriveFitConfig.compensate_up):
+        if reference not in ("spec", "episode_mean"):
+            raise ValueError(f"reference must be 'spec' or 'episode_mean', got {reference!r}")
         self.slots = np.flatnonzero(~batch.holonomic)
         self.gains = np.asarray(sorted(set(float(g) for g in gains)), dtype=float)
         self.K = len(self.gains)
         self.sigma = max(float(heading_std), 0.01)  # a noiseless heading still leaves the physics' own spread
         self.log_prior = -0.5 * (np.log(self.gains) / prior_std) ** 2
         self.quantile = float(compensation_quantile)
+        self.up = bool(compensate_up)
         profiles = [batch.profiles[s] for s in self.slots]
-        self.reference = np.array([pretrained_scale(batch.cfg.pretrain_profiles, p) for p in profiles]).reshape(-1, 2)
+        self.reference = np.array([pretrained_scale(batch.cfg.pretrain_profiles, p, reference == "episode_mean")
+                                   for p in profiles]).reshape(-1, 2)
         self.spec = np.array([spec_scale(p) for p in profiles]).reshape(-1, 2)
         self.shadow = NavBatch(batch.cfg, [shadow_profile(p, g) for p in profiles for g in self.gains],
                                tasks=batch.tasks, rng=np.random.default_rng(0)) if len(self.slots) else None
@@ -117,17 +137,19 @@ class DriveFit:
 
     def compensation(self) -> np.ndarray:
         """(n, 2) factor on each differential slot's action: the pretrained drive over the drive
-        at the posterior's ``compensation_quantile`` gain, where that is below 1."""
+        at the posterior's ``compensation_quantile`` gain, where that is below 1 (any, with
+        ``compensate_up``)."""
         at = np.argmax(np.cumsum(self.posterior(), 1) >= self.quantile - 1e-12, axis=1)
-        return np.minimum(1.0, self.reference / (self.spec * self.gains[at][:, None]))
+        factor = self.reference / (self.spec * self.gains[at][:, None])
+        return factor if self.up else np.minimum(1.0, factor)
 
     def compensate(self, action: np.ndarray) -> np.ndarray:
         """The action the robot is sent: ``action`` clipped to the policy's range, scaled by each
-        differential slot's compensation (holonomic slots unchanged)."""
+        differential slot's compensation and clipped again (holonomic slots unchanged)."""
         if self.shadow is None:
             return action
         sent = np.array(action, dtype=np.float64)
-        sent[self.slots] = np.clip(sent[self.slots], -1.0, 1.0) * self.compensation()
+        sent[self.slots] = np.clip(np.clip(sent[self.slots], -1.0, 1.0) * self.compensation(), -1.0, 1.0)
         return sent.astype(np.asarray(action).dtype)
 
     def step(self, sent: np.ndarray, batch: NavBatch) -> None:

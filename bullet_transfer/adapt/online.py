@@ -248,7 +248,8 @@ def descriptor_helpers(batch: NavBatch, cfg: Config, modes: dict) -> Iterator[di
     try:
         if drive is not None and drive.gains:
             modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
-                                          drive.prior_std, drive.compensation_quantile)
+                                          drive.prior_std, drive.compensation_quantile, drive.reference,
+                                          drive.compensate_up)
         if shadow:
             modes["odometry"] = ShadowOdometry(batch, cfg.estimator.diff_accel_limit, modes.get("drive_fit"),
                                                **corrections)

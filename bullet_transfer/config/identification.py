@@ -16,7 +16,8 @@ class DriveFitConfig:
     """The descriptor's drive fit (adapt/drive_fit.py): a differential robot's drive gain fitted
     from its headings as it drives, by one shadow body per candidate gain; the command odometry
     then drives at the fitted gain, and a stronger drive than the pretrained one is sent
-    scaled-down commands. Left out of the config's dict and hash while ``gains`` is empty."""
+    scaled-down commands (a weaker one scaled-up with ``compensate_up``). Left out of the config's
+    dict and hash while ``gains`` is empty."""
 
     gains: tuple[float, ...] = field(default=(), metadata=_rng(0.05, 5.0))
     """Candidate drive gains (empty: no fit; the odometry assumes the robot's configured drive)."""
@@ -29,6 +30,16 @@ class DriveFitConfig:
     x 100 robots, first episode, mean of 4 tasks (gain 1.4 / diff_new / heading bias 0.15):
     0.4 0.807 / 0.952 / 0.903; 0.5 0.823 / 0.950 / 0.899; 0.6 0.837 / 0.943 / 0.878; without the
     fit 0.105 / 0.957 / 0.911 (benchmarks/RESULTS.md, "Identification")."""
+    reference: str = field(default="spec", metadata={"choices": ("spec", "episode_mean")})
+    """The drive the policy knows, which commands are scaled to: ``spec``, the pretrained robots'
+    spec sheet times their gain; ``episode_mean``, that times the mean of their per-episode drive
+    draws (1 - jitter / 2 per axis, ActuatorConfig.speed_jitter / turn_jitter), the drive the
+    policy was trained on where the pretraining weakens it at random. Left out of the config's
+    dict and hash while ``spec``."""
+    compensate_up: bool = False
+    """A weaker drive than the reference is sent scaled-up commands too, clipped at the policy's
+    limit (+-1): they change only the commands below it (the turns and the approach). Off: commands
+    are only ever scaled down. Left out of the config's dict and hash while off."""
 
 
 @dataclass(frozen=True)
@@ -201,12 +212,18 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
     """Leave settings a config does not use out of ``d`` (``ident`` as a dict, for the hash):
     the descriptor's where it is not run, its drive fit's while it has no gains, its heading's while
     it reads it standing, its odometry's while it is the command odometry, the shadow odometry's
-    corrections while 0, its anchor while ``hull``. The hash of every config written before them stays."""
+    corrections while 0, its anchor while ``hull``, the drive fit's reference and upward
+    compensation while ``spec`` and off. The hash of every config written before them stays."""
     if "descriptor" not in (*ident.methods, *ident.comparisons):
         d.pop("descriptor")
         return
     if not ident.descriptor.drive.gains:
         d["descriptor"].pop("drive")
+    else:
+        for key, off in {"reference": ident.descriptor.drive.reference == "spec",
+                         "compensate_up": not ident.descriptor.drive.compensate_up}.items():
+            if off:
+                d["descriptor"]["drive"].pop(key)
     if ident.descriptor.heading == "standing":
         d["descriptor"].pop("heading")
         d["descriptor"].pop("path_lost_z")
