@@ -106,6 +106,50 @@ def test_a_stronger_drive_is_sent_commands_scaled_to_the_pretrained_one_and_a_we
         batch.close()
 
 
+def test_with_compensate_up_a_weaker_drive_is_sent_scaled_up_commands_clipped_at_the_limit():
+    cfg = load_config("mixed")
+    profiles = [_diff(cfg, 1.4)] * 4 + [_diff(cfg, 0.7)] * 4 + [cfg.profile("holo_new")]
+    batch = NavBatch(cfg, profiles, rng=np.random.default_rng(4))
+    fit = DriveFit(batch, GAINS, heading_std=0.05, compensate_up=True)
+    try:
+        _drive(batch, fit, 20)
+        np.testing.assert_allclose(fit.compensation()[:4], 1 / 1.4, atol=0.03)  # down as without it
+        np.testing.assert_allclose(fit.compensation()[4:], 1 / 0.7, atol=0.03)
+        action = np.tile([[0.9, 0.5]], (9, 1))
+        sent = fit.compensate(action)
+        np.testing.assert_allclose(sent[:4], action[:4] / 1.4, atol=0.03)
+        np.testing.assert_array_equal(sent[4:8, 0], 1.0)  # 0.9 / 0.7 is past the limit the policy saturates at
+        np.testing.assert_allclose(sent[4:8, 1], 0.5 / 0.7, atol=0.03)
+        np.testing.assert_array_equal(sent[8], action[8])  # holonomic: not fitted
+    finally:
+        fit.close()
+        batch.close()
+
+
+def test_the_episode_mean_reference_is_the_drive_the_pretrainings_draws_average_per_body():
+    """husky_grid: diff0-2 are weakened by a uniform 0-35 % per episode and axis, so the policy
+    knows 0.825 of their spec sheet; the Husky robots have no draw, so their reference stays."""
+    cfg = load_config("husky_grid")
+    diff_slow, husky_new = cfg.profile("diff_slow"), cfg.profile("husky_new")
+    np.testing.assert_allclose(pretrained_scale(cfg.pretrain_profiles, diff_slow), [2.5, 4.0])
+    np.testing.assert_allclose(pretrained_scale(cfg.pretrain_profiles, diff_slow, episode_mean=True),
+                               [2.5 * 0.825, 4.0 * 0.825])
+    for mean in (False, True):
+        np.testing.assert_allclose(pretrained_scale(cfg.pretrain_profiles, husky_new, episode_mean=mean),
+                                   spec_scale(husky_new))
+    batch = NavBatch(cfg, [diff_slow] * 2, rng=np.random.default_rng(0))
+    try:
+        with pytest.raises(ValueError, match="reference must be"):
+            DriveFit(batch, GAINS, 0.05, reference="jittered")
+        fit = DriveFit(batch, GAINS, 0.05, reference="episode_mean")
+        try:
+            np.testing.assert_allclose(fit.reference, [[2.5 * 0.825, 4.0 * 0.825]] * 2)
+        finally:
+            fit.close()
+    finally:
+        batch.close()
+
+
 def test_the_pretrained_drive_is_the_same_drive_and_bodys_and_the_spec_sheet_has_no_gain():
     cfg = load_config("mixed")
     np.testing.assert_allclose(pretrained_scale(cfg.pretrain_profiles, _diff(cfg, 1.4)), [2.5, 4.0])
@@ -190,6 +234,15 @@ def test_the_drive_fits_settings_are_checked_config_fields_hashed_only_with_gain
         with_overrides(used, {"identification.descriptor.drive.gains": [1.0, 0.0]})
     with pytest.raises(ConfigError, match=r"compensation_quantile.*0\.99"):
         with_overrides(used, {"identification.descriptor.drive.compensation_quantile": 1.0})
+    drive = fitted.to_dict()["identification"]["descriptor"]["drive"]
+    assert "reference" not in drive and "compensate_up" not in drive  # the hash of every fit before them
+    for key, value in (("reference", "episode_mean"), ("compensate_up", True)):
+        changed = with_overrides(fitted, {f"identification.descriptor.drive.{key}": value})
+        assert changed.hash() != fitted.hash()
+        assert changed.to_dict()["identification"]["descriptor"]["drive"][key] == value
+        assert with_overrides(used, {f"identification.descriptor.drive.{key}": value}).hash() == used.hash()
+    with pytest.raises(ConfigError, match=r"identification\.descriptor\.drive\.reference.*episode_mean"):
+        with_overrides(fitted, {"identification.descriptor.drive.reference": "jittered"})
 
 
 def test_a_fit_with_the_one_pretrained_gain_is_the_rollout_without_a_fit():
