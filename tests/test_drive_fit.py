@@ -126,6 +126,30 @@ def test_with_compensate_up_a_weaker_drive_is_sent_scaled_up_commands_clipped_at
         batch.close()
 
 
+@pytest.mark.parametrize("carry_over", [False, True])
+def test_a_carried_over_episode_starts_from_the_first_ones_gain_posterior_only_with_carry_over(carry_over):
+    cfg = load_config("mixed")
+    batch = NavBatch(cfg, [_diff(cfg, 0.7)] * 3, rng=np.random.default_rng(5))
+    fit = DriveFit(batch, GAINS, heading_std=0.05, carry_over=carry_over)
+    try:
+        _drive(batch, fit, 20)
+        np.testing.assert_allclose(fit.gain(), 0.7, atol=0.05)
+        first = fit.posterior()
+        fit.carry(first)
+        batch.reset(np.zeros(3, dtype=int))
+        fit.start(batch)  # nothing read yet in this episode
+        if carry_over:
+            np.testing.assert_allclose(fit.posterior(), first, rtol=1e-9, atol=1e-12)
+        else:
+            np.testing.assert_allclose(fit.gain(), np.full(3, fit.gain()[0]))  # the prior, every slot alike
+            assert np.all(fit.gain() > 0.95)
+        fit.start(batch)  # what carry left is used once: a later episode starts from the prior
+        assert np.all(fit.gain() > 0.95)
+    finally:
+        fit.close()
+        batch.close()
+
+
 def test_the_episode_mean_reference_is_the_drive_the_pretrainings_draws_average_per_body():
     """husky_grid: diff0-2 are weakened by a uniform 0-35 % per episode and axis, so the policy
     knows 0.825 of their spec sheet; the Husky robots have no draw, so their reference stays."""
@@ -235,8 +259,8 @@ def test_the_drive_fits_settings_are_checked_config_fields_hashed_only_with_gain
     with pytest.raises(ConfigError, match=r"compensation_quantile.*0\.99"):
         with_overrides(used, {"identification.descriptor.drive.compensation_quantile": 1.0})
     drive = fitted.to_dict()["identification"]["descriptor"]["drive"]
-    assert "reference" not in drive and "compensate_up" not in drive  # the hash of every fit before them
-    for key, value in (("reference", "episode_mean"), ("compensate_up", True)):
+    assert not {"reference", "compensate_up", "carry_over"} & set(drive)  # the hash of every fit before them
+    for key, value in (("reference", "episode_mean"), ("compensate_up", True), ("carry_over", True)):
         changed = with_overrides(fitted, {f"identification.descriptor.drive.{key}": value})
         assert changed.hash() != fitted.hash()
         assert changed.to_dict()["identification"]["descriptor"]["drive"][key] == value

@@ -33,6 +33,8 @@ of random commands). The posterior over the candidates gives
   the spec sheet times the gain, or (``reference: episode_mean``) that times the mean of the
   pretraining's per-episode drive draws: husky_grid's policy, trained on drives weakened by a
   random 0-35 %, stops short of task 2's goal on a robot at the spec sheet's turn rate.
+  The fit takes about 10 steps to find a weak drive (gain 0.7), most of the first turn; with
+  ``carry_over`` the carried-over episode starts from the first one's posterior.
 
 Holonomic robots are not fitted: their command odometry (exact for a known drive) still reads
 the configured gain.
@@ -95,7 +97,8 @@ class DriveFit:
     def __init__(self, batch: NavBatch, gains: Sequence[float], heading_std: float,
                  prior_std: float = DriveFitConfig.prior_std,
                  compensation_quantile: float = DriveFitConfig.compensation_quantile,
-                 reference: str = DriveFitConfig.reference, compensate_up: bool = DriveFitConfig.compensate_up):
+                 reference: str = DriveFitConfig.reference, compensate_up: bool = DriveFitConfig.compensate_up,
+                 carry_over: bool = DriveFitConfig.carry_over):
         if reference not in ("spec", "episode_mean"):
             raise ValueError(f"reference must be 'spec' or 'episode_mean', got {reference!r}")
         self.slots = np.flatnonzero(~batch.holonomic)
@@ -103,6 +106,9 @@ class DriveFit:
         self.K = len(self.gains)
         self.sigma = max(float(heading_std), 0.01)  # a noiseless heading still leaves the physics' own spread
         self.log_prior = -0.5 * (np.log(self.gains) / prior_std) ** 2
+        self.episode_log_prior = self.log_prior  # (K,) or, carried over, (n, K)
+        self.carry_over = bool(carry_over)
+        self._carried: np.ndarray | None = None
         self.quantile = float(compensation_quantile)
         self.up = bool(compensate_up)
         profiles = [batch.profiles[s] for s in self.slots]
@@ -115,8 +121,15 @@ class DriveFit:
         self.sum_e, self.sum_e2, self.count = np.zeros((n, self.K)), np.zeros((n, self.K)), 0
         self.first_heading = np.zeros(n)
 
+    def carry(self, posterior: np.ndarray | None) -> None:
+        """The next episode's prior: ``posterior`` (n, K), a previous episode's on the same robots,
+        where ``carry_over`` is on; the gain prior otherwise, or for None."""
+        self._carried = None if posterior is None or not self.carry_over else np.asarray(posterior, dtype=float)
+
     def start(self, batch: NavBatch) -> None:
-        """A new episode in every slot (after ``batch.reset``)."""
+        """A new episode in every slot (after ``batch.reset``), from the prior or what ``carry`` left."""
+        carried, self._carried = self._carried, None
+        self.episode_log_prior = self.log_prior if carried is None else np.log(np.maximum(carried, 1e-300))
         if self.shadow is None:
             return
         self.shadow.reset(np.repeat(batch.task_ids[self.slots], self.K))
@@ -127,7 +140,7 @@ class DriveFit:
         """(n, K) weights over the candidate gains, from the headings read so far."""
         n = max(self.count, 1)
         rss = self.sum_e2 - self.sum_e ** 2 / n  # about each shadow's own constant offset
-        logp = self.log_prior - 0.5 * rss / self.sigma ** 2
+        logp = self.episode_log_prior - 0.5 * rss / self.sigma ** 2
         w = np.exp(logp - logp.max(1, keepdims=True))
         return w / w.sum(1, keepdims=True)
 

@@ -44,6 +44,7 @@ class OnlineRollout:
     heading_bias: np.ndarray | None = None      # (B,) identified (heading_from_start, path_heading), else None
     noise_covariance: np.ndarray | None = None  # (B, 2, 2) at the last reading (noise matching)
     drive_gain: np.ndarray | None = None        # (B,) fitted drive gain at the last reading, NaN where not fitted
+    drive_posterior: np.ndarray | None = None   # (differential slots, K) the drive fit's, to carry over
 
 
 def _noise_matching(batch: NavBatch, correction: ObservationCorrection, weight: float | None,
@@ -88,7 +89,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                noise_prior_weight: float | None = None, stand_z: float = 0.0,
                noise_differential: bool = True, drive_fit: DriveFit | None = None,
                path_heading: PathHeading | None = None, odometry: CommandOdometry | None = None,
-               anchor: str = "hull", anchor_margin: float = 0.0) -> OnlineRollout:
+               anchor: str = "hull", anchor_margin: float = 0.0,
+               drive_posterior: np.ndarray | None = None) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
@@ -109,12 +111,16 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     (adapt/shadow_odometry.py's ShadowOdometry, with ``drive_fit``'s shadows where given); None:
     the command odometry (at the drive fit's gain where given).
     ``anchor``, ``anchor_margin``: which z_e each slot acts with for its estimate and which part of
-    the estimate ``calibrate`` takes off (estimator.ActingLatent: the map's in-range, or a profile's)."""
+    the estimate ``calibrate`` takes off (estimator.ActingLatent: the map's in-range, or a profile's).
+    ``drive_posterior``: a previous episode's drive fit on the same robots, its prior here where
+    the fit carries over (DriveFit.carry)."""
     T, B = batch.episode_length, batch.n
     acting = ActingLatent(to_latent, batch.profiles, anchor, anchor_margin)
     if odometry is None:
         odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
     posterior = prior.clone()
+    if drive_fit is not None:
+        drive_fit.carry(drive_posterior)  # before the odometry starts it
     obs_np = batch.reset(task_ids, seed=seed)
     correction = correction or ObservationCorrection()
     heading = heading_reader(batch, correction.heading_bias, path_heading, heading_from_start,
@@ -157,7 +163,8 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         view.step(action, batch)  # the newest frame's correction, with the gain of every reading so far
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B,
                          None if heading is None else np.broadcast_to(view.heading_bias, (B,)).copy(),
-                         None if noise is None else noise.covariance, drive_fit and drive_fit.slot_gains(B))
+                         None if noise is None else noise.covariance, drive_fit and drive_fit.slot_gains(B),
+                         drive_fit and drive_fit.posterior())
 
 
 def train_estimator(model: SkillModel, cfg: Config, seed: int) -> tuple[HardwareEstimator, list[dict]]:
@@ -249,7 +256,7 @@ def descriptor_helpers(batch: NavBatch, cfg: Config, modes: dict) -> Iterator[di
         if drive is not None and drive.gains:
             modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
                                           drive.prior_std, drive.compensation_quantile, drive.reference,
-                                          drive.compensate_up)
+                                          drive.compensate_up, drive.carry_over)
         if shadow:
             modes["odometry"] = ShadowOdometry(batch, cfg.estimator.diff_accel_limit, modes.get("drive_fit"),
                                                **corrections)
@@ -271,7 +278,8 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     ``calibrate`` (the run's adapter calibrates the readings: ``calibrates_online``) the
     estimate's out-of-range part is also taken off the readings the policy sees, at every step
     (``run_online(calibrate=True)``). Carry-over (``carry``; else ``carried`` stays all False):
-    episode 1 on the transfer task, then episode 2 on each task from episode 1's posterior.
+    episode 1 on the transfer task, then episode 2 on each task from episode 1's posterior (and its
+    drive fit's, where that carries over).
     ``modes``: run_online's keyword arguments (``calibrate``, ``heading_from_start``, ...), in
     every episode (each robot reads its own heading bias); an identifier's ``modes(cfg)``, its
     helpers built once on the batch (:func:`descriptor_helpers`)."""
@@ -295,7 +303,8 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
                     gains.append(ro.drive_gain)
                 if warm is not None:
                     carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
-                                            warm.posterior, ec.diff_accel_limit, **modes).success
+                                            warm.posterior, ec.diff_accel_limit, **modes,
+                                            drive_posterior=warm.drive_posterior).success
     finally:
         batch.close()
     T = cfg.episode_length

@@ -36,6 +36,10 @@ class DriveFitConfig:
     draws (1 - jitter / 2 per axis, ActuatorConfig.speed_jitter / turn_jitter), the drive the
     policy was trained on where the pretraining weakens it at random. Left out of the config's
     dict and hash while ``spec``."""
+    carry_over: bool = False
+    """The carried-over episode starts from the first episode's posterior over the gain, as it
+    does from its bias posterior (off: from the prior, the first steps at the pretrained gain
+    again). Left out of the config's dict and hash while off."""
     compensate_up: bool = False
     """A weaker drive than the reference is sent scaled-up commands too, clipped at the policy's
     limit (+-1): they change only the commands below it (the turns and the approach). Off: commands
@@ -212,8 +216,8 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
     """Leave settings a config does not use out of ``d`` (``ident`` as a dict, for the hash):
     the descriptor's where it is not run, its drive fit's while it has no gains, its heading's while
     it reads it standing, its odometry's while it is the command odometry, the shadow odometry's
-    corrections while 0, its anchor while ``hull``, the drive fit's reference and upward
-    compensation while ``spec`` and off. The hash of every config written before them stays."""
+    corrections while 0, its anchor while ``hull``, the drive fit's reference, upward
+    compensation and carry-over while ``spec``, off and off. The hash of every config written before them stays."""
     if "descriptor" not in (*ident.methods, *ident.comparisons):
         d.pop("descriptor")
         return
@@ -221,7 +225,8 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
         d["descriptor"].pop("drive")
     else:
         for key, off in {"reference": ident.descriptor.drive.reference == "spec",
-                         "compensate_up": not ident.descriptor.drive.compensate_up}.items():
+                         "compensate_up": not ident.descriptor.drive.compensate_up,
+                         "carry_over": not ident.descriptor.drive.carry_over}.items():
             if off:
                 d["descriptor"]["drive"].pop(key)
     if ident.descriptor.heading == "standing":
