@@ -44,7 +44,6 @@ class OnlineRollout:
     heading_bias: np.ndarray | None = None      # (B,) identified (heading_from_start, path_heading), else None
     noise_covariance: np.ndarray | None = None  # (B, 2, 2) at the last reading (noise matching)
     drive_gain: np.ndarray | None = None        # (B,) fitted drive gain at the last reading, NaN where not fitted
-    drive_posterior: np.ndarray | None = None   # (differential slots, K) the drive fit's, to carry over
 
 
 def _noise_matching(batch: NavBatch, correction: ObservationCorrection, weight: float | None,
@@ -89,8 +88,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                noise_prior_weight: float | None = None, stand_z: float = 0.0,
                noise_differential: bool = True, drive_fit: DriveFit | None = None,
                path_heading: PathHeading | None = None, odometry: CommandOdometry | None = None,
-               anchor: str = "hull", anchor_margin: float = 0.0,
-               drive_posterior: np.ndarray | None = None) -> OnlineRollout:
+               anchor: str = "hull", anchor_margin: float = 0.0) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
@@ -106,21 +104,18 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     (sensor_fit.RunningNoise) and matched to the pretrained one at every step (the calibration
     adapter's gain; None: none; ``noise_differential`` False: on holonomic robots only).
     ``drive_fit`` (adapt/drive_fit.py, on ``batch``): the differential robots' drive gain fitted
-    from their headings; the odometry drives at it, a stronger drive gets scaled-down commands.
+    from their headings (DriveFit.carry: from a posterior); the odometry drives at it, the commands
+    go out scaled (DriveFit.compensate).
     ``odometry``: what the position readings are read against, on ``batch`` and started here
     (adapt/shadow_odometry.py's ShadowOdometry, with ``drive_fit``'s shadows where given); None:
     the command odometry (at the drive fit's gain where given).
     ``anchor``, ``anchor_margin``: which z_e each slot acts with for its estimate and which part of
-    the estimate ``calibrate`` takes off (estimator.ActingLatent: the map's in-range, or a profile's).
-    ``drive_posterior``: a previous episode's drive fit on the same robots, its prior here where
-    the fit carries over (DriveFit.carry)."""
+    the estimate ``calibrate`` takes off (estimator.ActingLatent: the map's in-range, or a profile's)."""
     T, B = batch.episode_length, batch.n
     acting = ActingLatent(to_latent, batch.profiles, anchor, anchor_margin)
     if odometry is None:
         odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
     posterior = prior.clone()
-    if drive_fit is not None:
-        drive_fit.carry(drive_posterior)  # before the odometry starts it
     obs_np = batch.reset(task_ids, seed=seed)
     correction = correction or ObservationCorrection()
     heading = heading_reader(batch, correction.heading_bias, path_heading, heading_from_start,
@@ -163,8 +158,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         view.step(action, batch)  # the newest frame's correction, with the gain of every reading so far
     return OnlineRollout(info["success"].copy(), features, estimate, posterior, T * B,
                          None if heading is None else np.broadcast_to(view.heading_bias, (B,)).copy(),
-                         None if noise is None else noise.covariance, drive_fit and drive_fit.slot_gains(B),
-                         drive_fit and drive_fit.posterior())
+                         None if noise is None else noise.covariance, drive_fit and drive_fit.slot_gains(B))
 
 
 def train_estimator(model: SkillModel, cfg: Config, seed: int) -> tuple[HardwareEstimator, list[dict]]:
@@ -294,6 +288,8 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
             warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
                               task_latent(model, cfg, cfg.transfer.task, episodes), estimator, to_latent, prior,
                               ec.diff_accel_limit, **modes) if carry else None
+            fit = modes.get("drive_fit")
+            warm_drive = None if warm is None or fit is None else fit.posterior()  # after the warm episode
             for i, t in enumerate(tasks):
                 z_task = task_latent(model, cfg, t, episodes)
                 ro = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent, prior,
@@ -302,9 +298,10 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
                 if ro.drive_gain is not None:
                     gains.append(ro.drive_gain)
                 if warm is not None:
+                    if warm_drive is not None:
+                        fit.carry(warm_drive)  # its next start: from the warm episode's posterior
                     carried[i] = run_online(model, batch, np.full(episodes, t), z_task, estimator, to_latent,
-                                            warm.posterior, ec.diff_accel_limit, **modes,
-                                            drive_posterior=warm.drive_posterior).success
+                                            warm.posterior, ec.diff_accel_limit, **modes).success
     finally:
         batch.close()
     T = cfg.episode_length
