@@ -245,6 +245,40 @@ def test_the_descriptor_with_the_fit_trains_nothing_on_the_robot_bit_for_bit():
     assert res.drive_gain.shape == (4, 4) and np.all((res.drive_gain >= 0.5) & (res.drive_gain <= 2.0))
 
 
+def test_evaluate_online_starts_only_the_carried_over_episodes_from_the_warm_episodes_fit(monkeypatch):
+    """The warm episode, then per task a first episode (from the prior) and a carried-over one:
+    with carry_over only the carried ones start at the warm episode's gain, and the first
+    episodes are bit for bit those without it."""
+    starts: list[np.ndarray] = []
+    start = DriveFit.start
+
+    def recording(self, batch):
+        start(self, batch)
+        starts.append(self.gain().copy())  # before the episode's first reading
+
+    monkeypatch.setattr(DriveFit, "start", recording)
+    results = {}
+    for carry_over in (False, True):
+        cfg = with_overrides(load_config("mixed"), {"identification.descriptor.drive.gains": [0.7, 1.0, 1.4],
+                                                    "identification.descriptor.drive.carry_over": carry_over})
+        torch.manual_seed(0)
+        model = pretraining_model(cfg)
+        estimator = new_estimator(cfg.estimator, model.spec.position_scale)
+        starts.clear()
+        res = evaluate_online(model, cfg, estimator, _diff(cfg, 0.7), 2, seed=0, **DescriptorIdentifier().modes(cfg))
+        results[carry_over] = (res, [g.copy() for g in starts])
+    (plain, plain_starts), (carried, carried_starts) = results[False], results[True]
+    np.testing.assert_array_equal(carried.first, plain.first)
+    np.testing.assert_array_equal(carried.drive_gain, plain.drive_gain)
+    assert len(carried_starts) == 1 + 2 * 4  # warm, then first and carried-over per task
+    prior_start = plain_starts[0]
+    for g in plain_starts + carried_starts[:1] + carried_starts[1::2]:  # the warm and first episodes: the prior
+        np.testing.assert_allclose(g, prior_start)
+    for g in carried_starts[2::2]:  # the carried-over episodes: where the warm episode ended
+        np.testing.assert_allclose(g, carried_starts[2])
+        assert not np.allclose(g, prior_start)
+
+
 def test_the_drive_fits_settings_are_checked_config_fields_hashed_only_with_gains():
     used = with_overrides(load_config("mixed"), {"identification.methods": ["online", "descriptor"]})
     assert "drive" not in used.to_dict()["identification"]["descriptor"]  # the hash before the fit
