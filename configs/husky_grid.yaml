@@ -112,3 +112,11 @@ identification:
     shadow_turn_std: 0.3
     drive:
       gains: [0.5, 0.6, 0.7, 0.85, 1.0, 1.2, 1.4, 1.7, 2.0]
+      # Commands scaled to the drive the policy was trained on: diff0-2's spec sheet times 0.825,
+      # the mean of their per-episode draws, up as well as down (clipped at the policy's limit).
+      # At the spec sheet's own turn rate diff_slow stops short of task 2's goal: 0.744 on seed 2
+      # without, 0.954 with (3 seeds x 500 robots: benchmarks/RESULTS.md, "Identification").
+      reference: episode_mean
+      compensate_up: true
+      # The carried-over episode starts from the first one's gain, not from the prior again.
+      carry_over: true
