@@ -4,6 +4,7 @@ get one line and exit 2, the interpolation/extrapolation split, and body.mass_sc
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -14,11 +15,13 @@ from pathlib import Path
 
 import pytest
 
+from bullet_transfer.bench.jobs import scenario_config
 from bullet_transfer.bench.report import validate_bench_summary
+from bullet_transfer.bench.runner import BenchRunner
 from bullet_transfer.bench.split import in_hull, split_of
-from bullet_transfer.bench.suite import load_suite
+from bullet_transfer.bench.suite import BenchMethod, load_suite
 from bullet_transfer.cli import main
-from bullet_transfer.config import load_config
+from bullet_transfer.config import config_from_dict, load_config, with_overrides
 
 # The variant and SB3 columns of the smoke suite run in .ci/run's `bench smoke`; here one pretraining per bench.
 SMOKE = ["smoke", "--methods", "p_rho,online", "--add-method", "adapter:nearest", "--quiet", "--workers", "2"]
@@ -268,3 +271,28 @@ def test_mass_scale_changes_the_differential_robots_motion_and_no_old_hash():
         finally:
             batch.close()
     assert not np.allclose(paths["heavy"], paths["plain"], atol=1e-3)
+
+
+def test_a_descriptor_job_takes_its_grid_files_descriptor_settings_and_only_its_key_follows_them(tmp_path):
+    """A pretraining folder's config.yaml leaves out the descriptor's settings (its own run does
+    not use them), so a scenario job builds its config from the suite's grid config as the file
+    has it; a change of them re-runs the descriptor's jobs and no other."""
+    suite = load_suite("smoke")
+    methods = [BenchMethod("online", "identifier", "online", {}, None),
+               BenchMethod("descriptor", "identifier", "descriptor", {}, None)]
+    base = suite.grids["smoke"]
+    anchored = with_overrides(base, {"identification.descriptor.anchor": "profile"})
+    assert anchored.hash() == base.hash()  # the grid's own run does not use the setting
+
+    def planned(grid):
+        bench = dataclasses.replace(suite, grids={"smoke": grid})
+        return BenchRunner(bench, tmp_path / "bench", [0], methods, progress=False).plan()[1]
+
+    plain, changed = planned(base), planned(anchored)
+    assert plain.keys() == changed.keys() and any("/descriptor/" in j for j in plain)
+    for job in plain:
+        assert (plain[job]["key"] == changed[job]["key"]) == ("/online/" in job), job
+    spec = changed[next(j for j in changed if "/descriptor/" in j)]
+    cfg = scenario_config(config_from_dict(spec["grid_config"], spec["grid_source"]), spec["robot"],
+                          spec["method"], spec["episodes"])
+    assert cfg.identification.methods == ("descriptor",) and cfg.identification.descriptor.anchor == "profile"

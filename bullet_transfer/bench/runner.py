@@ -24,9 +24,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bullet_transfer.bench.jobs import JOB_FORMAT, grid_job, scenario_job
+from bullet_transfer.bench.jobs import JOB_FORMAT, grid_job, scenario_config, scenario_job
 from bullet_transfer.bench.suite import BenchMethod, Suite
-from bullet_transfer.config import ConfigError
+from bullet_transfer.config import Config, ConfigError
 from bullet_transfer.core import methods as method_names
 from bullet_transfer.core.io import OutputError, write_json
 from bullet_transfer.core.processes import available_cpus
@@ -43,6 +43,15 @@ def run_bench_job(spec: dict[str, Any]) -> dict[str, Any]:
 
 def _key(data: Any) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _settings_beyond_the_grid(grid: Config, robot: dict[str, Any], method: dict[str, Any],
+                              episodes: int) -> dict[str, Any]:
+    """What a scenario job uses of its grid's config that the grid's own hash leaves out: the
+    descriptor's settings, where the job runs the descriptor. Part of the job's key, so that a
+    change of them re-runs it; every other job's key is as it was before they were."""
+    ident = scenario_config(grid, robot, method, episodes).to_dict()["identification"]
+    return {"descriptor": ident["descriptor"]} if "descriptor" in ident else {}
 
 
 def _grid_key(spec: dict[str, Any]) -> str:
@@ -129,10 +138,12 @@ class BenchRunner:
                     method = {**m.to_dict(), "kind": m.kind, "target": m.target,
                               "version": method_names.version(m.kind, m.target) if m.kind in method_names.KINDS else None}
                     key = _key({"format": JOB_FORMAT, "robot": sc.robot, "grid": cfg.hash(), "method": method,
-                                "episodes": self.suite.episodes, "seed": seed})
+                                "episodes": self.suite.episodes, "seed": seed,
+                                **_settings_beyond_the_grid(cfg, sc.robot, method, self.suite.episodes)})
                     scenarios[f"{sc.name}/{m.name}/seed_{seed}"] = {
                         "kind": "scenario", "after": gid, "folder": grids[gid]["folder"], "robot": sc.robot,
                         "method": method, "episodes": self.suite.episodes, "key": key,
+                        "grid_config": cfg.to_dict(complete=True), "grid_source": cfg.source,
                         "out": str(self.job_file(sc.name, m.name, seed))}
         return grids, scenarios
 
