@@ -8,6 +8,16 @@ For each new robot, success per task (deterministic policy, fixed z_e, ``--episo
   identification acts with once its bias estimate is exact).
 
     python benchmarks/policy_cap.py configs/husky_grid.yaml DIR/seed_0 diff_weak:diff0,diff_slow:diff0,husky_new:husky0
+
+``--scale SPEED:TURN`` (repeatable) gives instead, per pair, the success with the pretrained profile's z_e
+and every action clipped to the policy's range, scaled per axis and clipped again, as the
+descriptor's drive fit sends it (adapt/drive_fit.py, ``compensate_up``): what a drive correction
+from an exact drive estimate reaches (its own noise stream; ``--scale 1:1`` is the same rollout
+unscaled). husky_grid's diff0-2 are weakened by a random 0-35 % per episode and axis, so the policy
+knows 0.825 of their spec sheet (2.5 m/s, 4 rad/s): diff_slow (1.8 m/s, 4 rad/s) is 1.146 : 0.825
+of it, diff_weak (gain 0.7) 1.179 : 1.179.
+
+    python benchmarks/policy_cap.py configs/husky_grid.yaml DIR/seed_2 diff_slow:diff0 --scale 1:1 --scale 1.146:0.825
 """
 
 from __future__ import annotations
@@ -19,9 +29,37 @@ import torch
 
 from bullet_transfer.adapt.estimator import BiasToLatent
 from bullet_transfer.config import load_config
+from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.evaluate import evaluate_cells
 from bullet_transfer.learn.latents import cell_latents
+from bullet_transfer.learn.rollout import run_episodes
 from bullet_transfer.pipeline.artifacts import load_seed
+
+
+class ScaledCommands(NavBatch):
+    """A NavBatch whose commands are scaled per axis after the policy's clip (and clipped again)."""
+
+    def __init__(self, *args, scale: tuple[float, float], **kwargs):
+        super().__init__(*args, **kwargs)
+        self.scale = np.asarray(scale, dtype=float)
+
+    def step(self, actions):
+        return super().step(np.clip(np.clip(np.asarray(actions, dtype=float), -1.0, 1.0) * self.scale, -1.0, 1.0))
+
+
+def scaled_success(model, cfg, profile, latents: torch.Tensor, scale: tuple[float, float], episodes: int,
+                   stream: int) -> list[float]:
+    """Success per task of ``profile`` acting with ``latents[t]`` (deterministic), commands scaled."""
+    row = []
+    for t in range(len(cfg.pretrain.tasks)):
+        batch = ScaledCommands(cfg, [profile] * episodes, rng=np.random.default_rng(stream), scale=scale)
+        try:
+            ro = run_episodes(model, batch, np.full(episodes, t), latents[t].expand(episodes, -1).contiguous(),
+                              deterministic=True, seed=stream)
+        finally:
+            batch.close()
+        row.append(float(ro.success.mean()))
+    return row
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -30,6 +68,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("seed_dir")
     ap.add_argument("pairs", help="comma-separated new:pretrained profile names")
     ap.add_argument("--episodes", type=int, default=500)
+    ap.add_argument("--scale", action="append", default=[], metavar="SPEED:TURN",
+                    help="also with the commands scaled per axis (repeatable)")
     args = ap.parse_args(argv)
     model, grid_cfg, seed = load_seed(args.seed_dir)
     by = {p.name: p for p in load_config(args.config).hardware}
@@ -44,6 +84,13 @@ def main(argv: list[str] | None = None) -> None:
             raise SystemExit(f"policy_cap.py: {pair!r}: {new!r} must be a profile of {args.config} and "
                              f"{old!r} one of the pretrained {pretrained}")
         j = pretrained.index(old)
+        if args.scale:
+            for spec in args.scale:
+                scale = tuple(float(x) for x in spec.split(":"))
+                row = scaled_success(model, grid_cfg, by[new], latents[:, j], scale, args.episodes, stream)
+                print(f"seed {seed} {new} with {old}'s z_e, commands x {scale[0]:g} : {scale[1]:g}: "
+                      + " / ".join(f"{v:.3f}" for v in row), flush=True)
+            continue
         both = latents[:, j:j + 1].expand(len(tasks), 2, -1).contiguous()
         res = evaluate_cells(model, grid_cfg, tasks, [by[new], by[old]], both, args.episodes, stream)
         s = res.success.mean(-1)

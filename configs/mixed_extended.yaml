@@ -89,3 +89,11 @@ identification:
     # seed 1, 200 robots).
     anchor: profile
     anchor_margin: 10.0
+    # The drive fit beside the shadow odometry: without it the shadows drive at the spec sheet,
+    # and a robot whose drive is off it (the bench's gain 0.7 and 1.4) is read against a wrong
+    # path. Stronger drives get scaled-down commands, weaker ones scaled-up, and the carried-over
+    # episode starts from the first one's fit.
+    drive:
+      gains: [0.5, 0.6, 0.7, 0.85, 1.0, 1.2, 1.4, 1.7, 2.0]
+      compensate_up: true
+      carry_over: true
