@@ -90,9 +90,11 @@ identification:
     anchor: profile
     anchor_margin: 10.0
     # The drive fit beside the shadow odometry: without it the shadows drive at the spec sheet,
-    # and a robot whose drive is off it (the bench's gain 0.7 and 1.4) is read against a wrong
-    # path. Stronger drives get scaled-down commands, weaker ones scaled-up, and the carried-over
-    # episode starts from the first one's fit.
+    # and a robot whose drive is off it is read against a wrong path (bench standard's gain 0.7
+    # and 1.4: 0.028 and 0.003; with the fit 0.615 and 0.870). Stronger drives get scaled-down
+    # commands, weaker ones scaled-up, and the carried-over episode starts from the first one's
+    # fit. It costs this config's own robots, whose drive is the grid's, task 1 0.983-0.993 ->
+    # 0.951-0.971 pooled (3 seeds x 500 robots); every one still passes issue 29's acceptance.
     drive:
       gains: [0.5, 0.6, 0.7, 0.85, 1.0, 1.2, 1.4, 1.7, 2.0]
       compensate_up: true
