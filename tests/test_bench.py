@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from bullet_transfer.bench.jobs import scenario_config
+from bullet_transfer.bench.jobs import scenario_config, with_identification
 from bullet_transfer.bench.report import validate_bench_summary
 from bullet_transfer.bench.runner import BenchRunner
 from bullet_transfer.bench.split import in_hull, split_of
@@ -293,6 +293,8 @@ def test_a_descriptor_job_takes_its_grid_files_descriptor_settings_and_only_its_
     for job in plain:
         assert (plain[job]["key"] == changed[job]["key"]) == ("/online/" in job), job
     spec = changed[next(j for j in changed if "/descriptor/" in j)]
-    cfg = scenario_config(config_from_dict(spec["grid_config"], spec["grid_source"]), spec["robot"],
+    folder_config = config_from_dict(base.to_dict(), "a pretraining folder's config.yaml")  # pruned, as written
+    assert folder_config.identification.descriptor.anchor == "hull"
+    cfg = scenario_config(with_identification(folder_config, spec["identification"]), spec["robot"],
                           spec["method"], spec["episodes"])
     assert cfg.identification.methods == ("descriptor",) and cfg.identification.descriptor.anchor == "profile"

@@ -43,11 +43,19 @@ def grid_job(spec: dict[str, Any]) -> dict[str, Any]:
     return {"ok": True, "seconds": time.perf_counter() - t0, "env_steps": int(last.get("env_steps", 0))}
 
 
+def with_identification(grid: Config, identification: dict[str, Any]) -> Config:
+    """A pretraining folder's config (its grid, as its variant pretrained it) with the suite's grid
+    file's identification section, every setting kept: the folder's config.yaml leaves out those its
+    own run does not use (the descriptor's), and a scenario's method may use them."""
+    data = grid.to_dict(complete=True)
+    data["identification"] = identification
+    return config_from_dict(data, grid.source)
+
+
 def scenario_config(grid: Config, robot: dict[str, Any], method: dict[str, Any], episodes: int) -> Config:
     """The grid's config with the scenario's robot added; online identification scores as many
-    first episodes per task as the bench evaluates. ``grid`` is the suite's grid config as its file
-    has it: every setting kept, also those its own run does not use (the descriptor's, which a
-    pretraining folder's config.yaml leaves out), since the scenario's method may use them."""
+    first episodes per task as the bench evaluates. Every setting of ``grid`` is kept, also those
+    its own run does not use, since the scenario's method may use them."""
     data = grid.to_dict(complete=True)
     data["hardware"] = [*data["hardware"], robot]
     data["identification"]["online_episodes"] = episodes
@@ -148,10 +156,7 @@ def scenario_job(spec: dict[str, Any]) -> dict[str, Any]:
         folder = SeedFolder(spec["folder"])
         model, grid, seed = load_seed(folder)
         model.requires_grad_(False)
-        suite_grid = config_from_dict(spec["grid_config"], spec["grid_source"])
-        if suite_grid.hash() != grid.hash():
-            raise ValueError(f"{folder.path} was not pretrained on {spec['grid_source']} as the suite has it")
-        cfg = scenario_config(suite_grid, spec["robot"], method, episodes)
+        cfg = scenario_config(with_identification(grid, spec["identification"]), spec["robot"], method, episodes)
         profile = cfg.profile(spec["robot"]["name"])
         seeds.seed_everything(seed, cfg.learner.torch_threads)
         ctx = AdaptContext(model, cfg, profile, cfg.transfer.task, seed,

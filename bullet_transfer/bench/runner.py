@@ -143,7 +143,7 @@ class BenchRunner:
                     scenarios[f"{sc.name}/{m.name}/seed_{seed}"] = {
                         "kind": "scenario", "after": gid, "folder": grids[gid]["folder"], "robot": sc.robot,
                         "method": method, "episodes": self.suite.episodes, "key": key,
-                        "grid_config": cfg.to_dict(complete=True), "grid_source": cfg.source,
+                        "identification": cfg.to_dict(complete=True)["identification"],
                         "out": str(self.job_file(sc.name, m.name, seed))}
         return grids, scenarios
 
