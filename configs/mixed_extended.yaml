@@ -93,8 +93,8 @@ identification:
     # and a robot whose drive is off it is read against a wrong path (bench standard's gain 0.7
     # and 1.4: 0.028 and 0.003; with the fit 0.615 and 0.870). Stronger drives get scaled-down
     # commands, weaker ones scaled-up, and the carried-over episode starts from the first one's
-    # fit. It costs this config's own robots, whose drive is the grid's, task 1 0.983-0.993 ->
-    # 0.951-0.971 pooled (3 seeds x 500 robots); every one still passes issue 29's acceptance.
+    # fit. It costs this config's own robots, whose drive is the grid's, 2-4 points on task 1
+    # (0.951-0.971 pooled, 3 seeds x 500 robots; every seed-task cell 0.928 or more).
     drive:
       gains: [0.5, 0.6, 0.7, 0.85, 1.0, 1.2, 1.4, 1.7, 2.0]
       compensate_up: true

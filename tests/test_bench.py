@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from bullet_transfer.bench.jobs import scenario_config, with_identification
+from bullet_transfer.bench.jobs import scenario_config
 from bullet_transfer.bench.report import validate_bench_summary
 from bullet_transfer.bench.runner import BenchRunner
 from bullet_transfer.bench.split import in_hull, split_of
@@ -295,6 +295,5 @@ def test_a_descriptor_job_takes_its_grid_files_descriptor_settings_and_only_its_
     spec = changed[next(j for j in changed if "/descriptor/" in j)]
     folder_config = config_from_dict(base.to_dict(), "a pretraining folder's config.yaml")  # pruned, as written
     assert folder_config.identification.descriptor.anchor == "hull"
-    cfg = scenario_config(with_identification(folder_config, spec["identification"]), spec["robot"],
-                          spec["method"], spec["episodes"])
+    cfg = scenario_config(folder_config, spec["robot"], spec["method"], spec["episodes"], spec["identification"])
     assert cfg.identification.methods == ("descriptor",) and cfg.identification.descriptor.anchor == "profile"

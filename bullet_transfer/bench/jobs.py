@@ -43,20 +43,16 @@ def grid_job(spec: dict[str, Any]) -> dict[str, Any]:
     return {"ok": True, "seconds": time.perf_counter() - t0, "env_steps": int(last.get("env_steps", 0))}
 
 
-def with_identification(grid: Config, identification: dict[str, Any]) -> Config:
-    """A pretraining folder's config (its grid, as its variant pretrained it) with the suite's grid
-    file's identification section, every setting kept: the folder's config.yaml leaves out those its
-    own run does not use (the descriptor's), and a scenario's method may use them."""
-    data = grid.to_dict(complete=True)
-    data["identification"] = identification
-    return config_from_dict(data, grid.source)
-
-
-def scenario_config(grid: Config, robot: dict[str, Any], method: dict[str, Any], episodes: int) -> Config:
+def scenario_config(grid: Config, robot: dict[str, Any], method: dict[str, Any], episodes: int,
+                    identification: dict[str, Any] | None = None) -> Config:
     """The grid's config with the scenario's robot added; online identification scores as many
     first episodes per task as the bench evaluates. Every setting of ``grid`` is kept, also those
-    its own run does not use, since the scenario's method may use them."""
+    its own run does not use, since the scenario's method may use them. ``identification``: the
+    suite's grid file's section (every setting) in place of ``grid``'s, for a pretraining folder's
+    config, whose config.yaml leaves out the settings its own run does not use (the descriptor's)."""
     data = grid.to_dict(complete=True)
+    if identification is not None:
+        data["identification"] = dict(identification)  # its top-level keys are set below
     data["hardware"] = [*data["hardware"], robot]
     data["identification"]["online_episodes"] = episodes
     if method["kind"] == "identifier":
@@ -156,7 +152,7 @@ def scenario_job(spec: dict[str, Any]) -> dict[str, Any]:
         folder = SeedFolder(spec["folder"])
         model, grid, seed = load_seed(folder)
         model.requires_grad_(False)
-        cfg = scenario_config(with_identification(grid, spec["identification"]), spec["robot"], method, episodes)
+        cfg = scenario_config(grid, spec["robot"], method, episodes, spec["identification"])
         profile = cfg.profile(spec["robot"]["name"])
         seeds.seed_everything(seed, cfg.learner.torch_threads)
         ctx = AdaptContext(model, cfg, profile, cfg.transfer.task, seed,

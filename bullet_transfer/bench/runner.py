@@ -124,27 +124,27 @@ class BenchRunner:
         """(grid jobs, scenario jobs) by id; a scenario job's ``after`` names its grid job."""
         grids, scenarios = {}, {}
         needs_est = {g: any(_needs_estimator(m) for m in self.methods if m.runs_on(g)) for g in self.suite.grids}
+        identification = {g: c.to_dict(complete=True)["identification"] for g, c in self.suite.grids.items()}
         for sc in self.suite.scenarios:
             cfg = self.suite.grids[sc.grid]
             for m in self.methods:
                 if not m.runs_on(sc.grid):
                     continue
+                method = {**m.to_dict(), "kind": m.kind, "target": m.target,
+                          "version": method_names.version(m.kind, m.target) if m.kind in method_names.KINDS else None}
+                beyond = _settings_beyond_the_grid(cfg, sc.robot, method, self.suite.episodes)
                 for seed in self.seeds:
                     gid = f"grid:{sc.grid}/{m.variant}/seed_{seed}"
                     if gid not in grids:
                         grids[gid] = {"kind": "grid", "config": cfg.to_dict(), "source": cfg.source, "seed": seed,
                                       "variant": m.variant, "folder": str(self.grid_folder(sc.grid, m.variant, seed)),
                                       "estimator": m.variant == "separate" and needs_est[sc.grid]}
-                    method = {**m.to_dict(), "kind": m.kind, "target": m.target,
-                              "version": method_names.version(m.kind, m.target) if m.kind in method_names.KINDS else None}
                     key = _key({"format": JOB_FORMAT, "robot": sc.robot, "grid": cfg.hash(), "method": method,
-                                "episodes": self.suite.episodes, "seed": seed,
-                                **_settings_beyond_the_grid(cfg, sc.robot, method, self.suite.episodes)})
+                                "episodes": self.suite.episodes, "seed": seed, **beyond})
                     scenarios[f"{sc.name}/{m.name}/seed_{seed}"] = {
                         "kind": "scenario", "after": gid, "folder": grids[gid]["folder"], "robot": sc.robot,
                         "method": method, "episodes": self.suite.episodes, "key": key,
-                        "identification": cfg.to_dict(complete=True)["identification"],
-                        "out": str(self.job_file(sc.name, m.name, seed))}
+                        "identification": identification[sc.grid], "out": str(self.job_file(sc.name, m.name, seed))}
         return grids, scenarios
 
     def _done(self, job: dict[str, Any]) -> bool:
