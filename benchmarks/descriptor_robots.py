@@ -14,6 +14,7 @@ which pretrain the same grid); the check is that the pretrained profiles match.
                                                              override, or several joined by ';';
                                                              repeatable)
         [--no-online] [--no-descriptor]                      (leave the online or plain descriptor column out)
+        [--derive 'dn_g14=diff_new:actuator.gain=1.4' --robots dn_g14]  (a robot no config names)
 
 Seeds run as separate invocations (one per core) are pooled from their printed lines:
 
@@ -34,6 +35,7 @@ from bullet_transfer.cli import parse_overrides
 from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
+from derived_robots import with_derived
 
 
 # Searched, not matched: PyBullet's C code prints URDF warnings without a newline before a line.
@@ -94,6 +96,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE",
                     help="one more descriptor column with these overrides ('K=V;K2=V2'), on the same robots")
+    ap.add_argument("--derive", action="append", default=[], metavar="NAME=BASE:KEY=VALUE,...",
+                    help="a robot derived from one of the config's profiles (benchmarks/derived_robots.py)")
     ap.add_argument("--no-online", action="store_true", help="leave the online column out")
     ap.add_argument("--no-descriptor", action="store_true", help="leave the plain descriptor column out (variants only)")
     args = ap.parse_args(argv)
@@ -102,7 +106,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     if not args.config or not args.seed_dirs:
         ap.error("a config and at least one seed folder (or --pool LOG ...)")
-    cfg = with_overrides(load_config(args.config), parse_overrides(args.set))
+    cfg = with_overrides(with_derived(load_config(args.config), args.derive), parse_overrides(args.set))
     pretrained = [p.name for p in cfg.pretrain_profiles]
     names = args.robots.split(",") if args.robots else [p.name for p in cfg.hardware if p.name not in pretrained]
     # label -> (identifier, the config it reads its settings from); the robots and seeds are the same

@@ -18,6 +18,12 @@ knows 0.825 of their spec sheet (2.5 m/s, 4 rad/s): diff_slow (1.8 m/s, 4 rad/s)
 of it, diff_weak (gain 0.7) 1.179 : 1.179.
 
     python benchmarks/policy_cap.py configs/husky_grid.yaml DIR/seed_2 diff_slow:diff0 --scale 1:1 --scale 1.146:0.825
+
+``--derive NAME=BASE:KEY=VALUE,...`` adds a robot no config names (benchmarks/derived_robots.py), e.g.
+the bench's actuator scenarios on the mixed grid at diff0's bias:
+
+    python benchmarks/policy_cap.py configs/mixed_extended.yaml DIR/seed_1 d0_g07:diff0
+        --derive 'd0_g07=diff0:actuator.gain=0.7' --scale 1:1 --scale 1.429:1.429
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from bullet_transfer.learn.evaluate import evaluate_cells
 from bullet_transfer.learn.latents import cell_latents
 from bullet_transfer.learn.rollout import run_episodes
 from bullet_transfer.pipeline.artifacts import load_seed
+from derived_robots import with_derived
 
 
 class ScaledCommands(NavBatch):
@@ -70,9 +77,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--scale", action="append", default=[], metavar="SPEED:TURN",
                     help="also with the commands scaled per axis (repeatable)")
+    ap.add_argument("--derive", action="append", default=[], metavar="NAME=BASE:KEY=VALUE,...",
+                    help="a robot derived from one of the config's profiles (benchmarks/derived_robots.py)")
     args = ap.parse_args(argv)
     model, grid_cfg, seed = load_seed(args.seed_dir)
-    by = {p.name: p for p in load_config(args.config).hardware}
+    by = {p.name: p for p in with_derived(load_config(args.config), args.derive).hardware}
     pretrained = [p.name for p in grid_cfg.pretrain_profiles]
     tasks = list(grid_cfg.pretrain.tasks)
     latents = cell_latents(model, len(tasks))  # (T, E, z_dim) at the pretrained means

@@ -30,7 +30,7 @@ def test_paper_config_encodes_tables_ii_and_iii():
     assert cfg.transfer.zero_shot_tasks == (1, 2, 3)
 
 
-@pytest.mark.parametrize("name", ["paper", "smoke", "mixed", "mixed4", "grid8", "husky_grid_heading"])
+@pytest.mark.parametrize("name", ["paper", "smoke", "mixed", "mixed4", "grid8", "husky_grid_heading", "mixed_drive_range"])
 def test_shipped_configs_load_by_name(name):
     cfg = load_config(name)
     assert cfg.name == name
@@ -47,6 +47,32 @@ def test_husky_grid_heading_is_husky_grid_with_two_heading_biased_robots():
     assert extra["diff_weak_heading"].actuator == base.profile("diff_weak").actuator
     assert [p for p in heading.hardware if p.name not in extra] == list(base.hardware)
     assert heading.pretrain == base.pretrain and heading.learner == base.learner
+
+
+def test_mixed_drive_range_is_mixed_extended_with_drawn_drives_and_the_benchs_actuator_robots():
+    """Only the pretrained differential robots' drives differ from mixed_extended (0.7-1.4 x the
+    spec sheet, drawn per episode), and the three robots it adds are bench standard's actuator
+    scenarios on the mixed grid, setting for setting."""
+    from bullet_transfer.bench.suite import load_suite
+
+    base, drawn = load_config("mixed_extended"), load_config("mixed_drive_range")
+    assert drawn.tasks == base.tasks and drawn.pretrain == base.pretrain and drawn.learner == base.learner
+    for old, new in zip(base.pretrain_profiles, drawn.pretrain_profiles):
+        assert new.sensor == old.sensor and new.body == old.body
+        if new.drive == "differential":
+            a = new.actuator
+            assert (a.gain, a.speed_jitter, a.turn_jitter) == (1.4, 0.5, 0.5) and a.max_speed == old.actuator.max_speed
+            assert (a.gain * (1 - a.speed_jitter), a.gain) == pytest.approx((0.7, 1.4))
+        else:
+            assert new.actuator == old.actuator
+    added = [p for p in drawn.hardware if p.name not in {q.name for q in base.hardware}]
+    assert [p.name for p in added] == ["diff_weak", "diff_strong", "diff_slow"]
+    assert drawn.transfer.also_hardware == (*base.transfer.also_hardware, "diff_weak", "diff_strong", "diff_slow")
+    bench = {s.name: s.robot for s in load_suite("standard").scenarios}
+    for profile, scenario in zip(added, ("gain_0.7", "gain_1.4", "speed_2.0")):
+        assert dataclasses.asdict(profile) == {**bench[scenario], "name": profile.name, "body": None}
+    dc, bc = drawn.identification.descriptor, base.identification.descriptor
+    assert dc == dataclasses.replace(bc, drive=dataclasses.replace(bc.drive, reference="episode_mean"))
 
 
 def test_mixed4_is_the_mixed_grid_with_a_fourth_differential_sensor_around_diff_new():

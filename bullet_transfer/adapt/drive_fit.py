@@ -153,7 +153,11 @@ class DriveFit:
         at the posterior's ``compensation_quantile`` gain, where that is below 1 (any, with
         ``compensate_up``)."""
         at = np.argmax(np.cumsum(self.posterior(), 1) >= self.quantile - 1e-12, axis=1)
-        factor = self.reference / (self.spec * self.gains[at][:, None])
+        return self.compensation_for(self.gains[at])
+
+    def compensation_for(self, gain: np.ndarray) -> np.ndarray:
+        """(n, 2) the compensation of each differential slot were its drive gain ``gain`` (n,)."""
+        factor = self.reference / (self.spec * np.asarray(gain, dtype=float)[:, None])
         return factor if self.up else np.minimum(1.0, factor)
 
     def compensate(self, action: np.ndarray) -> np.ndarray:
