@@ -11,7 +11,9 @@
 #   diff_slow    diff_new with a top speed of 2.0 m/s, not 2.5  (speed_2.0)
 # Measured (benchmarks/RESULTS.md, "Identification"): seed 1 does not solve within the 6M env
 # steps (its worst training cell 0.84); with the drive scaled exactly, every seed's policy
-# reaches 0.935 or more on every task with gain 0.7 and 1.4.
+# reaches 0.935 or more on every task with gain 0.7 and 1.4. The descriptor's first episode on the
+# three new robots: 0.908-0.988 per task pooled (on mixed_extended's grid 0.565-0.963), at 2-4
+# points below mixed_extended on diff_new's tasks 1-2 (3 seeds x 200 robots).
 #   bullet-transfer run configs/mixed_drive_range.yaml --seeds 0-2 --out reports/mixed_drive_range
 name: mixed_drive_range
 seeds: [0, 1, 2]
