@@ -13,7 +13,10 @@ bias (read while standing, or along the path) and the noise variance (the runnin
         [--set identification.descriptor.heading=path]   (the CLI's --set, on each folder's config)
 
 The identifier runs as the config sets it, its drive fit and shadow odometry included (each robot
-here has its grid's spec-sheet drive; the fitted gain's R^2 is benchmarks/descriptor_drive.py's).
+here has its grid's pretrained drive, per-episode draws included, or with ``--fixed-drive GAIN``
+the spec sheet at that gain and no draw, as a config's new robots; the fitted gain's R^2 is
+benchmarks/descriptor_drive.py's). The seed folder must come from a run that ran the descriptor
+(its config.yaml has the descriptor's settings only then).
 """
 
 from __future__ import annotations
@@ -39,6 +42,9 @@ def r2(estimate: np.ndarray, truth: np.ndarray) -> float:
 
 def robots(cfg, drive: str, n: int, rng: np.random.Generator, args) -> list:
     base = next(p for p in cfg.pretrain_profiles if p.drive == drive)
+    if args.fixed_drive is not None:  # the spec sheet at this gain, no per-episode draw (as the new robots)
+        base = dataclasses.replace(base, actuator=dataclasses.replace(
+            base.actuator, gain=args.fixed_drive, speed_jitter=0.0, turn_jitter=0.0))
     out = []
     for i in range(n):
         bias = tuple(rng.uniform(args.bias_low, args.bias_high, 2))
@@ -92,12 +98,18 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--heading", type=float, default=0.4)
     ap.add_argument("--seed", type=int, default=12345)
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
+    ap.add_argument("--fixed-drive", type=float, metavar="GAIN",
+                    help="every robot at this drive gain with no per-episode draw (default: the pretrained robot's drive)")
     args = ap.parse_args(argv)
     print("| seed folder | drive | R^2 bias | R^2 heading bias | R^2 noise variance |")
     print("|---|---|---:|---:|---:|")
     for d in args.seed_dirs:
         folder = SeedFolder(d)
         _, cfg, _ = load_seed(folder)
+        if "descriptor" not in cfg.identification.names(comparisons=True):
+            raise SystemExit(f"{d}: its config.yaml leaves the descriptor's settings out (its run did not run "
+                             f"the descriptor), so they would be the defaults; use a run with "
+                             f"--set 'identification.methods=[online, descriptor]'")
         for drive in dict.fromkeys(p.drive for p in cfg.pretrain_profiles):
             got = measure(folder, drive, args)
             print(f"| {d} | {drive} | {got['bias']:.3f} | {got.get('heading bias', float('nan')):.3f} | "
