@@ -9,14 +9,15 @@ plus noise, so the action cannot reveal the robot. After the first episode (40 e
 the paper grids, nothing trained) it prints R^2 of the bias (the posterior mean), the heading
 bias (read while standing, or along the path) and the noise variance (the running estimate's mean eigenvalue).
 
-    python benchmarks/descriptor_r2.py RUN/seed_0 [RUN/seed_1 ...] --robots 256
+    python benchmarks/descriptor_r2.py RUN/seed_0 [RUN/seed_1 ...] --robots 256 [--config configs/mixed_extended.yaml]
         [--set identification.descriptor.heading=path]   (the CLI's --set, on each folder's config)
 
 The identifier runs as the config sets it, its drive fit and shadow odometry included (each robot
 here has its grid's pretrained drive, per-episode draws included, or with ``--fixed-drive GAIN``
 the spec sheet at that gain and no draw, as a config's new robots; the fitted gain's R^2 is
-benchmarks/descriptor_drive.py's). The seed folder must come from a run that ran the descriptor
-(its config.yaml has the descriptor's settings only then).
+benchmarks/descriptor_drive.py's). The descriptor's settings come from ``--config FILE`` (whose
+grid must be the folders'), or from the seed folder's config.yaml where its run ran the descriptor
+(only then does it keep them); a folder that has neither is refused.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import torch
 from bullet_transfer.adapt.estimator import BiasToLatent, GaussianPosterior, load_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, descriptor_helpers, run_online
 from bullet_transfer.cli import parse_overrides
-from bullet_transfer.config import with_overrides
+from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
@@ -55,9 +56,25 @@ def robots(cfg, drive: str, n: int, rng: np.random.Generator, args) -> list:
     return out
 
 
+def settings(folder: SeedFolder, args):
+    """The folder's config with the identification section of ``--config`` where given (its grid
+    must be the folder's), else the folder's own, which must have the descriptor's settings."""
+    _, cfg, _ = load_seed(folder)
+    if args.config:
+        file_cfg = load_config(args.config)
+        if [p.sensor for p in file_cfg.pretrain_profiles] != [p.sensor for p in cfg.pretrain_profiles]:
+            raise SystemExit(f"{folder.path}: not pretrained on {args.config}'s grid")
+        cfg = dataclasses.replace(cfg, identification=file_cfg.identification)
+    elif "descriptor" not in cfg.identification.names(comparisons=True):
+        raise SystemExit(f"{folder.path}: its config.yaml leaves the descriptor's settings out (its run did not "
+                         f"run the descriptor), so they would be the defaults; pass --config FILE, or use a run "
+                         f"with --set 'identification.methods=[online, descriptor]'")
+    return with_overrides(cfg, parse_overrides(args.set))
+
+
 def measure(folder: SeedFolder, drive: str, args) -> dict[str, float]:
-    model, cfg, seed = load_seed(folder)
-    cfg = with_overrides(cfg, parse_overrides(args.set))
+    model, _, seed = load_seed(folder)
+    cfg = settings(folder, args)
     estimator, _ = load_estimator(folder.estimator)
     profiles = list(cfg.pretrain_profiles)
     rng = np.random.default_rng(args.seed)
@@ -98,6 +115,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--heading", type=float, default=0.4)
     ap.add_argument("--seed", type=int, default=12345)
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
+    ap.add_argument("--config", help="take the identification settings from this config file (its grid the folders')")
     ap.add_argument("--fixed-drive", type=float, metavar="GAIN",
                     help="every robot at this drive gain with no per-episode draw (default: the pretrained robot's drive)")
     args = ap.parse_args(argv)
@@ -105,11 +123,7 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---:|---:|---:|")
     for d in args.seed_dirs:
         folder = SeedFolder(d)
-        _, cfg, _ = load_seed(folder)
-        if "descriptor" not in cfg.identification.names(comparisons=True):
-            raise SystemExit(f"{d}: its config.yaml leaves the descriptor's settings out (its run did not run "
-                             f"the descriptor), so they would be the defaults; use a run with "
-                             f"--set 'identification.methods=[online, descriptor]'")
+        cfg = settings(folder, args)
         for drive in dict.fromkeys(p.drive for p in cfg.pretrain_profiles):
             got = measure(folder, drive, args)
             print(f"| {d} | {drive} | {got['bias']:.3f} | {got.get('heading bias', float('nan')):.3f} | "
