@@ -97,6 +97,8 @@ def main() -> None:
     estimator, _ = load_estimator(folder.estimator)
     pretrained, n, ec = list(cfg.pretrain_profiles), args.episodes, cfg.estimator
     robot = cfg.profile(args.robot)
+    if robot.drive != "differential":
+        raise SystemExit(f"{args.robot}: a {robot.drive} robot; the drive fit is of differential robots only")
     probe = None if args.probe is None else (int(args.probe.split(":")[0]), *map(float, args.probe.split(":")[1:]))
     tasks = [int(t) for t in args.tasks.split(",")] if args.tasks else list(cfg.pretrain.tasks)
     row = []
