@@ -7,6 +7,7 @@ bench's scenario robots are such: a base profile with a few settings changed).
 
 from __future__ import annotations
 
+import argparse
 import copy
 from collections.abc import Sequence
 
@@ -14,6 +15,12 @@ import yaml
 
 from bullet_transfer.config import Config
 from bullet_transfer.config.load import config_from_dict
+
+
+def add_derive_argument(ap: argparse.ArgumentParser) -> None:
+    """``--derive NAME=BASE:KEY=VALUE,...`` (repeatable), for :func:`with_derived`."""
+    ap.add_argument("--derive", action="append", default=[], metavar="NAME=BASE:KEY=VALUE,...",
+                    help="a robot derived from one of the config's profiles (benchmarks/derived_robots.py)")
 
 
 def with_derived(cfg: Config, specs: Sequence[str]) -> Config:

@@ -56,10 +56,9 @@ def robots(cfg, drive: str, n: int, rng: np.random.Generator, args) -> list:
     return out
 
 
-def settings(folder: SeedFolder, args):
-    """The folder's config with the identification section of ``--config`` where given (its grid
-    must be the folder's), else the folder's own, which must have the descriptor's settings."""
-    _, cfg, _ = load_seed(folder)
+def settings(folder: SeedFolder, cfg, args):
+    """The folder's config ``cfg`` with the identification section of ``--config`` where given
+    (its grid must be the folder's), else its own, which must have the descriptor's settings."""
     if args.config:
         file_cfg = load_config(args.config)
         if [p.sensor for p in file_cfg.pretrain_profiles] != [p.sensor for p in cfg.pretrain_profiles]:
@@ -72,9 +71,7 @@ def settings(folder: SeedFolder, args):
     return with_overrides(cfg, parse_overrides(args.set))
 
 
-def measure(folder: SeedFolder, drive: str, args) -> dict[str, float]:
-    model, _, seed = load_seed(folder)
-    cfg = settings(folder, args)
+def measure(folder: SeedFolder, model, cfg, drive: str, args) -> dict[str, float]:
     estimator, _ = load_estimator(folder.estimator)
     profiles = list(cfg.pretrain_profiles)
     rng = np.random.default_rng(args.seed)
@@ -123,9 +120,10 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---:|---:|---:|")
     for d in args.seed_dirs:
         folder = SeedFolder(d)
-        cfg = settings(folder, args)
+        model, folder_cfg, _ = load_seed(folder)
+        cfg = settings(folder, folder_cfg, args)
         for drive in dict.fromkeys(p.drive for p in cfg.pretrain_profiles):
-            got = measure(folder, drive, args)
+            got = measure(folder, model, cfg, drive, args)
             print(f"| {d} | {drive} | {got['bias']:.3f} | {got.get('heading bias', float('nan')):.3f} | "
                   f"{got['noise variance']:.3f} |", flush=True)
 

@@ -35,7 +35,7 @@ from bullet_transfer.cli import parse_overrides
 from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
-from derived_robots import with_derived
+from derived_robots import add_derive_argument, with_derived
 
 
 # Searched, not matched: PyBullet's C code prints URDF warnings without a newline before a line.
@@ -96,8 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE",
                     help="one more descriptor column with these overrides ('K=V;K2=V2'), on the same robots")
-    ap.add_argument("--derive", action="append", default=[], metavar="NAME=BASE:KEY=VALUE,...",
-                    help="a robot derived from one of the config's profiles (benchmarks/derived_robots.py)")
+    add_derive_argument(ap)
     ap.add_argument("--no-online", action="store_true", help="leave the online column out")
     ap.add_argument("--no-descriptor", action="store_true", help="leave the plain descriptor column out (variants only)")
     args = ap.parse_args(argv)

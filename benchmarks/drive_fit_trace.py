@@ -35,7 +35,7 @@ from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.latents import task_latent
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
-from derived_robots import with_derived
+from derived_robots import add_derive_argument, with_derived
 
 
 def exact_halves(helpers: dict, path_gain: float | None, compensation_gain: float | None,
@@ -82,7 +82,7 @@ def main() -> None:
     ap.add_argument("robot", help="a differential profile of the config (or one --derive adds)")
     ap.add_argument("--tasks", default=None, help="comma-separated task indices (default: every pretrained task)")
     ap.add_argument("--episodes", type=int, default=200)
-    ap.add_argument("--derive", action="append", default=[], metavar="NAME=BASE:KEY=VALUE,...")
+    add_derive_argument(ap)
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     ap.add_argument("--path-gain", type=float)
     ap.add_argument("--compensation-gain", type=float)

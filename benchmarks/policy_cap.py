@@ -40,7 +40,7 @@ from bullet_transfer.learn.evaluate import evaluate_cells
 from bullet_transfer.learn.latents import cell_latents
 from bullet_transfer.learn.rollout import run_episodes
 from bullet_transfer.pipeline.artifacts import load_seed
-from derived_robots import with_derived
+from derived_robots import add_derive_argument, with_derived
 
 
 class ScaledCommands(NavBatch):
@@ -77,8 +77,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--scale", action="append", default=[], metavar="SPEED:TURN",
                     help="also with the commands scaled per axis (repeatable)")
-    ap.add_argument("--derive", action="append", default=[], metavar="NAME=BASE:KEY=VALUE,...",
-                    help="a robot derived from one of the config's profiles (benchmarks/derived_robots.py)")
+    add_derive_argument(ap)
     args = ap.parse_args(argv)
     model, grid_cfg, seed = load_seed(args.seed_dir)
     by = {p.name: p for p in with_derived(load_config(args.config), args.derive).hardware}

@@ -125,6 +125,7 @@ class BenchRunner:
         grids, scenarios = {}, {}
         needs_est = {g: any(_needs_estimator(m) for m in self.methods if m.runs_on(g)) for g in self.suite.grids}
         identification = {g: c.to_dict(complete=True)["identification"] for g, c in self.suite.grids.items()}
+        grid_hash = {g: c.hash() for g, c in self.suite.grids.items()}
         for sc in self.suite.scenarios:
             cfg = self.suite.grids[sc.grid]
             for m in self.methods:
@@ -139,7 +140,7 @@ class BenchRunner:
                         grids[gid] = {"kind": "grid", "config": cfg.to_dict(), "source": cfg.source, "seed": seed,
                                       "variant": m.variant, "folder": str(self.grid_folder(sc.grid, m.variant, seed)),
                                       "estimator": m.variant == "separate" and needs_est[sc.grid]}
-                    key = _key({"format": JOB_FORMAT, "robot": sc.robot, "grid": cfg.hash(), "method": method,
+                    key = _key({"format": JOB_FORMAT, "robot": sc.robot, "grid": grid_hash[sc.grid], "method": method,
                                 "episodes": self.suite.episodes, "seed": seed, **beyond})
                     scenarios[f"{sc.name}/{m.name}/seed_{seed}"] = {
                         "kind": "scenario", "after": gid, "folder": grids[gid]["folder"], "robot": sc.robot,
