@@ -1,0 +1,62 @@
+"""First-episode success with the learned sequence identifier (benchmarks/sequence_identifier.py)
+driving the robot, beside the ``descriptor`` identifier, on the same new robots (evaluate_online's
+robots and noise stream): nothing trained on the robot, no reward, 40 env steps per episode.
+
+    python benchmarks/sequence_online.py CONFIG RUN/seed_0 ROBOT [ROBOT ...] --model DIR [--episodes 200]
+        [--derive NAME=BASE:key=val,...]   (DIR: sequence_r2.py --save DIR, on the same seed folder)
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+import derived_robots
+from sequence_identifier import group_of, load, sequence_first_episode
+from bullet_transfer.adapt.estimator import load_estimator
+from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online
+from bullet_transfer.config import load_config
+from bullet_transfer.pipeline.artifacts import load_seed
+from bullet_transfer.pipeline.layout import SeedFolder
+
+
+def cell(x: np.ndarray) -> str:
+    return f"{x.mean():.3f}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("config")
+    ap.add_argument("seed_dir")
+    ap.add_argument("robots", nargs="+")
+    ap.add_argument("--model", required=True, help="sequence_r2.py --save DIR of this seed folder")
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--no-descriptor", action="store_true")
+    derived_robots.add_derive_argument(ap)
+    args = ap.parse_args(argv)
+    folder = SeedFolder(args.seed_dir)
+    model, folder_cfg, seed = load_seed(folder)
+    cfg = derived_robots.with_derived(load_config(args.config), args.derive)
+    if [p.sensor for p in cfg.pretrain_profiles] != [p.sensor for p in folder_cfg.pretrain_profiles]:
+        sys.exit(f"{args.seed_dir}: not pretrained on {args.config}'s grid")
+    estimator, _ = load_estimator(folder.estimator)
+    named = {p.name: p for p in cfg.hardware}
+    print(f"| robot | identifier | first episode, tasks {', '.join(map(str, cfg.pretrain.tasks))} |")
+    print("|---|---|---|")
+    for name in args.robots:
+        if name not in named:
+            sys.exit(f"{name}: not a new robot of {args.config} (have: {', '.join(named)})")
+        profile = named[name]
+        net = load(args.model, group_of(cfg, profile))
+        got = sequence_first_episode(model, cfg, estimator, net, profile, args.episodes, seed)
+        print(f"| {name} | sequence | {' / '.join(cell(r) for r in got)} |", flush=True)
+        if not args.no_descriptor:
+            res = evaluate_online(model, cfg, estimator, profile, args.episodes, seed, carry=False,
+                                  **DescriptorIdentifier().modes(cfg))
+            print(f"| {name} | descriptor | {' / '.join(cell(r) for r in res.first)} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
