@@ -257,11 +257,15 @@ def add_training_arguments(ap: argparse.ArgumentParser) -> None:
 
 class SequenceReader(StreamFeatures):
     """The GRU reading the stream as it comes, as run_online's ``odometry``: one GRU step per
-    reading; ``rebuild`` sets the bias posterior to the GRU's."""
+    reading; ``rebuild`` sets the bias posterior to the GRU's. ``exact``: parts ("bias",
+    "heading", "drive") whose reading is replaced by the robot's true value (a diagnosis of which
+    part loses the episode; an identifier may not read them)."""
 
-    def __init__(self, batch: NavBatch, diff_accel_limit: float, net: SequenceIdentifier, position_scale: float):
+    def __init__(self, batch: NavBatch, diff_accel_limit: float, net: SequenceIdentifier, position_scale: float,
+                 exact: frozenset[str] = frozenset()):
         super().__init__(batch, diff_accel_limit, position_scale)
-        self.net = net
+        self.net, self.exact = net, exact
+        self.trace: list[tuple[int, float, float, float]] = []  # (t, bias RMS error, |heading error|, speed drive)
 
     def _advance(self, command: np.ndarray) -> None:
         with torch.no_grad():
@@ -270,6 +274,17 @@ class SequenceReader(StreamFeatures):
             mean, log_std = self.net.head(h[0]).chunk(2, -1)
         self.mean = (mean * self.net.sd + self.net.mu).double().numpy()
         self.std = (log_std.clamp(-5.0, 3.0).exp() * self.net.sd).double().numpy()
+        profiles = self.batch.profiles
+        if "bias" in self.exact:
+            self.mean[:, :2], self.std[:, :2] = [p.sensor.bias for p in profiles], 0.01
+        if "heading" in self.exact:
+            self.mean[:, 2] = [p.sensor.heading_bias for p in profiles]
+        if "drive" in self.exact:
+            self.mean[:, 4:6] = np.log(self.batch.command_scale / self.scale)
+        bias_error = self.mean[:, :2] - [p.sensor.bias for p in profiles]
+        heading_error = self.mean[:, 2] - [p.sensor.heading_bias for p in profiles]
+        self.trace.append((self.t, float(np.sqrt((bias_error ** 2).mean())), float(np.abs(heading_error).mean()),
+                           float(np.exp(self.mean[:, 4]).mean())))
 
     def start(self, observed_heading: np.ndarray | None = None) -> None:
         super().start()
@@ -336,7 +351,8 @@ class SequenceDrive:
         pass
 
 
-def sequence_first_episode(model, cfg, estimator, net, profile, episodes: int, seed: int) -> np.ndarray:
+def sequence_first_episode(model, cfg, estimator, net, profile, episodes: int, seed: int,
+                           exact: frozenset[str] = frozenset(), trace: list | None = None) -> np.ndarray:
     """(tasks, episodes) first-episode successes with the GRU's helpers (evaluate_online's robots
     and noise stream: the same seeds, a fresh robot per episode)."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
@@ -345,13 +361,16 @@ def sequence_first_episode(model, cfg, estimator, net, profile, episodes: int, s
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     out = np.zeros((len(tasks), episodes), bool)
     try:
-        reader = SequenceReader(batch, ec.diff_accel_limit, net, model.spec.position_scale)
+        reader = SequenceReader(batch, ec.diff_accel_limit, net, model.spec.position_scale, exact)
         dc = cfg.identification.descriptor  # the descriptor's acting latent: hull or profile anchor
         modes = {"calibrate": True, "odometry": reader, "path_heading": SequenceHeading(reader),
                  "drive_fit": SequenceDrive(reader, cfg), "anchor": dc.anchor, "anchor_margin": dc.anchor_margin}
         for i, t in enumerate(tasks):
+            reader.trace = []
             out[i] = run_online(model, batch, np.full(episodes, t), task_latent(model, cfg, t, episodes),
                                 estimator, to_latent, prior, ec.diff_accel_limit, **modes).success
+            if trace is not None:
+                trace.append(reader.trace)
     finally:
         batch.close()
     return out

@@ -3,7 +3,8 @@ driving the robot, beside the ``descriptor`` identifier, on the same new robots 
 robots and noise stream): nothing trained on the robot, no reward, 40 env steps per episode.
 
     python benchmarks/sequence_online.py CONFIG RUN/seed_0 ROBOT [ROBOT ...] --model DIR [--episodes 200]
-        [--derive NAME=BASE:key=val,...]   (DIR: sequence_r2.py --save DIR, on the same seed folder)
+        [--derive NAME=BASE:key=val,...] [--exact bias,heading,drive]
+    (DIR: sequence_r2.py --save DIR, on the same seed folder; --exact: those parts given exactly)
 """
 
 from __future__ import annotations
@@ -34,6 +35,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--model", required=True, help="sequence_r2.py --save DIR of this seed folder")
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--no-descriptor", action="store_true")
+    ap.add_argument("--trace", default="", metavar="STEPS",
+                    help="comma-separated steps: print the GRU's errors after them (bias RMS, |heading|, speed drive)")
+    ap.add_argument("--exact", default="", metavar="PARTS",
+                    help="comma-separated parts (bias, heading, drive) the GRU is given exactly (a diagnosis)")
     derived_robots.add_derive_argument(ap)
     args = ap.parse_args(argv)
     folder = SeedFolder(args.seed_dir)
@@ -50,8 +55,18 @@ def main(argv: list[str] | None = None) -> None:
             sys.exit(f"{name}: not a new robot of {args.config} (have: {', '.join(named)})")
         profile = named[name]
         net = load(args.model, group_of(cfg, profile))
-        got = sequence_first_episode(model, cfg, estimator, net, profile, args.episodes, seed)
-        print(f"| {name} | sequence | {' / '.join(cell(r) for r in got)} |", flush=True)
+        exact = frozenset(filter(None, args.exact.split(",")))
+        if exact - {"bias", "heading", "drive"}:
+            sys.exit(f"--exact: parts are bias, heading, drive; got {args.exact!r}")
+        trace: list = []
+        got = sequence_first_episode(model, cfg, estimator, net, profile, args.episodes, seed, exact, trace)
+        label = "sequence" + (f" ({', '.join(sorted(exact))} exact)" if exact else "")
+        print(f"| {name} | {label} | {' / '.join(cell(r) for r in got)} |", flush=True)
+        for task, rows in zip(cfg.pretrain.tasks, trace):
+            for t, bias, heading, speed in rows:
+                if str(t) in args.trace.split(","):
+                    print(f"  task {task} after step {t}: bias RMS error {bias:.3f} m, |heading error| "
+                          f"{heading:.3f} rad, speed drive {speed:.3f}")
         if not args.no_descriptor:
             res = evaluate_online(model, cfg, estimator, profile, args.episodes, seed, carry=False,
                                   **DescriptorIdentifier().modes(cfg))
