@@ -62,10 +62,11 @@ class SequenceIdentifier(nn.Module):
         mean, log_std = self.head(h).chunk(2, -1)
         return mean, log_std.clamp(-5.0, 3.0)
 
-    def predict(self, x: torch.Tensor) -> torch.Tensor:
-        """(T + 1, B, FEATURES) -> (T + 1, B, out) in the descriptor's units."""
+    def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(T + 1, B, FEATURES) -> mean and std, each (T + 1, B, out), in the descriptor's units."""
         with torch.no_grad():
-            return self(x)[0] * self.sd + self.mu
+            mean, log_std = self(x)
+            return mean * self.sd + self.mu, log_std.exp() * self.sd
 
 
 class StreamFeatures(CommandOdometry):

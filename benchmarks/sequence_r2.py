@@ -7,7 +7,7 @@ tasks and acting z_e. ``--save DIR`` keeps each (drive, body) group's model as D
 benchmarks/sequence_online.py.
 
     python benchmarks/sequence_r2.py RUN/seed_0 --config configs/husky_grid.yaml
-        [--train-robots 8192] [--robots 256] [--fixed-drive 1.0] [--save DIR] [--no-descriptor]
+        [--train-robots 8192] [--robots 256] [--fixed-drive 1.0] [--save DIR | --load DIR] [--no-descriptor]
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 import descriptor_r2
-from sequence_identifier import COMPONENTS, add_training_arguments, fit, groups, rollout, save
+from sequence_identifier import COMPONENTS, add_training_arguments, fit, groups, load, rollout, save
 from bullet_transfer.pipeline.artifacts import load_seed
 from bullet_transfer.pipeline.layout import SeedFolder
 
@@ -36,6 +36,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--fixed-drive", type=float, metavar="GAIN")
     ap.add_argument("--steps", default="5,10,20,40", help="report R^2 after these steps")
     ap.add_argument("--groups", help="comma-separated (drive, body) groups by first profile name (default: all)")
+    ap.add_argument("--load", metavar="DIR", help="read each group's model from DIR/GROUP.pt instead of training it")
     ap.add_argument("--save", metavar="DIR", help="write each drive's trained model to DIR/DRIVE.pt")
     ap.add_argument("--no-descriptor", action="store_true", help="skip the descriptor's R^2")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE")
@@ -49,7 +50,10 @@ def main(argv: list[str] | None = None) -> None:
             continue
         t0 = time.time()
         drive = bases[0].drive
-        net, n_train, loss, t_data = fit(model, cfg, bases, args)
+        if args.load:
+            net, n_train, loss, t_data = load(args.load, group), 0, float("nan"), 0.0
+        else:
+            net, n_train, loss, t_data = fit(model, cfg, bases, args)
         if args.save:
             save(net, args.save, group)
         # the test robots: descriptor_r2's, with its acting z_e and tasks drawn in its order
@@ -61,7 +65,7 @@ def main(argv: list[str] | None = None) -> None:
         acting = model.hw_embedding.mean.detach()[trng.choice(same, args.robots)] + 0.5 * noise
         tasks = np.asarray(cfg.pretrain.tasks)[trng.integers(0, len(cfg.pretrain.tasks), args.robots)]
         f, truth = rollout(model, cfg, bots, acting, tasks, trng, deterministic=True)
-        pred = net.predict(f).numpy()
+        pred, pred_std = (x.numpy() for x in net.predict(f))
         varies = [k for k in range(len(COMPONENTS)) if truth[:, k].std() > 1e-9]
         print(f"\n{args.seed_dir} {group} ({drive}): {n_train} training robots ({t_data:.0f} s), "
               f"{args.iters} iterations ({time.time() - t0 - t_data:.0f} s, last NLL {loss:.3f})")
@@ -71,8 +75,12 @@ def main(argv: list[str] | None = None) -> None:
             got = r2_rows(pred[t], truth, varies)
             print(f"| {t} | " + " | ".join(f"{got[COMPONENTS[k]]:.3f}" for k in varies) + " |")
         bias2 = descriptor_r2.r2(pred[-1, :, :2], truth[:, :2])
-        print(f"sequence model, last step: bias (2-D) {bias2:.3f}, noise variance "
-              f"{descriptor_r2.r2(np.exp(pred[-1, :, 3]), np.exp(truth[:, 3])):.3f}", flush=True)
+        # the variance: exp of the log's mean (the median), or the log-normal's mean (the least-squares estimate)
+        variance = np.exp(truth[:, 3])
+        median = descriptor_r2.r2(np.exp(pred[-1, :, 3]), variance)
+        mean = descriptor_r2.r2(np.exp(pred[-1, :, 3] + 0.5 * pred_std[-1, :, 3] ** 2), variance)
+        print(f"sequence model, last step: bias (2-D) {bias2:.3f}, noise variance {median:.3f} "
+              f"(as the log-normal's mean {mean:.3f})", flush=True)
         if not args.no_descriptor and first_of_drive:  # descriptor_r2 measures the drive's first profile's body
             got = descriptor_r2.measure(folder, model, cfg, drive, args)
             print("descriptor, last step: " + ", ".join(f"{k} {v:.3f}" for k, v in got.items()), flush=True)
