@@ -58,6 +58,16 @@ def robots(cfg, drive: str, n: int, rng: np.random.Generator, args, base=None) -
     return out
 
 
+def add_robot_arguments(ap: argparse.ArgumentParser) -> None:
+    """:func:`robots`' ranges and the seed of its draws."""
+    ap.add_argument("--bias-low", type=float, default=-0.5)
+    ap.add_argument("--bias-high", type=float, default=1.5)
+    ap.add_argument("--noise-low", type=float, default=0.25)
+    ap.add_argument("--noise-high", type=float, default=1.5)
+    ap.add_argument("--heading", type=float, default=0.4)
+    ap.add_argument("--seed", type=int, default=12345)
+
+
 def settings(folder: SeedFolder, cfg, args):
     """The folder's config ``cfg`` with the identification section of ``--config`` where given
     (its grid must be the folder's), else its own, which must have the descriptor's settings."""
@@ -107,12 +117,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("seed_dirs", nargs="+")
     ap.add_argument("--robots", type=int, default=256)
-    ap.add_argument("--bias-low", type=float, default=-0.5)
-    ap.add_argument("--bias-high", type=float, default=1.5)
-    ap.add_argument("--noise-low", type=float, default=0.25)
-    ap.add_argument("--noise-high", type=float, default=1.5)
-    ap.add_argument("--heading", type=float, default=0.4)
-    ap.add_argument("--seed", type=int, default=12345)
+    add_robot_arguments(ap)
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     ap.add_argument("--config", help="take the identification settings from this config file (its grid the folders')")
     ap.add_argument("--fixed-drive", type=float, metavar="GAIN",

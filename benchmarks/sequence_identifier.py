@@ -232,7 +232,10 @@ def save(net: SequenceIdentifier, folder: str, group: str) -> None:
 
 
 def load(folder: str, group: str) -> SequenceIdentifier:
-    payload = torch.load(Path(folder) / f"{group}.pt", weights_only=True)
+    path = Path(folder) / f"{group}.pt"
+    if not path.is_file():
+        raise SystemExit(f"{path}: no model of group {group!r} (benchmarks/sequence_r2.py --save {folder} writes one)")
+    payload = torch.load(path, weights_only=True)
     net = SequenceIdentifier(payload["hidden"])
     net.load_state_dict(payload["state"])
     return net.requires_grad_(False)
@@ -247,13 +250,8 @@ def add_training_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--hidden", type=int, default=64)
     ap.add_argument("--gain-low", type=float, default=0.6)
     ap.add_argument("--gain-high", type=float, default=1.5)
-    ap.add_argument("--bias-low", type=float, default=-0.5)
-    ap.add_argument("--bias-high", type=float, default=1.5)
-    ap.add_argument("--noise-low", type=float, default=0.25)
-    ap.add_argument("--noise-high", type=float, default=1.5)
-    ap.add_argument("--heading", type=float, default=0.4)
     ap.add_argument("--spike", type=float, default=0.0, help="training_robots' spike probability")
-    ap.add_argument("--seed", type=int, default=12345)
+    descriptor_r2.add_robot_arguments(ap)  # the test robots' ranges; the training robots' are wider
 
 
 class SequenceReader(StreamFeatures):

@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---|")
     for name in args.robots:
         if name not in named:
-            sys.exit(f"{name}: not a new robot of {args.config} (have: {', '.join(named)})")
+            sys.exit(f"{name}: not a robot of {args.config} (have: {', '.join(named)})")
         profile = named[name]
         net = load(args.model, group_of(cfg, profile))
         exact = frozenset(filter(None, args.exact.split(",")))
