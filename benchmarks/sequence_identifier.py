@@ -15,9 +15,10 @@ included), half get a fixed gain drawn over [--gain-low, --gain-high] (a new rob
 
 On a new robot (:func:`sequence_first_episode`) the GRU's reading at every step stands in for
 the descriptor's helpers in adapt/online.py's run_online: the bias posterior (z_e through the
-descriptor's acting latent, its anchor included, the rest of the estimate taken off the readings), the heading bias taken off the headings the
-policy sees, and the drive per axis, by which the commands are scaled to the pretraining's
-(identification.descriptor.drive's ``reference`` and ``compensate_up``). Noise matching is left
+descriptor's acting latent, its anchor included, the rest of the estimate taken off the
+readings), the heading bias taken off the headings the policy sees, and the drive per axis, by
+which the commands are scaled to the pretraining's (identification.descriptor.drive's
+``reference`` and ``compensate_up``). Noise matching is left
 out. Nothing is trained on the robot and no reward is read.
 """
 
@@ -226,16 +227,21 @@ def fit(model, cfg, bases: list, args) -> tuple[SequenceIdentifier, int, float, 
     return net, X.shape[1], loss, t_data
 
 
-def save(net: SequenceIdentifier, folder: str, group: str) -> None:
+def save(net: SequenceIdentifier, folder: str, group: str, seed_dir: str) -> None:
+    """DIR/GROUP.pt: the model, its width and the seed folder whose policy it was trained on."""
     Path(folder).mkdir(parents=True, exist_ok=True)
-    torch.save({"hidden": net.gru.hidden_size, "state": net.state_dict()}, Path(folder) / f"{group}.pt")
+    torch.save({"hidden": net.gru.hidden_size, "state": net.state_dict(), "seed_dir": str(Path(seed_dir).resolve())},
+               Path(folder) / f"{group}.pt")
 
 
-def load(folder: str, group: str) -> SequenceIdentifier:
+def load(folder: str, group: str, seed_dir: str) -> SequenceIdentifier:
+    """The model :func:`save` wrote for ``seed_dir``'s policy (a model of another folder is refused)."""
     path = Path(folder) / f"{group}.pt"
     if not path.is_file():
         raise SystemExit(f"{path}: no model of group {group!r} (benchmarks/sequence_r2.py --save {folder} writes one)")
     payload = torch.load(path, weights_only=True)
+    if payload.get("seed_dir") not in (None, str(Path(seed_dir).resolve())):
+        raise SystemExit(f"{path}: trained on {payload['seed_dir']}'s policy, not {seed_dir}'s")
     net = SequenceIdentifier(payload["hidden"])
     net.load_state_dict(payload["state"])
     return net.requires_grad_(False)

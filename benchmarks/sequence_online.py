@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> None:
         if name not in named:
             sys.exit(f"{name}: not a robot of {args.config} (have: {', '.join(named)})")
         profile = named[name]
-        net = load(args.model, group_of(cfg, profile))
+        net = load(args.model, group_of(cfg, profile), args.seed_dir)
         exact = frozenset(filter(None, args.exact.split(",")))
         if exact - {"bias", "heading", "drive"}:
             sys.exit(f"--exact: parts are bias, heading, drive; got {args.exact!r}")

@@ -51,11 +51,11 @@ def main(argv: list[str] | None = None) -> None:
         t0 = time.time()
         drive = bases[0].drive
         if args.load:
-            net, n_train, loss, t_data = load(args.load, group), 0, float("nan"), 0.0
+            net, n_train, loss, t_data = load(args.load, group, args.seed_dir), 0, float("nan"), 0.0
         else:
             net, n_train, loss, t_data = fit(model, cfg, bases, args)
         if args.save:
-            save(net, args.save, group)
+            save(net, args.save, group, args.seed_dir)
         # the test robots: descriptor_r2's, with its acting z_e and tasks drawn in its order
         trng = np.random.default_rng(args.seed)
         first_of_drive = next(p for p in cfg.pretrain_profiles if p.drive == drive) is bases[0]
