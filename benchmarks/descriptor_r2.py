@@ -44,7 +44,7 @@ def r2(estimate: np.ndarray, truth: np.ndarray) -> float:
 def robots(cfg, drive: str, n: int, rng: np.random.Generator, args, base=None) -> list:
     """``n`` robots on ``base`` (default: the grid's first ``drive`` profile), each with its own
     random descriptor over ``args``' ranges."""
-    base = base or next(p for p in cfg.pretrain_profiles if p.drive == drive)
+    base = base if base is not None else next(p for p in cfg.pretrain_profiles if p.drive == drive)
     if args.fixed_drive is not None:  # the spec sheet at this gain, no per-episode draw (as the new robots)
         base = dataclasses.replace(base, actuator=dataclasses.replace(
             base.actuator, gain=args.fixed_drive, speed_jitter=0.0, turn_jitter=0.0))
