@@ -83,16 +83,23 @@ def settings(folder: SeedFolder, cfg, args):
     return with_overrides(cfg, parse_overrides(args.set))
 
 
-def measure(folder: SeedFolder, model, cfg, drive: str, args) -> dict[str, float]:
-    estimator, _ = load_estimator(folder.estimator)
-    profiles = list(cfg.pretrain_profiles)
+def draws(model, cfg, drive: str, args, base=None):
+    """The measured robots (:func:`robots`), the WRONG z_e each acts with (a random same-drive
+    pretrained mean plus noise), their tasks and the generator their episodes go on drawing from."""
     rng = np.random.default_rng(args.seed)
-    bots = robots(cfg, drive, args.robots, rng, args)
-    same = [i for i, p in enumerate(profiles) if p.drive == drive]
+    bots = robots(cfg, drive, args.robots, rng, args, base)
+    same = [i for i, p in enumerate(cfg.pretrain_profiles) if p.drive == drive]
     hw_means = model.hw_embedding.mean.detach()
     noise = torch.randn(args.robots, hw_means.shape[1], generator=torch.Generator().manual_seed(args.seed))
     acting = hw_means[rng.choice(same, args.robots)] + 0.5 * noise
     tasks = np.asarray(cfg.pretrain.tasks)[rng.integers(0, len(cfg.pretrain.tasks), args.robots)]
+    return bots, acting, tasks, rng
+
+
+def measure(folder: SeedFolder, model, cfg, drive: str, args) -> dict[str, float]:
+    estimator, _ = load_estimator(folder.estimator)
+    profiles = list(cfg.pretrain_profiles)
+    bots, acting, tasks, rng = draws(model, cfg, drive, args)
     grid_tasks = [list(cfg.pretrain.tasks).index(int(t)) for t in tasks]
     flat = GaussianPosterior.from_moments(torch.zeros(args.robots, 2), torch.full((args.robots, 2), 1e3))
     batch = NavBatch(cfg, bots, rng=rng)

@@ -58,16 +58,17 @@ class SequenceIdentifier(nn.Module):
         self.register_buffer("mu", torch.zeros(out))
         self.register_buffer("sd", torch.ones(out))
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h, _ = self.gru(self.inp(x))
+    def forward(self, x: torch.Tensor, hidden: torch.Tensor | None = None):
+        """(steps, B, FEATURES) -> standardised mean and log std (steps, B, out), and the GRU's state."""
+        h, hidden = self.gru(self.inp(x), hidden)
         mean, log_std = self.head(h).chunk(2, -1)
-        return mean, log_std.clamp(-5.0, 3.0)
+        return mean, log_std.clamp(-5.0, 3.0), hidden
 
-    def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(T + 1, B, FEATURES) -> mean and std, each (T + 1, B, out), in the descriptor's units."""
+    def predict(self, x: torch.Tensor, hidden: torch.Tensor | None = None):
+        """:meth:`forward` in the descriptor's units: mean and std (steps, B, out), and the state."""
         with torch.no_grad():
-            mean, log_std = self(x)
-            return mean * self.sd + self.mu, log_std.exp() * self.sd
+            mean, log_std, hidden = self(x, hidden)
+            return mean * self.sd + self.mu, log_std.exp() * self.sd, hidden
 
 
 class StreamFeatures(CommandOdometry):
@@ -194,7 +195,7 @@ def train(net: SequenceIdentifier, X: torch.Tensor, Y: torch.Tensor, iters: int,
     loss = torch.tensor(0.0)
     for it in range(iters):
         idx = torch.randint(0, X.shape[1], (minibatch,), generator=gen)
-        mean, log_std = net(X[:, idx])
+        mean, log_std, _ = net(X[:, idx])
         loss = (0.5 * ((target[idx] - mean) / log_std.exp()) ** 2 + log_std).mean()
         opt.zero_grad()
         loss.backward()
@@ -273,12 +274,9 @@ class SequenceReader(StreamFeatures):
         self.trace: list[tuple[int, float, float, float]] = []  # (t, bias RMS error, |heading error|, speed drive)
 
     def _advance(self, command: np.ndarray) -> None:
-        with torch.no_grad():
-            x = self.net.inp(torch.tensor(self.frame(command)[None], dtype=torch.float32))
-            h, self.hidden = self.net.gru(x, self.hidden)
-            mean, log_std = self.net.head(h[0]).chunk(2, -1)
-        self.mean = (mean * self.net.sd + self.net.mu).double().numpy()
-        self.std = (log_std.clamp(-5.0, 3.0).exp() * self.net.sd).double().numpy()
+        mean, std, self.hidden = self.net.predict(torch.tensor(self.frame(command)[None], dtype=torch.float32),
+                                                  self.hidden)
+        self.mean, self.std = mean[0].double().numpy(), std[0].double().numpy()
         profiles = self.batch.profiles
         if "bias" in self.exact:
             self.mean[:, :2], self.std[:, :2] = [p.sensor.bias for p in profiles], 0.01
@@ -325,9 +323,6 @@ class SequenceHeading:
     def bias_at(self, t: int) -> np.ndarray:
         return np.where(self.reader.batch.holonomic, 0.0, self.reader.mean[:, 2]) + self.base
 
-    def close(self) -> None:
-        pass
-
 
 class SequenceDrive:
     """run_online's ``drive_fit``: each differential robot's commands scaled to the pretraining's
@@ -351,9 +346,6 @@ class SequenceDrive:
 
     def slot_gains(self, n: int) -> np.ndarray:
         return np.exp(self.reader.mean[:, 4])
-
-    def close(self) -> None:
-        pass
 
 
 def sequence_first_episode(model, cfg, estimator, net, profile, episodes: int, seed: int,

@@ -16,7 +16,6 @@ import argparse
 import time
 
 import numpy as np
-import torch
 
 import descriptor_r2
 from sequence_identifier import COMPONENTS, add_training_arguments, fit, groups, load, rollout, save
@@ -57,15 +56,11 @@ def main(argv: list[str] | None = None) -> None:
         if args.save:
             save(net, args.save, group, args.seed_dir)
         # the test robots: descriptor_r2's, with its acting z_e and tasks drawn in its order
-        trng = np.random.default_rng(args.seed)
         first_of_drive = next(p for p in cfg.pretrain_profiles if p.drive == drive) is bases[0]
-        bots = descriptor_r2.robots(cfg, drive, args.robots, trng, args, bases[0])
-        same = [i for i, p in enumerate(cfg.pretrain_profiles) if p.drive == drive]
-        noise = torch.randn(args.robots, model.hw_embedding.mean.shape[1], generator=torch.Generator().manual_seed(args.seed))
-        acting = model.hw_embedding.mean.detach()[trng.choice(same, args.robots)] + 0.5 * noise
-        tasks = np.asarray(cfg.pretrain.tasks)[trng.integers(0, len(cfg.pretrain.tasks), args.robots)]
+        bots, acting, tasks, trng = descriptor_r2.draws(model, cfg, drive, args, bases[0])
         f, truth = rollout(model, cfg, bots, acting, tasks, trng, deterministic=True)
-        pred, pred_std = (x.numpy() for x in net.predict(f))
+        pred, pred_std, _ = net.predict(f)
+        pred, pred_std = pred.numpy(), pred_std.numpy()
         varies = [k for k in range(len(COMPONENTS)) if truth[:, k].std() > 1e-9]
         print(f"\n{args.seed_dir} {group} ({drive}): {n_train} training robots ({t_data:.0f} s), "
               f"{args.iters} iterations ({time.time() - t0 - t_data:.0f} s, last NLL {loss:.3f})")
