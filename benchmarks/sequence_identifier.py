@@ -34,9 +34,10 @@ import torch
 from torch import nn
 
 import descriptor_r2
-from bullet_transfer.adapt.drive_fit import pretrained_scale, spec_scale
+from bullet_transfer.adapt.drive_fit import DriveFit, pretrained_scale, spec_scale
 from bullet_transfer.adapt.estimator import BiasToLatent, centroid_prior
 from bullet_transfer.adapt.online import run_online
+from bullet_transfer.adapt.sensor_fit import pretrained_heading_std
 from bullet_transfer.core import seeds
 from bullet_transfer.envs.correction import CommandOdometry
 from bullet_transfer.envs.nav_batch import NavBatch
@@ -371,3 +372,36 @@ def sequence_first_episode(model, cfg, estimator, net, profile, episodes: int, s
     finally:
         batch.close()
     return out
+
+
+class SequenceDriveFit(DriveFit):
+    """The descriptor's drive fit (its shadows, one per candidate gain, on which its shadow
+    odometry, path heading and compensation all read ``posterior``) with its weights over the
+    candidates taken from the GRU's speed drive instead (``mode`` "replace": a Gaussian in log gain
+    at the GRU's mean and std) or from both ("product": that times the fit's own heading
+    likelihood). The GRU reads the same stream as the robot is sent it, one step per reading."""
+
+    def __init__(self, batch: NavBatch, cfg, net: SequenceIdentifier, position_scale: float, mode: str):
+        if mode not in ("replace", "product"):
+            raise ValueError(f"mode must be 'replace' or 'product', got {mode!r}")
+        drive = cfg.identification.descriptor.drive
+        super().__init__(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles), drive.prior_std,
+                         drive.compensation_quantile, drive.reference, drive.compensate_up, drive.carry_over)
+        self.mode = mode
+        self.reader = SequenceReader(batch, cfg.estimator.diff_accel_limit, net, position_scale)
+
+    def start(self, batch: NavBatch) -> None:
+        super().start(batch)
+        self.reader.start()
+
+    def step(self, sent: np.ndarray, batch: NavBatch) -> None:
+        super().step(sent, batch)
+        self.reader.step(sent)
+
+    def posterior(self) -> np.ndarray:
+        mean, std = self.reader.mean[self.slots, 4:5], self.reader.std[self.slots, 4:5]
+        logp = -0.5 * ((np.log(self.gains)[None] - mean) / std) ** 2
+        if self.mode == "product":
+            logp = logp + np.log(np.maximum(super().posterior(), 1e-300))
+        w = np.exp(logp - logp.max(1, keepdims=True))
+        return w / w.sum(1, keepdims=True)

@@ -3,8 +3,10 @@ driving the robot, beside the ``descriptor`` identifier, on the same new robots 
 robots and noise stream): nothing trained on the robot, no reward, 40 env steps per episode.
 
     python benchmarks/sequence_online.py CONFIG RUN/seed_0 ROBOT [ROBOT ...] --model DIR [--episodes 200]
-        [--derive NAME=BASE:key=val,...] [--exact bias,heading,drive]
-    (DIR: sequence_r2.py --save DIR, on the same seed folder; --exact: those parts given exactly)
+        [--derive NAME=BASE:key=val,...] [--exact bias,heading,drive] [--hybrid replace,product]
+    (DIR: sequence_r2.py --save DIR, on the same seed folder; --exact: those parts given exactly;
+    --hybrid: the descriptor with its drive fit's weights over the gains from the GRU's speed drive,
+    replacing or multiplying its own, first episode and carried over)
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import sys
 import numpy as np
 
 import derived_robots
-from sequence_identifier import group_of, load, sequence_first_episode
+from sequence_identifier import SequenceDriveFit, group_of, load, sequence_first_episode
 from bullet_transfer.adapt.estimator import load_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online
 from bullet_transfer.config import load_config
@@ -39,6 +41,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="comma-separated steps: print the GRU's errors after them (bias RMS, |heading|, speed drive)")
     ap.add_argument("--exact", default="", metavar="PARTS",
                     help="comma-separated parts (bias, heading, drive) the GRU is given exactly (a diagnosis)")
+    ap.add_argument("--hybrid", default="", metavar="MODES",
+                    help="comma-separated SequenceDriveFit modes (replace, product) run instead of the GRU alone")
     derived_robots.add_derive_argument(ap)
     args = ap.parse_args(argv)
     folder = SeedFolder(args.seed_dir)
@@ -58,6 +62,20 @@ def main(argv: list[str] | None = None) -> None:
         exact = frozenset(filter(None, args.exact.split(",")))
         if exact - {"bias", "heading", "drive"}:
             sys.exit(f"--exact: parts are bias, heading, drive; got {args.exact!r}")
+        for mode in filter(None, args.hybrid.split(",")):
+            def build(batch, mode=mode):
+                return SequenceDriveFit(batch, cfg, net, model.spec.position_scale, mode)
+            modes = {**DescriptorIdentifier().modes(cfg), "drive_fit": build}
+            res = evaluate_online(model, cfg, estimator, profile, args.episodes, seed, carry=True, **modes)
+            print(f"| {name} | descriptor, GRU drive ({mode}) | {' / '.join(cell(r) for r in res.first)} "
+                  f"(carried {' / '.join(cell(r) for r in res.carried)}) |", flush=True)
+        if args.hybrid:
+            if not args.no_descriptor:
+                res = evaluate_online(model, cfg, estimator, profile, args.episodes, seed, carry=True,
+                                      **DescriptorIdentifier().modes(cfg))
+                print(f"| {name} | descriptor | {' / '.join(cell(r) for r in res.first)} "
+                      f"(carried {' / '.join(cell(r) for r in res.carried)}) |", flush=True)
+            continue
         trace: list = []
         got = sequence_first_episode(model, cfg, estimator, net, profile, args.episodes, seed, exact, trace)
         label = "sequence" + (f" ({', '.join(sorted(exact))} exact)" if exact else "")

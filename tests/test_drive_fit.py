@@ -15,6 +15,7 @@ from torch.optim.optimizer import register_optimizer_step_post_hook
 from bullet_transfer.adapt.drive_fit import DriveFit, ReplayableOdometry, pretrained_scale, spec_scale
 from bullet_transfer.adapt.estimator import BiasToLatent, centroid_prior, new_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online, run_online
+from bullet_transfer.adapt.sensor_fit import pretrained_heading_std
 from bullet_transfer.config import ConfigError, load_config, with_overrides
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.ppo import pretraining_model
@@ -243,6 +244,40 @@ def test_the_descriptor_with_the_fit_trains_nothing_on_the_robot_bit_for_bit():
     assert steps == [] and all(torch.equal(before[k], after[k]) for k in before)
     assert res.first.shape == (4, 4) and res.carried.shape == (4, 4)
     assert res.drive_gain.shape == (4, 4) and np.all((res.drive_gain >= 0.5) & (res.drive_gain <= 2.0))
+
+
+def test_a_drive_fit_built_from_a_callable_stands_in_for_the_configs_and_is_closed():
+    """descriptor_helpers builds ``drive_fit`` given as a callable on the batch: the config's own
+    fit built that way runs bit for bit as the config's; a subclass with all its posterior on one
+    gain is what the shadows, the compensation and the reported gain then read; each is closed."""
+    cfg = with_overrides(load_config("mixed"), {"identification.descriptor.drive.gains": [0.7, 1.0, 1.4]})
+    modes, drive = DescriptorIdentifier().modes(cfg), cfg.identification.descriptor.drive
+    built: list[DriveFit] = []
+
+    class AtGain(DriveFit):
+        def posterior(self):
+            return np.tile(self.gains == 1.4, (len(self.slots), 1)).astype(float)
+
+    def factory(kind):
+        def build(batch):
+            built.append(kind(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles), drive.prior_std,
+                              drive.compensation_quantile, drive.reference, drive.compensate_up, drive.carry_over))
+            return built[-1]
+        return build
+
+    torch.manual_seed(0)
+    model = pretraining_model(cfg)
+    estimator = new_estimator(cfg.estimator, model.spec.position_scale)
+
+    def run(**extra):
+        return evaluate_online(model, cfg, estimator, _diff(cfg, 0.7), 2, seed=0, carry=False, **{**modes, **extra})
+
+    plain, same, at = run(), run(drive_fit=factory(DriveFit)), run(drive_fit=factory(AtGain))
+    np.testing.assert_array_equal(same.first, plain.first)
+    np.testing.assert_array_equal(same.drive_gain, plain.drive_gain)
+    assert np.all(plain.drive_gain < 1.3)  # the gain-0.7 robot's own fit
+    np.testing.assert_array_equal(at.drive_gain, 1.4)
+    assert [type(f) for f in built] == [DriveFit, AtGain] and all(f.shadow._closed for f in built)
 
 
 def test_evaluate_online_starts_only_the_carried_over_episodes_from_the_warm_episodes_fit(monkeypatch):

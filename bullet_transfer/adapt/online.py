@@ -240,14 +240,19 @@ def descriptor_helpers(batch: NavBatch, cfg: Config, modes: dict) -> Iterator[di
     (on the drive fit's shadows, where it is on; ``shadow_turn_std``, ``shadow_speed_std`` and
     ``shadow_speed_same_prior`` its corrections). ``heading_path`` True: one PathHeading
     (``heading_z`` and ``noise_prior_weight`` its settings; the shadow odometry's spec-sheet
-    shadows serve it too, where it has them), read anew in every episode."""
+    shadows serve it too, where it has them), read anew in every episode. ``drive_fit`` given as a
+    callable (batch -> DriveFit: a subclass with another posterior over the gains, say) is built on
+    ``batch`` in place of ``drive``'s."""
     modes = dict(modes)
     drive, path = modes.pop("drive", None), modes.pop("heading_path", False)
+    build_fit = modes.pop("drive_fit") if callable(modes.get("drive_fit")) else None
     shadow = modes.pop("shadow_odometry", False)
     corrections = {"turn_std": modes.pop("shadow_turn_std", 0.0), "speed_std": modes.pop("shadow_speed_std", 0.0),
                    "speed_same_prior": modes.pop("shadow_speed_same_prior", 0.0)}
     try:
-        if drive is not None and drive.gains:
+        if build_fit is not None:
+            modes["drive_fit"] = build_fit(batch)
+        elif drive is not None and drive.gains:
             modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
                                           drive.prior_std, drive.compensation_quantile, drive.reference,
                                           drive.compensate_up, drive.carry_over)
