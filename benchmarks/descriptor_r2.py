@@ -29,7 +29,8 @@ import numpy as np
 import torch
 
 from bullet_transfer.adapt.estimator import BiasToLatent, GaussianPosterior, load_estimator
-from bullet_transfer.adapt.online import DescriptorIdentifier, descriptor_helpers, run_online
+from bullet_transfer.adapt.descriptor_helpers import descriptor_helpers
+from bullet_transfer.adapt.online import DescriptorIdentifier, run_online
 from bullet_transfer.cli import parse_overrides
 from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.envs.nav_batch import NavBatch

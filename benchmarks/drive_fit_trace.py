@@ -27,7 +27,8 @@ import argparse
 import numpy as np
 
 from bullet_transfer.adapt.estimator import BiasToLatent, centroid_prior, load_estimator
-from bullet_transfer.adapt.online import DescriptorIdentifier, descriptor_helpers, run_online
+from bullet_transfer.adapt.descriptor_helpers import descriptor_helpers
+from bullet_transfer.adapt.online import DescriptorIdentifier, run_online
 from bullet_transfer.cli import parse_overrides
 from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.core import seeds

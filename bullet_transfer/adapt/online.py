@@ -9,24 +9,22 @@ z_e). ``train_estimator`` fits the estimator after pretraining, every pretrained
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from bullet_transfer.config import Config, HardwareProfile
-from bullet_transfer.config.identification import DescriptorConfig
 from bullet_transfer.core import seeds
 from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
 from bullet_transfer.adapt.estimator import (ActingLatent, BiasToLatent, GaussianPosterior, HardwareEstimator,
                                              centroid_prior, jittered, new_estimator, posterior_nll)
 from bullet_transfer.adapt.drive_fit import DriveFit, FittedOdometry
+from bullet_transfer.adapt.descriptor_helpers import descriptor_helpers
 from bullet_transfer.adapt.heading_fit import PathHeading, heading_reader
-from bullet_transfer.adapt.shadow_odometry import ShadowOdometry
-from bullet_transfer.adapt.sensor_fit import RunningNoise, pretrained_covariance, pretrained_heading_std
+from bullet_transfer.adapt.sensor_fit import RunningNoise, pretrained_covariance
 from bullet_transfer.envs.correction import CommandOdometry, CorrectionFilter, ObservationCorrection
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.adam import Adam
@@ -230,45 +228,6 @@ class OnlineResult:
     carried_env_steps: int
     warm_estimate: torch.Tensor | None = None  # (episodes, z_hw_dim): z_e after the carry-over's first episode
     drive_gain: np.ndarray | None = None       # (T, episodes): the drive fit's gain after each first episode
-
-
-@contextlib.contextmanager
-def descriptor_helpers(batch: NavBatch, cfg: Config, modes: dict) -> Iterator[dict]:
-    """run_online's keyword arguments from an identifier's ``modes(cfg)``, with the helpers they
-    name built on ``batch`` (and closed on the way out). ``drive`` (a DriveFitConfig; no gains: no
-    fit): one DriveFit, fitted anew in every episode. ``shadow_odometry`` True: one ShadowOdometry
-    (on the drive fit's shadows, where it is on; ``shadow_turn_std``, ``shadow_speed_std`` and
-    ``shadow_speed_same_prior`` its corrections). ``heading_path`` True: one PathHeading
-    (``heading_z`` and ``noise_prior_weight`` its settings; the shadow odometry's spec-sheet
-    shadows serve it too, where it has them), read anew in every episode. ``drive_fit`` given as a
-    callable (batch -> DriveFit: a subclass with another posterior over the gains, say) is built on
-    ``batch`` in place of ``drive``'s."""
-    modes = dict(modes)
-    drive, path = modes.pop("drive", None), modes.pop("heading_path", False)
-    build_fit = modes.pop("drive_fit") if callable(modes.get("drive_fit")) else None
-    shadow = modes.pop("shadow_odometry", False)
-    corrections = {"turn_std": modes.pop("shadow_turn_std", 0.0), "speed_std": modes.pop("shadow_speed_std", 0.0),
-                   "speed_same_prior": modes.pop("shadow_speed_same_prior", 0.0)}
-    try:
-        if build_fit is not None:
-            modes["drive_fit"] = build_fit(batch)
-        elif drive is not None and drive.gains:
-            modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
-                                          drive.prior_std, drive.compensation_quantile, drive.reference,
-                                          drive.compensate_up, drive.carry_over)
-        if shadow:
-            modes["odometry"] = ShadowOdometry(batch, cfg.estimator.diff_accel_limit, modes.get("drive_fit"),
-                                               **corrections)
-        if path:
-            modes["path_heading"] = PathHeading.from_config(
-                batch, cfg, modes.get("heading_z", 3.0),
-                modes.get("noise_prior_weight") or DescriptorConfig.noise_weight, modes.get("drive_fit"),
-                modes["odometry"].shadow if shadow else None)
-        yield modes
-    finally:
-        for helper in ("odometry", "path_heading", "drive_fit"):
-            if modes.get(helper) is not None:
-                modes[helper].close()
 
 
 def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
