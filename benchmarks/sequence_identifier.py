@@ -45,7 +45,7 @@ from bullet_transfer.learn.adam import Adam
 from bullet_transfer.learn.latents import task_latent
 
 COMPONENTS = ("bias x", "bias y", "heading bias", "log noise variance", "log speed", "log turn rate")
-FEATURES = 11  # StreamFeatures.frame
+FEATURES = 14  # StreamFeatures.frame
 
 
 class SequenceIdentifier(nn.Module):
@@ -86,6 +86,7 @@ class StreamFeatures(CommandOdometry):
     def start(self, observed_heading: np.ndarray | None = None) -> None:
         super().start(self.batch.reading[:, 2])
         self.t, self.sum_residual = 0, np.zeros((self.batch.n, 2))
+        self.last_residual, self.last_heading = None, None
 
     def reheading(self, observed_heading: np.ndarray) -> None:
         pass  # the frames read the raw headings
@@ -96,7 +97,9 @@ class StreamFeatures(CommandOdometry):
         return self.xy
 
     def frame(self, command: np.ndarray) -> np.ndarray:
-        """(B, FEATURES): residual, its mean so far, the heading read (cos, sin, raw), the command, t / T, first."""
+        """(B, FEATURES): residual, its mean so far, the heading read (cos, sin, raw), the command,
+        t / T, first, and the step's increments: of the residual (the sensor noise's own, where the
+        drive drifts slowly) and of the heading read (the turn the command made)."""
         r = self.batch.reading
         residual = (r[:, :2] - self.xy) / self.position_scale
         self.sum_residual += residual
@@ -105,6 +108,10 @@ class StreamFeatures(CommandOdometry):
         f[:, 4], f[:, 5], f[:, 6] = np.cos(r[:, 2]), np.sin(r[:, 2]), r[:, 2]
         f[:, 7:9] = np.clip(command, -1.0, 1.0)
         f[:, 9], f[:, 10] = self.t / self.batch.episode_length, float(self.t == 0)
+        first = self.last_residual is None
+        f[:, 11:13] = 0.0 if first else residual - self.last_residual
+        f[:, 13] = 0.0 if first else np.angle(np.exp(1j * (r[:, 2] - self.last_heading)))
+        self.last_residual, self.last_heading = residual.copy(), r[:, 2].copy()
         return f
 
 
@@ -232,7 +239,8 @@ def fit(model, cfg, bases: list, args) -> tuple[SequenceIdentifier, int, float, 
 def save(net: SequenceIdentifier, folder: str, group: str, seed_dir: str) -> None:
     """DIR/GROUP.pt: the model, its width and the seed folder whose policy it was trained on."""
     Path(folder).mkdir(parents=True, exist_ok=True)
-    torch.save({"hidden": net.gru.hidden_size, "state": net.state_dict(), "seed_dir": str(Path(seed_dir).resolve())},
+    torch.save({"hidden": net.gru.hidden_size, "features": FEATURES, "state": net.state_dict(),
+                "seed_dir": str(Path(seed_dir).resolve())},
                Path(folder) / f"{group}.pt")
 
 
@@ -244,6 +252,9 @@ def load(folder: str, group: str, seed_dir: str) -> SequenceIdentifier:
     payload = torch.load(path, weights_only=True)
     if payload.get("seed_dir") not in (None, str(Path(seed_dir).resolve())):
         raise SystemExit(f"{path}: trained on {payload['seed_dir']}'s policy, not {seed_dir}'s")
+    if payload.get("features", 11) != FEATURES:
+        raise SystemExit(f"{path}: a model over {payload.get('features', 11)} features per frame, not {FEATURES} "
+                         "(written by an older sequence_identifier.py: train it again)")
     net = SequenceIdentifier(payload["hidden"])
     net.load_state_dict(payload["state"])
     return net.requires_grad_(False)
@@ -389,14 +400,18 @@ class SequenceDriveFit(DriveFit):
                          drive.compensation_quantile, drive.reference, drive.compensate_up, drive.carry_over)
         self.mode = mode
         self.reader = SequenceReader(batch, cfg.estimator.diff_accel_limit, net, position_scale)
+        self.trace: list[list[tuple[int, float, float]]] = []  # per episode: (step, heading fit's gain, GRU's speed)
 
     def start(self, batch: NavBatch) -> None:
         super().start(batch)
         self.reader.start()
+        self.trace.append([])
 
     def step(self, sent: np.ndarray, batch: NavBatch) -> None:
         super().step(sent, batch)
         self.reader.step(sent)
+        own = DriveFit.posterior(self) @ self.gains
+        self.trace[-1].append((self.count, float(own.mean()), float(np.exp(self.reader.mean[self.slots, 4]).mean())))
 
     def posterior(self) -> np.ndarray:
         mean, std = self.reader.mean[self.slots, 4:5], self.reader.std[self.slots, 4:5]

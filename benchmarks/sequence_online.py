@@ -63,12 +63,19 @@ def main(argv: list[str] | None = None) -> None:
         if exact - {"bias", "heading", "drive"}:
             sys.exit(f"--exact: parts are bias, heading, drive; got {args.exact!r}")
         for mode in filter(None, args.hybrid.split(",")):
+            fits: list[SequenceDriveFit] = []
+
             def build(batch, mode=mode):
-                return SequenceDriveFit(batch, cfg, net, model.spec.position_scale, mode)
+                fits.append(SequenceDriveFit(batch, cfg, net, model.spec.position_scale, mode))
+                return fits[-1]
             modes = {**DescriptorIdentifier().modes(cfg), "drive_fit": build}
             res = evaluate_online(model, cfg, estimator, profile, args.episodes, seed, carry=True, **modes)
             print(f"| {name} | descriptor, GRU drive ({mode}) | {' / '.join(cell(r) for r in res.first)} "
                   f"(carried {' / '.join(cell(r) for r in res.carried)}) |", flush=True)
+            for i, task in enumerate(cfg.pretrain.tasks):  # episodes: the warm one, then first and carried per task
+                for t, own, gru in fits[0].trace[1 + 2 * i]:
+                    if str(t) in args.trace.split(","):
+                        print(f"  task {task} after step {t}: mean gain, heading fit {own:.3f}, GRU speed drive {gru:.3f}")
         if args.hybrid:
             if not args.no_descriptor:
                 res = evaluate_online(model, cfg, estimator, profile, args.episodes, seed, carry=True,
