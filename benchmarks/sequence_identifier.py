@@ -4,7 +4,8 @@ acting with a wrong z_e) and benchmarks/sequence_online.py (success on new robot
 
 The model is a GRU over the robot's stream, one frame per reading (:class:`StreamFeatures`): the
 reading's residual against the command odometry at the SPEC SHEET's drive and its mean so far,
-the heading read, the command that moved the robot there, and t / T. At every step it outputs a
+the heading read, the command that moved the robot there, t / T, and the step's increments of the
+residual and of the heading read. At every step it outputs a
 diagonal Gaussian over the descriptor: sensor bias (x, y), heading bias, log noise variance, log
 drive per axis (speed, turn rate: the episode's drive over the spec sheet's). One model per
 (drive, body) of the grid, trained after pretraining with every pretrained network frozen, on
@@ -19,7 +20,8 @@ descriptor's acting latent, its anchor included, the rest of the estimate taken 
 readings), the heading bias taken off the headings the policy sees, and the drive per axis, by
 which the commands are scaled to the pretraining's (identification.descriptor.drive's
 ``reference`` and ``compensate_up``). Noise matching is left
-out. Nothing is trained on the robot and no reward is read.
+out. Nothing is trained on the robot and no reward is read. :class:`SequenceDriveFit` instead keeps
+the descriptor whole and gives its drive fit the GRU's speed drive (sequence_online.py ``--hybrid``).
 """
 
 from __future__ import annotations
