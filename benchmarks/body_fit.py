@@ -194,6 +194,8 @@ def main(argv: list[str] | None = None) -> None:
     estimator, _ = load_estimator(folder.estimator)
     named = {p.name: p for p in cfg.hardware}
     steps = [int(s) for s in args.steps.split(",")]
+    if not all(1 <= t <= cfg.episode_length for t in steps):
+        sys.exit(f"--steps: each between 1 and the episode's {cfg.episode_length} steps; got {args.steps!r}")
     if args.success:
         print(f"| robot | identifier | first episode, tasks {', '.join(map(str, cfg.pretrain.tasks))} | carried over |")
         print("|---|---|---|---|")

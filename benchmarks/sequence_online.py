@@ -45,6 +45,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="comma-separated SequenceDriveFit modes (replace, product) run instead of the GRU alone")
     derived_robots.add_derive_argument(ap)
     args = ap.parse_args(argv)
+    if set(filter(None, args.hybrid.split(","))) - {"replace", "product"}:
+        sys.exit(f"--hybrid: modes are replace, product; got {args.hybrid!r}")
     folder = SeedFolder(args.seed_dir)
     model, folder_cfg, seed = load_seed(folder)
     cfg = derived_robots.with_derived(load_config(args.config), args.derive)
