@@ -107,7 +107,7 @@ class BodyDriveFit(DriveFit):
         self.shadow.close()
         episode_mean = drive.reference == "episode_mean"
         profiles = [batch.profiles[s] for s in self.slots]
-        self.bodies, G = bodies, self.K
+        G = self.K
         self.body_reference = np.array([[pretrained_scale(cfg.pretrain_profiles, dataclasses.replace(p, body=b), episode_mean)
                                          for p in profiles] for b in bodies])  # (bodies, n, 2)
         self.gains = np.tile(self.gains, len(bodies))  # candidate k: body k // G, gain gains[k % G]
@@ -118,10 +118,6 @@ class BodyDriveFit(DriveFit):
                                            for p in profiles for b in bodies for g in self.gains[:G]],
                                tasks=batch.tasks, rng=np.random.default_rng(0))
         self.G = G
-
-    def body_posterior(self) -> np.ndarray:
-        """(n, bodies) the posterior's marginal over the bodies."""
-        return self.posterior().reshape(len(self.slots), len(self.bodies), self.G).sum(2)
 
     def compensation(self) -> np.ndarray:
         post = self.posterior()
