@@ -31,10 +31,9 @@ import types
 import numpy as np
 
 import derived_robots
-from bullet_transfer.adapt.drive_fit import DriveFit, pretrained_scale, shadow_profile
+from bullet_transfer.adapt.drive_fit import DriveFit, fit_settings, pretrained_scale, shadow_profile
 from bullet_transfer.adapt.estimator import load_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online
-from bullet_transfer.adapt.sensor_fit import pretrained_heading_std
 from bullet_transfer.config import load_config
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.pipeline.artifacts import load_seed
@@ -48,28 +47,29 @@ def body_name(body) -> str:
 
 def log_evidence(fit: DriveFit) -> np.ndarray:
     """(n,) log of the fit's heading likelihood summed over its candidate gains under its prior
-    (DriveFit.posterior's terms, not normalised: every body has the same gains and prior)."""
-    n = max(fit.count, 1)
-    rss = fit.sum_e2 - fit.sum_e ** 2 / n
-    logp = fit.episode_log_prior - 0.5 * rss / fit.sigma ** 2
+    (not normalised: every body has the same gains and prior)."""
+    logp = fit.log_weights()
     top = logp.max(1, keepdims=True)
     return (top + np.log(np.exp(logp - top).sum(1, keepdims=True)))[:, 0]
 
 
 class BodyWatch(DriveFit):
-    """The configured drive fit, with one side fit per candidate body (``bodies``) stepped beside
-    it; ``trace`` per episode: (step, (n, bodies) posterior over the bodies)."""
+    """The configured drive fit, with one side fit per other candidate body (``bodies``; the
+    batch's own body is this fit) stepped beside it; ``trace`` per episode: (step, (n, bodies)
+    posterior over the bodies)."""
 
     def __init__(self, batch, cfg, bodies: list):
-        drive = cfg.identification.descriptor.drive
-        settings = (drive.gains, pretrained_heading_std(cfg.pretrain_profiles), drive.prior_std,
-                    drive.compensation_quantile, drive.reference, drive.compensate_up, drive.carry_over)
+        settings = fit_settings(cfg.identification.descriptor.drive, cfg.pretrain_profiles)
         super().__init__(batch, *settings)
-        self.side = []
+        self.fits: list[DriveFit] = []  # one per body, in ``bodies``' order
         for body in bodies:
+            if all(p.body == body for p in batch.profiles):
+                self.fits.append(self)
+                continue
             view = types.SimpleNamespace(holonomic=batch.holonomic, cfg=batch.cfg, tasks=batch.tasks,
                                          profiles=[dataclasses.replace(p, body=body) for p in batch.profiles])
-            self.side.append(DriveFit(view, *settings))
+            self.fits.append(DriveFit(view, *settings))
+        self.side = [fit for fit in self.fits if fit is not self]
         self.trace: list[list[tuple[int, np.ndarray]]] = []
 
     def start(self, batch) -> None:
@@ -82,7 +82,7 @@ class BodyWatch(DriveFit):
         super().step(sent, batch)
         for fit in self.side:
             fit.step(sent, batch)
-        logs = np.stack([log_evidence(fit) for fit in self.side], 1)
+        logs = np.stack([log_evidence(fit) for fit in self.fits], 1)
         w = np.exp(logs - logs.max(1, keepdims=True))
         self.trace[-1].append((self.count, w / w.sum(1, keepdims=True)))
 
@@ -100,8 +100,7 @@ class BodyDriveFit(DriveFit):
 
     def __init__(self, batch, cfg, bodies: list):
         drive = cfg.identification.descriptor.drive
-        super().__init__(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles), drive.prior_std,
-                         drive.compensation_quantile, drive.reference, drive.compensate_up, drive.carry_over)
+        super().__init__(batch, *fit_settings(drive, cfg.pretrain_profiles))
         if self.shadow is None:
             return
         self.shadow.close()

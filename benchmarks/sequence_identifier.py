@@ -36,10 +36,9 @@ import torch
 from torch import nn
 
 import descriptor_r2
-from bullet_transfer.adapt.drive_fit import DriveFit, pretrained_scale, spec_scale
+from bullet_transfer.adapt.drive_fit import DriveFit, fit_settings, pretrained_scale, spec_scale
 from bullet_transfer.adapt.estimator import BiasToLatent, centroid_prior
 from bullet_transfer.adapt.online import run_online
-from bullet_transfer.adapt.sensor_fit import pretrained_heading_std
 from bullet_transfer.core import seeds
 from bullet_transfer.envs.correction import CommandOdometry
 from bullet_transfer.envs.nav_batch import NavBatch
@@ -397,9 +396,7 @@ class SequenceDriveFit(DriveFit):
     def __init__(self, batch: NavBatch, cfg, net: SequenceIdentifier, position_scale: float, mode: str):
         if mode not in ("replace", "product"):
             raise ValueError(f"mode must be 'replace' or 'product', got {mode!r}")
-        drive = cfg.identification.descriptor.drive
-        super().__init__(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles), drive.prior_std,
-                         drive.compensation_quantile, drive.reference, drive.compensate_up, drive.carry_over)
+        super().__init__(batch, *fit_settings(cfg.identification.descriptor.drive, cfg.pretrain_profiles))
         self.mode = mode
         self.reader = SequenceReader(batch, cfg.estimator.diff_accel_limit, net, position_scale)
         self.trace: list[list[tuple[int, float, float]]] = []  # per episode: (step, heading fit's gain, GRU's speed)

@@ -29,6 +29,12 @@ def cell(x: np.ndarray) -> str:
     return f"{x.mean():.3f}"
 
 
+def row(name: str, label: str, res, carried: bool) -> str:
+    """A table row of evaluate_online's result: first episodes, with the carried-over ones where run."""
+    tail = f" (carried {' / '.join(cell(r) for r in res.carried)})" if carried else ""
+    return f"| {name} | {label} | {' / '.join(cell(r) for r in res.first)}{tail} |"
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("config")
@@ -72,32 +78,25 @@ def main(argv: list[str] | None = None) -> None:
                 return fits[-1]
             modes = {**DescriptorIdentifier().modes(cfg), "drive_fit": build}
             res = evaluate_online(model, cfg, estimator, profile, args.episodes, seed, carry=True, **modes)
-            print(f"| {name} | descriptor, GRU drive ({mode}) | {' / '.join(cell(r) for r in res.first)} "
-                  f"(carried {' / '.join(cell(r) for r in res.carried)}) |", flush=True)
+            print(row(name, f"descriptor, GRU drive ({mode})", res, True), flush=True)
             for i, task in enumerate(cfg.pretrain.tasks):  # episodes: the warm one, then first and carried per task
                 for t, own, gru in fits[0].trace[1 + 2 * i]:
                     if str(t) in args.trace.split(","):
                         print(f"  task {task} after step {t}: mean gain, heading fit {own:.3f}, GRU speed drive {gru:.3f}")
-        if args.hybrid:
-            if not args.no_descriptor:
-                res = evaluate_online(model, cfg, estimator, profile, args.episodes, seed, carry=True,
-                                      **DescriptorIdentifier().modes(cfg))
-                print(f"| {name} | descriptor | {' / '.join(cell(r) for r in res.first)} "
-                      f"(carried {' / '.join(cell(r) for r in res.carried)}) |", flush=True)
-            continue
-        trace: list = []
-        got = sequence_first_episode(model, cfg, estimator, net, profile, args.episodes, seed, exact, trace)
-        label = "sequence" + (f" ({', '.join(sorted(exact))} exact)" if exact else "")
-        print(f"| {name} | {label} | {' / '.join(cell(r) for r in got)} |", flush=True)
-        for task, rows in zip(cfg.pretrain.tasks, trace):
-            for t, bias, heading, speed in rows:
-                if str(t) in args.trace.split(","):
-                    print(f"  task {task} after step {t}: bias RMS error {bias:.3f} m, |heading error| "
-                          f"{heading:.3f} rad, speed drive {speed:.3f}")
-        if not args.no_descriptor:
-            res = evaluate_online(model, cfg, estimator, profile, args.episodes, seed, carry=False,
+        if not args.hybrid:
+            trace: list = []
+            got = sequence_first_episode(model, cfg, estimator, net, profile, args.episodes, seed, exact, trace)
+            label = "sequence" + (f" ({', '.join(sorted(exact))} exact)" if exact else "")
+            print(f"| {name} | {label} | {' / '.join(cell(r) for r in got)} |", flush=True)
+            for task, rows in zip(cfg.pretrain.tasks, trace):
+                for t, bias, heading, speed in rows:
+                    if str(t) in args.trace.split(","):
+                        print(f"  task {task} after step {t}: bias RMS error {bias:.3f} m, |heading error| "
+                              f"{heading:.3f} rad, speed drive {speed:.3f}")
+        if not args.no_descriptor:  # with --hybrid carried over too, as the hybrids were
+            res = evaluate_online(model, cfg, estimator, profile, args.episodes, seed, carry=bool(args.hybrid),
                                   **DescriptorIdentifier().modes(cfg))
-            print(f"| {name} | descriptor | {' / '.join(cell(r) for r in res.first)} |", flush=True)
+            print(row(name, "descriptor", res, bool(args.hybrid)), flush=True)
 
 
 if __name__ == "__main__":

@@ -12,10 +12,9 @@ import pytest
 import torch
 from torch.optim.optimizer import register_optimizer_step_post_hook
 
-from bullet_transfer.adapt.drive_fit import DriveFit, ReplayableOdometry, pretrained_scale, spec_scale
+from bullet_transfer.adapt.drive_fit import DriveFit, ReplayableOdometry, fit_settings, pretrained_scale, spec_scale
 from bullet_transfer.adapt.estimator import BiasToLatent, centroid_prior, new_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online, run_online
-from bullet_transfer.adapt.sensor_fit import pretrained_heading_std
 from bullet_transfer.config import ConfigError, load_config, with_overrides
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.ppo import pretraining_model
@@ -260,8 +259,7 @@ def test_a_drive_fit_built_from_a_callable_stands_in_for_the_configs_and_is_clos
 
     def factory(kind):
         def build(batch):
-            built.append(kind(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles), drive.prior_std,
-                              drive.compensation_quantile, drive.reference, drive.compensate_up, drive.carry_over))
+            built.append(kind(batch, *fit_settings(drive, cfg.pretrain_profiles)))
             return built[-1]
         return build
 

@@ -9,9 +9,8 @@ from collections.abc import Iterator
 
 from bullet_transfer.config import Config
 from bullet_transfer.config.identification import DescriptorConfig
-from bullet_transfer.adapt.drive_fit import DriveFit
+from bullet_transfer.adapt.drive_fit import DriveFit, fit_settings
 from bullet_transfer.adapt.heading_fit import PathHeading
-from bullet_transfer.adapt.sensor_fit import pretrained_heading_std
 from bullet_transfer.adapt.shadow_odometry import ShadowOdometry
 from bullet_transfer.envs.nav_batch import NavBatch
 
@@ -37,9 +36,7 @@ def descriptor_helpers(batch: NavBatch, cfg: Config, modes: dict) -> Iterator[di
         if build_fit is not None:
             modes["drive_fit"] = build_fit(batch)
         elif drive is not None and drive.gains:
-            modes["drive_fit"] = DriveFit(batch, drive.gains, pretrained_heading_std(cfg.pretrain_profiles),
-                                          drive.prior_std, drive.compensation_quantile, drive.reference,
-                                          drive.compensate_up, drive.carry_over)
+            modes["drive_fit"] = DriveFit(batch, *fit_settings(drive, cfg.pretrain_profiles))
         if shadow:
             modes["odometry"] = ShadowOdometry(batch, cfg.estimator.diff_accel_limit, modes.get("drive_fit"),
                                                **corrections)

@@ -50,6 +50,7 @@ import numpy as np
 
 from bullet_transfer.config import HardwareProfile
 from bullet_transfer.config.identification import DriveFitConfig
+from bullet_transfer.adapt.sensor_fit import pretrained_heading_std
 from bullet_transfer.envs.correction import CommandOdometry
 from bullet_transfer.envs.nav_batch import NavBatch
 
@@ -87,6 +88,13 @@ def pretrained_scale(pretrained: Sequence[HardwareProfile], profile: HardwarePro
         raise ValueError(f"no pretrained {profile.drive} robot to compare {profile.name!r}'s drive with")
     return np.mean([spec_scale(p) * p.actuator.gain * (episode_mean_scale(p) if episode_mean else 1.0)
                     for p in same], axis=0)
+
+
+def fit_settings(drive: DriveFitConfig, pretrained: Sequence[HardwareProfile]) -> tuple:
+    """:class:`DriveFit`'s arguments after the batch for a config's drive settings (``drive``)
+    on the grid of ``pretrained``: the candidate gains, the pretrained heading noise, the rest."""
+    return (drive.gains, pretrained_heading_std(pretrained), drive.prior_std, drive.compensation_quantile,
+            drive.reference, drive.compensate_up, drive.carry_over)
 
 
 class DriveFit:
@@ -136,11 +144,15 @@ class DriveFit:
         self.first_heading = batch.reading[self.slots, 2].copy()
         self.sum_e[:], self.sum_e2[:], self.count = 0.0, 0.0, 0
 
-    def posterior(self) -> np.ndarray:
-        """(n, K) weights over the candidate gains, from the headings read so far."""
+    def log_weights(self) -> np.ndarray:
+        """(n, K) the log posterior over the candidate gains up to a constant per slot."""
         n = max(self.count, 1)
         rss = self.sum_e2 - self.sum_e ** 2 / n  # about each shadow's own constant offset
-        logp = self.episode_log_prior - 0.5 * rss / self.sigma ** 2
+        return self.episode_log_prior - 0.5 * rss / self.sigma ** 2
+
+    def posterior(self) -> np.ndarray:
+        """(n, K) weights over the candidate gains, from the headings read so far."""
+        logp = self.log_weights()
         w = np.exp(logp - logp.max(1, keepdims=True))
         return w / w.sum(1, keepdims=True)
 
