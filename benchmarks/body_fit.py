@@ -31,13 +31,11 @@ import types
 import numpy as np
 
 import derived_robots
+from seed_grid import robots_of, seed_on_grid
 from bullet_transfer.adapt.drive_fit import DriveFit, fit_settings, pretrained_scale, shadow_profile
-from bullet_transfer.adapt.estimator import load_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online
 from bullet_transfer.config import load_config
 from bullet_transfer.envs.nav_batch import NavBatch
-from bullet_transfer.pipeline.artifacts import load_seed
-from bullet_transfer.pipeline.layout import SeedFolder
 from bullet_transfer.sim.client import quiet_c_output
 
 
@@ -179,18 +177,17 @@ def main(argv: list[str] | None = None) -> None:
                     help="first-episode and carried-over success with the body fitted (BodyDriveFit) beside the declared body's")
     derived_robots.add_derive_argument(ap)
     args = ap.parse_args(argv)
-    folder = SeedFolder(args.seed_dir)
-    model, folder_cfg, seed = load_seed(folder)
     cfg = derived_robots.with_derived(load_config(args.config), args.derive)
-    if [p.sensor for p in cfg.pretrain_profiles] != [p.sensor for p in folder_cfg.pretrain_profiles]:
-        sys.exit(f"{args.seed_dir}: not pretrained on {args.config}'s grid")
     if not cfg.identification.descriptor.drive.gains:
         sys.exit(f"{args.config}: identification.descriptor.drive.gains is empty (no drive fit to read the body beside)")
-    estimator, _ = load_estimator(folder.estimator)
-    named = {p.name: p for p in cfg.hardware}
     steps = [int(s) for s in args.steps.split(",")]
     if not all(1 <= t <= cfg.episode_length for t in steps):
         sys.exit(f"--steps: each between 1 and the episode's {cfg.episode_length} steps; got {args.steps!r}")
+    profiles = robots_of(cfg, args.robots, args.config)
+    for profile in profiles:
+        if profile.drive != "differential":
+            sys.exit(f"{profile.name}: a {profile.drive} robot (the drive fit and its shadows are differential robots')")
+    model, seed, estimator = seed_on_grid(args.seed_dir, cfg, args.config)
     if args.success:
         print(f"| robot | identifier | first episode, tasks {', '.join(map(str, cfg.pretrain.tasks))} | carried over |")
         print("|---|---|---|---|")
@@ -198,12 +195,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"| robot | its body | candidates | own body most likely (mean posterior on it), after steps "
               f"{', '.join(map(str, steps))}, tasks pooled |")
         print("|---|---|---|---|")
-    for name in args.robots:
-        if name not in named:
-            sys.exit(f"{name}: not a robot of {args.config} (have: {', '.join(named)})")
-        profile = named[name]
-        if profile.drive != "differential":
-            sys.exit(f"{name}: a {profile.drive} robot (the drive fit and its shadows are differential robots')")
+    for profile in profiles:
         rows = (success(model, cfg, estimator, profile, seed, args.episodes) if args.success
                 else [classification(model, cfg, estimator, profile, seed, args.episodes, steps)])
         for row in rows:

@@ -18,7 +18,8 @@ import argparse
 import numpy as np
 import torch
 
-from bullet_transfer.adapt.estimator import BiasToLatent, GaussianPosterior, centroid_prior, load_estimator
+from seed_grid import seed_on_grid
+from bullet_transfer.adapt.estimator import BiasToLatent, GaussianPosterior, centroid_prior
 from bullet_transfer.adapt.descriptor_helpers import descriptor_helpers
 from bullet_transfer.adapt.online import DescriptorIdentifier, run_online
 from bullet_transfer.cli import parse_overrides
@@ -26,8 +27,6 @@ from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.core import seeds
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.latents import task_latent
-from bullet_transfer.pipeline.artifacts import load_seed
-from bullet_transfer.pipeline.layout import SeedFolder
 
 
 def anchor_modes(spec: str) -> dict:
@@ -50,11 +49,7 @@ def main() -> None:
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
     args = ap.parse_args()
     cfg = with_overrides(load_config(args.config), parse_overrides(args.set))
-    folder = SeedFolder(args.seed_dir)
-    model, grid_cfg, seed = load_seed(folder)
-    if [p.sensor for p in grid_cfg.pretrain_profiles] != [p.sensor for p in cfg.pretrain_profiles]:
-        raise SystemExit(f"{args.seed_dir}: not pretrained on {args.config}'s grid")
-    estimator, _ = load_estimator(folder.estimator)
+    model, seed, estimator = seed_on_grid(args.seed_dir, cfg, args.config)
     pretrained, n, ec = list(cfg.pretrain_profiles), args.episodes, cfg.estimator
     to_latent = BiasToLatent(model, pretrained)
     for name in args.robots.split(","):

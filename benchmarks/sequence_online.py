@@ -17,12 +17,10 @@ import sys
 import numpy as np
 
 import derived_robots
+from seed_grid import robots_of, seed_on_grid
 from sequence_identifier import SequenceDriveFit, group_of, load, sequence_first_episode
-from bullet_transfer.adapt.estimator import load_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online
 from bullet_transfer.config import load_config
-from bullet_transfer.pipeline.artifacts import load_seed
-from bullet_transfer.pipeline.layout import SeedFolder
 
 
 def cell(x: np.ndarray) -> str:
@@ -53,23 +51,16 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     if set(filter(None, args.hybrid.split(","))) - {"replace", "product"}:
         sys.exit(f"--hybrid: modes are replace, product; got {args.hybrid!r}")
-    folder = SeedFolder(args.seed_dir)
-    model, folder_cfg, seed = load_seed(folder)
+    exact = frozenset(filter(None, args.exact.split(",")))
+    if exact - {"bias", "heading", "drive"}:
+        sys.exit(f"--exact: parts are bias, heading, drive; got {args.exact!r}")
     cfg = derived_robots.with_derived(load_config(args.config), args.derive)
-    if [p.sensor for p in cfg.pretrain_profiles] != [p.sensor for p in folder_cfg.pretrain_profiles]:
-        sys.exit(f"{args.seed_dir}: not pretrained on {args.config}'s grid")
-    estimator, _ = load_estimator(folder.estimator)
-    named = {p.name: p for p in cfg.hardware}
+    model, seed, estimator = seed_on_grid(args.seed_dir, cfg, args.config)
     print(f"| robot | identifier | first episode, tasks {', '.join(map(str, cfg.pretrain.tasks))} |")
     print("|---|---|---|")
-    for name in args.robots:
-        if name not in named:
-            sys.exit(f"{name}: not a robot of {args.config} (have: {', '.join(named)})")
-        profile = named[name]
+    for profile in robots_of(cfg, args.robots, args.config):
+        name = profile.name
         net = load(args.model, group_of(cfg, profile), args.seed_dir)
-        exact = frozenset(filter(None, args.exact.split(",")))
-        if exact - {"bias", "heading", "drive"}:
-            sys.exit(f"--exact: parts are bias, heading, drive; got {args.exact!r}")
         for mode in filter(None, args.hybrid.split(",")):
             fits: list[SequenceDriveFit] = []
 
