@@ -174,6 +174,36 @@ def test_the_episode_mean_reference_is_the_drive_the_pretrainings_draws_average_
         batch.close()
 
 
+def test_the_latent_reference_scales_commands_only_to_the_drive_z_e_carries():
+    """``reference: latent``: the acting z_e carries the fitted top speed (BiasToLatent's drive
+    column) within the pretrained robots' range, so a drive inside it is sent its commands as they
+    are, and only a turn rate off the pretrained ratio, or a drive outside the range, is scaled."""
+    cfg = load_config("husky_grid")  # diff0-2 at a mean 2.5 x 0.825 m/s, the Huskies at 2.5 m/s
+    diff = cfg.profile("diff_weak")
+    probes = [diff, cfg.profile("diff_slow"), dataclasses.replace(diff, actuator=dataclasses.replace(diff.actuator, gain=1.4))]
+    batch = NavBatch(cfg, probes, rng=np.random.default_rng(0))
+    try:
+        fit = DriveFit(batch, GAINS, 0.05, reference="latent", compensate_up=True)
+        try:
+            assert fit.speed_range == pytest.approx((2.5 * 0.825, 2.5))
+            factor = fit.compensation_for(np.array([0.9, 1.0, 1.4]))
+            np.testing.assert_allclose(factor[0], [1.0, 1.0])  # 2.25 m/s: inside, sent as it is
+            np.testing.assert_allclose(factor[1], [2.5 * 0.825 / 1.8, 2.5 * 0.825 * 1.6 / 4.0])  # below: up to it
+            np.testing.assert_allclose(factor[2], [2.5 / 3.5, 2.5 / 3.5])  # above: down to the fastest
+            batch.reset(np.zeros(3, dtype=int))
+            fit.start(batch)
+            np.testing.assert_allclose(fit.slot_levels(3), np.log(fit.spec[:, 0] * fit.acting_gain()))
+        finally:
+            fit.close()
+        plain = DriveFit(batch, GAINS, 0.05, reference="episode_mean")
+        try:
+            assert np.isnan(plain.slot_levels(3)).all()  # the map's mean level: no drive in z_e
+        finally:
+            plain.close()
+    finally:
+        batch.close()
+
+
 def test_the_pretrained_drive_is_the_same_drive_and_bodys_and_the_spec_sheet_has_no_gain():
     cfg = load_config("mixed")
     np.testing.assert_allclose(pretrained_scale(cfg.pretrain_profiles, _diff(cfg, 1.4)), [2.5, 4.0])

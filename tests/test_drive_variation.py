@@ -270,3 +270,39 @@ def test_simulation_batches_load_no_visual_shapes_and_drive_the_same():
         finally:
             batch.close()
     assert np.array_equal(runs[0], runs[1])
+
+
+def test_with_the_drive_column_a_grid_that_varies_the_drive_gives_z_e_its_drive():
+    """``identification.descriptor.drive.reference: latent``: where the pretrained robots of a drive
+    differ in their drive (drive_fit.drive_level, the log of the mean top speed), BiasToLatent fits
+    z_e = W bias + w_level level + b_body; the level is clipped to the pretrained range, and none
+    (or NaN) is their mean. Without the column (the default) it is exactly the map without it."""
+    from bullet_transfer.adapt.drive_fit import drive_level
+
+    cfg = load_config(ROOT / "configs" / "husky.yaml")
+    diff, husky = cfg.profile("diff0"), cfg.profile("husky")
+    slope, w_level = np.array([[0.8, -0.3, 0.1], [0.2, 0.5, -0.4]]), np.array([0.6, -0.2, 0.3])
+    b_diff, b_husky = np.array([0.1, 0.2, 0.3]), np.array([-0.5, 0.4, 0.0])
+    weak = _with_actuator(diff, gain=0.6, speed_jitter=0.1)
+    corners = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)]
+    grid = [(p, b) for p in (diff, weak) for b in corners] + [(husky, (0.0, 0.0)), (husky, (1.0, 0.0))]
+    pre = [_sensor(p, b) for p, b in grid]
+    means = [np.array(b) @ slope + drive_level(p) * w_level + (b_husky if p is husky else b_diff) for p, b in grid]
+    to_latent = BiasToLatent(_embedding_model(means), pre, drive_column=True)
+    levels = [drive_level(p) for p in pre]
+    assert to_latent.level_bounds("differential") == pytest.approx((min(levels), max(levels)))
+    bias = torch.tensor([[0.5, 0.5]])
+    at = np.log(diff.actuator.max_speed * 0.8)
+    expect = 0.5 * slope.sum(0) + at * w_level + b_diff
+    assert np.allclose(to_latent(bias, "differential", diff.body, torch.tensor([at])).numpy(), expect, atol=1e-4)
+    # Beyond the pretrained drives: clipped to the nearest; none or NaN: the pretrained robots' mean.
+    fast = to_latent(bias, "differential", diff.body, torch.tensor([np.log(50.0)]))
+    assert np.allclose(fast.numpy(), 0.5 * slope.sum(0) + max(levels) * w_level + b_diff, atol=1e-4)
+    mean = 0.5 * slope.sum(0) + np.mean(levels) * w_level + b_diff
+    assert np.allclose(to_latent(bias, "differential", diff.body).numpy(), mean, atol=1e-4)
+    assert torch.equal(to_latent(bias, "differential", diff.body, torch.tensor([float("nan")])),
+                       to_latent(bias, "differential", diff.body))
+    # Off by default: the map without the column, bit for bit, and no drive it carries.
+    plain, without = BiasToLatent(_embedding_model(means), pre), BiasToLatent(_embedding_model(means), pre, drive_column=False)
+    assert plain.level_bounds("differential") is None
+    assert torch.equal(plain(bias, "differential", diff.body, torch.tensor([at])), without(bias, "differential", diff.body))

@@ -77,6 +77,15 @@ def episode_mean_scale(profile: HardwareProfile) -> np.ndarray:
     return 1.0 - 0.5 * np.array([a.speed_jitter, turn])
 
 
+def drive_level(profile: HardwareProfile) -> float:
+    """log of the mean top speed (m/s) of ``profile``'s drive: its spec sheet times its gain times
+    the mean of its per-episode draws. Where the pretrained robots of a drive differ in it, z_e
+    carries it (:class:`bullet_transfer.adapt.estimator.BiasToLatent`'s drive column) and a new
+    robot's fitted drive selects it (``reference: latent``)."""
+    a = profile.actuator
+    return float(np.log(a.max_speed * a.gain * (1.0 - 0.5 * a.speed_jitter)))
+
+
 def pretrained_scale(pretrained: Sequence[HardwareProfile], profile: HardwareProfile,
                      episode_mean: bool = False) -> np.ndarray:
     """The mean drive (spec times gain; with ``episode_mean`` also times the mean per-episode
@@ -107,8 +116,8 @@ class DriveFit:
                  compensation_quantile: float = DriveFitConfig.compensation_quantile,
                  reference: str = DriveFitConfig.reference, compensate_up: bool = DriveFitConfig.compensate_up,
                  carry_over: bool = DriveFitConfig.carry_over):
-        if reference not in ("spec", "episode_mean"):
-            raise ValueError(f"reference must be 'spec' or 'episode_mean', got {reference!r}")
+        if reference not in ("spec", "episode_mean", "latent"):
+            raise ValueError(f"reference must be 'spec', 'episode_mean' or 'latent', got {reference!r}")
         self.slots = np.flatnonzero(~batch.holonomic)
         self.gains = np.asarray(sorted(set(float(g) for g in gains)), dtype=float)
         self.K = len(self.gains)
@@ -120,9 +129,16 @@ class DriveFit:
         self.quantile = float(compensation_quantile)
         self.up = bool(compensate_up)
         profiles = [batch.profiles[s] for s in self.slots]
-        self.reference = np.array([pretrained_scale(batch.cfg.pretrain_profiles, p, reference == "episode_mean")
+        pretrained = batch.cfg.pretrain_profiles
+        self.reference = np.array([pretrained_scale(pretrained, p, reference != "spec")
                                    for p in profiles]).reshape(-1, 2)
         self.spec = np.array([spec_scale(p) for p in profiles]).reshape(-1, 2)
+        # ``latent``: the top speeds z_e carries (drive_level's range over the pretrained robots of
+        # the drive) and the pretrained turn rate per unit of top speed, per slot.
+        self.latent = reference == "latent"
+        levels = [drive_level(p) for p in pretrained if p.drive == "differential"] or [0.0]
+        self.speed_range = (float(np.exp(min(levels))), float(np.exp(max(levels))))
+        self.turn_per_speed = self.reference[:, 1] / self.reference[:, 0]
         self.shadow = NavBatch(batch.cfg, [shadow_profile(p, g) for p in profiles for g in self.gains],
                                tasks=batch.tasks, rng=np.random.default_rng(0)) if len(self.slots) else None
         n = len(self.slots)
@@ -164,13 +180,31 @@ class DriveFit:
         """(n, 2) factor on each differential slot's action: the pretrained drive over the drive
         at the posterior's ``compensation_quantile`` gain, where that is below 1 (any, with
         ``compensate_up``)."""
-        at = np.argmax(np.cumsum(self.posterior(), 1) >= self.quantile - 1e-12, axis=1)
-        return self.compensation_for(self.gains[at])
+        return self.compensation_for(self.acting_gain())
 
     def compensation_for(self, gain: np.ndarray) -> np.ndarray:
         """(n, 2) the compensation of each differential slot were its drive gain ``gain`` (n,)."""
-        factor = self.reference / (self.spec * np.asarray(gain, dtype=float)[:, None])
+        drive = self.spec * np.asarray(gain, dtype=float)[:, None]
+        if self.latent:  # to the drive z_e stands for: its top speed in range, the pretrained turn at it
+            speed = np.clip(drive[:, 0], *self.speed_range)
+            factor = np.stack([speed, speed * self.turn_per_speed], 1) / drive
+        else:
+            factor = self.reference / drive
         return factor if self.up else np.minimum(1.0, factor)
+
+    def acting_gain(self) -> np.ndarray:
+        """(n,) the gain the compensation acts on: the posterior's ``compensation_quantile``."""
+        at = np.argmax(np.cumsum(self.posterior(), 1) >= self.quantile - 1e-12, axis=1)
+        return self.gains[at]
+
+    def slot_levels(self, n: int) -> np.ndarray:
+        """(n,) each of the batch's ``n`` slots' drive level (``drive_level``) at :meth:`acting_gain`,
+        for the acting z_e where ``reference`` is ``latent``; NaN elsewhere (holonomic, or another
+        reference: the map's mean level)."""
+        out = np.full(n, np.nan)
+        if self.latent and len(self.slots):
+            out[self.slots] = np.log(self.spec[:, 0] * self.acting_gain())
+        return out
 
     def compensate(self, action: np.ndarray) -> np.ndarray:
         """The action the robot is sent: ``action`` clipped to the policy's range, scaled by each

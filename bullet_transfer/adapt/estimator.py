@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from bullet_transfer.adapt.drive_fit import drive_level
 from bullet_transfer.config import EstimatorConfig, HardwareProfile
 from bullet_transfer.core.errors import CheckpointError
 from bullet_transfer.core.io import atomic_write
@@ -54,9 +55,17 @@ class BiasToLatent:
     seed 0, Husky at (0, 1), 200 episodes: 0.885-1.00 on tasks 0-3 calibrated from W (0, 1) +
     b_husky, 0.01-0.62 on tasks 1-3 at the paper transfer's z_e; docs/history.md, "what carries
     new drives"). A body none of them has gets the mean intercept.
-    With one body per drive this is exactly the single affine fit."""
+    With one body per drive this is exactly the single affine fit.
 
-    def __init__(self, model: SkillModel, pretrained: Sequence[HardwareProfile]):
+    With ``drive_column``, where a drive's pretrained robots also differ in their drive
+    (adapt/drive_fit.py ``drive_level``: the log of the mean top speed), the map takes it as one
+    more regressor,
+    z_e = W bias + w_level level + b_body, so that a new robot's fitted drive selects the z_e of
+    that drive (``identification.descriptor.drive.reference: latent``); the level is clipped to
+    the pretrained ones' range, and a caller that gives none gets their mean. A grid whose robots
+    of a drive share one level fits exactly the map without the column."""
+
+    def __init__(self, model: SkillModel, pretrained: Sequence[HardwareProfile], drive_column: bool = False):
         means = model.hw_embedding.mean.detach()[:len(pretrained)].double()
         self.z_hw_dim = means.shape[1]
         self.weights: dict[str, torch.Tensor] = {}
@@ -64,6 +73,9 @@ class BiasToLatent:
         self.low: dict[str, torch.Tensor] = {}
         self.high: dict[str, torch.Tensor] = {}
         self.hull: dict[str, np.ndarray | None] = {}
+        # Per drive whose pretrained robots differ in drive level: its weight and (low, high, mean).
+        self.level_weight: dict[str, torch.Tensor] = {}
+        self.level_range: dict[str, tuple[float, float, float]] = {}
         # The pretrained profiles of each drive, for :meth:`nearest_profile`.
         self._profiles: dict[str, tuple[torch.Tensor, torch.Tensor, dict[Any, torch.Tensor]]] = {}
         # Per drive; and ANY_DRIVE, fitted on every pretrained profile, for a new robot whose
@@ -73,12 +85,19 @@ class BiasToLatent:
             bodies = list(dict.fromkeys(pretrained[j].body for j in idx))  # first-seen order
             bias = torch.tensor([pretrained[j].sensor.bias for j in idx], dtype=torch.float64)
             onehot = torch.tensor([[float(pretrained[j].body == b) for b in bodies] for j in idx], dtype=torch.float64)
-            design = torch.cat([bias, onehot], 1)
+            levels = np.array([drive_level(pretrained[j]) for j in idx])
+            varies = drive_column and drive != ANY_DRIVE and np.ptp(levels) > 1e-9
+            columns = [bias, torch.from_numpy(levels)[:, None]] if varies else [bias]
+            design = torch.cat([*columns, onehot], 1)
             # SVD least squares: the minimum-norm exact fit when the biases do not span the plane
             # (e.g. two profiles), where a QR-based solver returns a wrong fit.
             solution = torch.from_numpy(np.linalg.lstsq(design.numpy(), means[idx].numpy(), rcond=None)[0])
-            self.weights[drive] = torch.cat([solution[:2], solution[2:].mean(0, keepdim=True)])  # (3, z_hw_dim)
-            self.intercepts.update(((drive, b), solution[2 + k]) for k, b in enumerate(bodies))
+            lead = 3 if varies else 2
+            if varies:
+                self.level_weight[drive] = solution[2]
+                self.level_range[drive] = (float(levels.min()), float(levels.max()), float(levels.mean()))
+            self.weights[drive] = torch.cat([solution[:2], solution[lead:].mean(0, keepdim=True)])  # (3, z_hw_dim)
+            self.intercepts.update(((drive, b), solution[lead + k]) for k, b in enumerate(bodies))
             self.low[drive], self.high[drive] = bias.min(0).values.float(), bias.max(0).values.float()
             self.hull[drive] = None if _fills_box(bias) else convex_hull(bias.numpy())
             bodies = [pretrained[j].body for j in idx]
@@ -122,12 +141,27 @@ class BiasToLatent:
             nearest = torch.where(keep, kept, nearest)
         return points[nearest].to(bias.dtype), means[nearest], nearest
 
-    def __call__(self, bias: torch.Tensor, drive: str, body: Any = None) -> torch.Tensor:
+    def __call__(self, bias: torch.Tensor, drive: str, body: Any = None,
+                 level: torch.Tensor | None = None) -> torch.Tensor:
         """z_e for the in-range part of ``bias`` (the policy never saw z_e outside that range) on
-        ``body`` (a profile's ``body``; one no pretrained robot of the drive has: the mean intercept)."""
+        ``body`` (a profile's ``body``; one no pretrained robot of the drive has: the mean intercept)
+        at drive ``level`` (B,) (``drive_level``; None or NaN: the pretrained robots' mean), where
+        the drive's pretrained robots differ in it."""
         drive = self._drive(drive)
         w = self.weights[drive]
-        return (self.clip(bias, drive).double() @ w[:2] + self.intercepts.get((drive, body), w[2])).float()
+        z = self.clip(bias, drive).double() @ w[:2] + self.intercepts.get((drive, body), w[2])
+        if drive in self.level_weight:
+            low, high, mean = self.level_range[drive]
+            lv = torch.full(z.shape[:-1], mean, dtype=torch.float64) if level is None else \
+                torch.nan_to_num(torch.as_tensor(level, dtype=torch.float64).reshape(z.shape[:-1]), nan=mean)
+            z = z + lv.clamp(low, high)[..., None] * self.level_weight[drive]
+        return z.float()
+
+    def level_bounds(self, drive: str) -> tuple[float, float] | None:
+        """(low, high) of the pretrained drive levels z_e carries for ``drive``; None where its
+        pretrained robots share one level."""
+        found = self.level_range.get(self._drive(drive))
+        return None if found is None else found[:2]
 
 
 def _fills_box(points: torch.Tensor) -> bool:
@@ -214,7 +248,9 @@ class ActingLatent:
         self.to_latent, self.anchor, self.margin = to_latent, anchor, margin
         self.anchored = torch.full((len(profiles),), -1, dtype=torch.long)
 
-    def __call__(self, mean: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(self, mean: torch.Tensor, level: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``level`` (B,): each slot's drive level for the map's drive column (None: the mean; the
+        profile anchor reads none)."""
         z = torch.empty(mean.shape[0], self.to_latent.z_hw_dim)
         point = torch.empty_like(mean)
         for (drive, body), idx in self.groups.items():
@@ -222,7 +258,8 @@ class ActingLatent:
                 point[idx], z[idx], self.anchored[idx] = self.to_latent.nearest_profile(
                     mean[idx], drive, body, self.anchored[idx], self.margin)
             else:
-                point[idx], z[idx] = self.to_latent.clip(mean[idx], drive), self.to_latent(mean[idx], drive, body)
+                point[idx] = self.to_latent.clip(mean[idx], drive)
+                z[idx] = self.to_latent(mean[idx], drive, body, None if level is None else level[idx])
         return z, mean - point
 
 

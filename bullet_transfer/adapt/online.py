@@ -103,7 +103,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     adapter's gain; None: none; ``noise_differential`` False: on holonomic robots only).
     ``drive_fit`` (adapt/drive_fit.py, on ``batch``): the differential robots' drive gain fitted
     from their headings (DriveFit.carry: from a posterior); the odometry drives at it, the commands
-    go out scaled (DriveFit.compensate).
+    go out scaled (DriveFit.compensate); ``reference: latent``: z_e takes its drive (slot_levels).
     ``odometry``: what the position readings are read against, on ``batch`` and started here
     (adapt/shadow_odometry.py's ShadowOdometry, with ``drive_fit``'s shadows where given); None:
     the command odometry (at the drive fit's gain where given).
@@ -130,7 +130,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         residual = _read(batch, odometry, estimator, posterior, prior, features, t)
         if noise is not None:
             noise.add(residual)
-        estimate[t], outside[:] = acting(posterior.mean)
+        estimate[t], outside[:] = acting(posterior.mean, drive_fit and torch.from_numpy(drive_fit.slot_levels(B)))
 
     absorb(0)
     info: dict = {}
@@ -242,7 +242,9 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     every episode (each robot reads its own heading bias); an identifier's ``modes(cfg)``, its
     helpers built once on the batch (:func:`descriptor_helpers`)."""
     ec, tasks = cfg.estimator, list(cfg.pretrain.tasks)
-    to_latent = BiasToLatent(model, list(cfg.pretrain_profiles))
+    # The map's drive column only where the drive fit's z_e reads it (``reference: latent``).
+    to_latent = BiasToLatent(model, list(cfg.pretrain_profiles),
+                             drive_column=cfg.identification.descriptor.drive.reference == "latent")
     prior = centroid_prior(list(cfg.pretrain_profiles), [profile.drive] * episodes, ec.prior_std_scale)
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)

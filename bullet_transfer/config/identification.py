@@ -30,12 +30,15 @@ class DriveFitConfig:
     x 100 robots, first episode, mean of 4 tasks (gain 1.4 / diff_new / heading bias 0.15):
     0.4 0.807 / 0.952 / 0.903; 0.5 0.823 / 0.950 / 0.899; 0.6 0.837 / 0.943 / 0.878; without the
     fit 0.105 / 0.957 / 0.911 (benchmarks/RESULTS.md, "Identification")."""
-    reference: str = field(default="spec", metadata={"choices": ("spec", "episode_mean")})
+    reference: str = field(default="spec", metadata={"choices": ("spec", "episode_mean", "latent")})
     """The drive the policy knows, which commands are scaled to: ``spec``, the pretrained robots'
     spec sheet times their gain; ``episode_mean``, that times the mean of their per-episode drive
     draws (1 - jitter / 2 per axis, ActuatorConfig.speed_jitter / turn_jitter), the drive the
-    policy was trained on where the pretraining weakens it at random. Left out of the config's
-    dict and hash while ``spec``."""
+    policy was trained on where the pretraining weakens it at random; ``latent``, for a grid whose
+    robots of a drive differ in their drive: the acting z_e carries the fitted drive (its top speed,
+    within the pretrained robots' range) and the commands are scaled only to that drive (a slower
+    turn rate than the pretrained robots' at that speed, or a drive outside their range). Left out
+    of the config's dict and hash while ``spec``."""
     carry_over: bool = False
     """The carried-over episode starts from the first episode's posterior over the gain, as it
     does from its bias posterior (off: from the prior, the first steps at the pretrained gain
