@@ -30,7 +30,8 @@ def test_paper_config_encodes_tables_ii_and_iii():
     assert cfg.transfer.zero_shot_tasks == (1, 2, 3)
 
 
-@pytest.mark.parametrize("name", ["paper", "smoke", "mixed", "mixed4", "grid8", "husky_grid_heading", "mixed_drive_range"])
+@pytest.mark.parametrize("name", ["paper", "smoke", "mixed", "mixed4", "grid8", "husky_grid_heading", "mixed_drive_range",
+                                  "husky_grid_gains"])
 def test_shipped_configs_load_by_name(name):
     cfg = load_config(name)
     assert cfg.name == name
@@ -47,6 +48,28 @@ def test_husky_grid_heading_is_husky_grid_with_two_heading_biased_robots():
     assert extra["diff_weak_heading"].actuator == base.profile("diff_weak").actuator
     assert [p for p in heading.hardware if p.name not in extra] == list(base.hardware)
     assert heading.pretrain == base.pretrain and heading.learner == base.learner
+
+
+def test_husky_grid_gains_is_husky_grid_with_the_drive_as_two_profiles_per_sensor():
+    """Only the pretrained differential robots differ from husky_grid: each of its three sensors at
+    gain 1.0 and at 0.65, drawn per episode by only 0-10 %; the Huskies, the new robots, the tasks
+    and the descriptor's settings are husky_grid's."""
+    base, gains = load_config("husky_grid"), load_config("husky_grid_gains")
+    assert gains.tasks == base.tasks and gains.identification == base.identification
+    assert gains.transfer == base.transfer
+    diff = [p for p in gains.pretrain_profiles if p.body is None]
+    assert [p.name for p in diff] == ["diff0", "diffw0", "diff1", "diffw1", "diff2", "diffw2"]
+    for p in diff:
+        old = base.profile(p.name.replace("w", ""))
+        assert p.sensor == old.sensor and p.body is None
+        assert p.actuator == dataclasses.replace(old.actuator, gain=0.65 if "w" in p.name else 1.0,
+                                                 speed_jitter=0.1, turn_jitter=0.1)
+    assert [p for p in gains.pretrain_profiles if p.body is not None] == [p for p in base.pretrain_profiles if p.body is not None]
+    assert [p for p in gains.hardware if p.name not in {q.name for q in gains.pretrain_profiles}] == \
+        [p for p in base.hardware if p.name not in {q.name for q in base.pretrain_profiles}]
+    L = gains.learner
+    assert (L.episodes_per_iter, L.z_hw_dim, L.max_env_steps) == (16 * 36, 4, 9_000_000)
+    assert dataclasses.replace(L, episodes_per_iter=384, z_hw_dim=3, max_env_steps=6_000_000) == base.learner
 
 
 def test_mixed_drive_range_is_mixed_extended_with_drawn_drives_and_the_benchs_actuator_robots():

@@ -1,0 +1,113 @@
+# configs/husky_grid.yaml with the shipped differential robot's drive given as hardware profiles
+# instead of drawn at random: diff0-2 at gain 1.0 and diffw0-2 at gain 0.65, the same three
+# biases, each episode weakened by only 0-10 % per axis (husky_grid: one gain, 0-35 %). The
+# Husky robots, the new robots (husky_new, diff_weak at gain 0.7, diff_slow at 1.8 m/s) and the
+# descriptor's settings are husky_grid's; 36 cells, so 576 episodes per iteration (16 per cell)
+# and a 9M env-step budget; z_e has 4 dimensions (bias, body, drive).
+# Measured, not the shipped grid: its pretraining solved seeds 0 and 2 (4.4M, 6.2M env steps) and
+# ran seed 1 to the budget (every cell but the weak drive's task 0 at >= 0.88 training success);
+# the descriptor's first episode on diff_weak rises to where husky_grid's does not reach
+# (benchmarks/RESULTS.md, "Identification", "Drives as hardware profiles").
+#   bullet-transfer pretrain configs/husky_grid_gains.yaml --seed S --out DIR/seed_S
+#   python benchmarks/descriptor_robots.py configs/husky_grid_gains.yaml DIR/seed_S --episodes 500 \
+#       --no-online --robots diff_weak,diff_slow,husky_new
+name: husky_grid_gains
+seeds: [0, 1, 2]
+observation_window: 5
+tasks:
+  - {name: "task 0", goal: [3.5, 3.5], success_radius: 0.5, episode_length: 40}
+  - {name: "task 1", goal: [-3.5, 3.5], success_radius: 0.5, episode_length: 40}
+  - {name: "task 2", goal: [-3.5, -3.5], success_radius: 0.5, episode_length: 40}
+  - {name: "task 3", goal: [3.5, -3.5], success_radius: 0.5, episode_length: 40}
+hardware:
+  - {name: diff0, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, speed_jitter: 0.1, turn_jitter: 0.1}}
+  - {name: diffw0, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.65, speed_jitter: 0.1, turn_jitter: 0.1}}
+  - {name: diff1, drive: differential, sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, speed_jitter: 0.1, turn_jitter: 0.1}}
+  - {name: diffw1, drive: differential, sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.65, speed_jitter: 0.1, turn_jitter: 0.1}}
+  - {name: diff2, drive: differential, sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, speed_jitter: 0.1, turn_jitter: 0.1}}
+  - {name: diffw2, drive: differential, sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.65, speed_jitter: 0.1, turn_jitter: 0.1}}
+  - name: husky0
+    drive: differential
+    sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
+    actuator: {max_speed: 2.5}
+    body: &husky_body
+      urdf: husky/husky.urdf
+      left_wheels: [front_left_wheel, rear_left_wheel]
+      right_wheels: [front_right_wheel, rear_right_wheel]
+      casters: []
+      wheel_torque: 40.0    # N m; the URDF gives its wheels no effort limit
+      track: 1.75           # effective skid-steer track, measured (geometric: 0.571 m)
+  - name: husky1
+    drive: differential
+    sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
+    actuator: {max_speed: 2.5}
+    body: *husky_body
+  - name: husky2
+    drive: differential
+    sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
+    actuator: {max_speed: 2.5}
+    body: *husky_body
+  - name: husky_new
+    drive: differential
+    sensor: {bias: [0.5, 0.5], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
+    actuator: {max_speed: 2.5}
+    body: *husky_body
+  - {name: diff_weak, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.7}}
+  - {name: diff_slow, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 1.8}}
+pretrain:
+  tasks: [0, 1, 2, 3]
+  hardware: [diff0, diffw0, diff1, diffw1, diff2, diffw2, husky0, husky1, husky2]
+transfer:
+  hardware: husky_new
+  also_hardware: [diff_weak, diff_slow]
+  max_env_steps: 100000
+  task: 0
+  zero_shot_tasks: [1, 2, 3]
+  adapter: calibration
+  # The probe rule alone: on seed 0 three probes with policy-gradient steps between them moved
+  # z_e off the identified point and cost Husky 0.975 -> 0.725 on task 1 (200 episodes).
+  min_iterations: 1
+learner:
+  success_target: 0.9
+  # husky_grid's learner, with one z_e dimension more for the drive (bias, body, drive: 4).
+  z_hw_dim: 4
+  hidden: [128, 128]
+  lr: 0.003
+  # Linear decay to 0.1 x lr over the budget: at a constant 3e-3 the worst differential cell
+  # kept oscillating between 0.1 and 0.8 for millions of steps.
+  lr_final_fraction: 0.1
+  # Every cell pulls on the policy equally; the differential cells with goals behind the robot
+  # (tasks 1, 2) otherwise stayed at 0 success for millions of steps on some seeds.
+  advantage_norm: cell
+  # 10x the paper's entropy bonus: the action std fell from 0.3 to 0.09 within 1.4M steps, and
+  # with it the exploration those cells need to find the turn.
+  alpha3: 0.01
+  # 16 episodes per cell and iteration, as the paper grid has (36 cells here).
+  episodes_per_iter: 576
+  # husky_grid's stopping rule (screens every 10 iterations near the target, margin 0.06); the
+  # budget 1.5 x husky_grid's, as the grid has 1.5 x its cells.
+  eval_every: 10
+  eval_min_train_success: 0.85
+  eval_margin: 0.06
+  max_env_steps: 9000000
+identification:
+  # The descriptor's settings for these robots; they take effect (and enter the hash) only where
+  # the descriptor runs: --set 'identification.methods=[online, descriptor]'. Each differential
+  # robot's position readings are read against shadows of its body (adapt/shadow_odometry.py),
+  # one per candidate drive gain, so that diff_weak's drive, off its spec sheet, is fitted; the
+  # heading bias is read along the path. benchmarks/RESULTS.md, "Identification", has the numbers.
+  # husky_grid's settings, unchanged.
+  descriptor:
+    heading: path
+    odometry: shadow
+    shadow_turn_std: 0.3
+    drive:
+      gains: [0.5, 0.6, 0.7, 0.85, 1.0, 1.2, 1.4, 1.7, 2.0]
+      # Commands scaled to the mean drive of the pretrained robots of the body: here the mean of
+      # diff0-2's (gain 1.0) and diffw0-2's (gain 0.65), each times its mean draw (0.95). With
+      # `reference: latent` (z_e carries the fitted drive; the map's drive column) diff_weak did
+      # worse on seed 1 (benchmarks/RESULTS.md, "Drives as hardware profiles").
+      reference: episode_mean
+      compensate_up: true
+      # The carried-over episode starts from the first one's gain, not from the prior again.
+      carry_over: true
