@@ -59,11 +59,11 @@ class BiasToLatent:
 
     With ``drive_column``, where a drive's pretrained robots also differ in their drive
     (adapt/drive_fit.py ``drive_level``: the log of the mean top speed), the map takes it as one
-    more regressor,
-    z_e = W bias + w_level level + b_body, so that a new robot's fitted drive selects the z_e of
-    that drive (``identification.descriptor.drive.reference: latent``); the level is clipped to
-    the pretrained ones' range, and a caller that gives none gets their mean. A grid whose robots
-    of a drive share one level fits exactly the map without the column."""
+    more regressor, z_e = W bias + w_level level + b_body, so that a new robot's fitted drive
+    selects the z_e of that drive (``identification.descriptor.drive.reference: latent``); the
+    level is clipped to the pretrained ones' range, and a caller that gives none gets their mean.
+    Without it (the default), or where the drive's robots share one level, the map is the one
+    above, bit for bit."""
 
     def __init__(self, model: SkillModel, pretrained: Sequence[HardwareProfile], drive_column: bool = False):
         means = model.hw_embedding.mean.detach()[:len(pretrained)].double()
