@@ -6,7 +6,7 @@
 # and a 9M env-step budget; z_e has 4 dimensions (bias, body, drive).
 # Measured, not the shipped grid: its pretraining solved seeds 0 and 2 (4.4M, 6.2M env steps) and
 # ran seed 1 to the budget (every cell but the weak drive's task 0 at >= 0.88 training success);
-# with husky_grid's descriptor settings diff_weak passes issue 29's online acceptance (3 seeds x
+# with husky_grid's descriptor settings diff_weak passes the online acceptance (3 seeds x
 # 500 robots; on husky_grid it does not) and husky_new still does, while diff_slow falls 0.1 point
 # short of it carried over (task 3 0.969) where husky_grid passes it
 # (benchmarks/RESULTS.md, "Identification", "Drives as hardware profiles").

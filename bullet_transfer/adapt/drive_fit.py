@@ -82,8 +82,7 @@ def drive_level(profile: HardwareProfile) -> float:
     the mean of its per-episode draws. Where the pretrained robots of a drive differ in it, z_e
     carries it (:class:`bullet_transfer.adapt.estimator.BiasToLatent`'s drive column) and a new
     robot's fitted drive selects it (``reference: latent``)."""
-    a = profile.actuator
-    return float(np.log(a.max_speed * a.gain * (1.0 - 0.5 * a.speed_jitter)))
+    return float(np.log(spec_scale(profile)[0] * profile.actuator.gain * episode_mean_scale(profile)[0]))
 
 
 def pretrained_scale(pretrained: Sequence[HardwareProfile], profile: HardwareProfile,

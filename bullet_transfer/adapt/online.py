@@ -103,14 +103,14 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     adapter's gain; None: none; ``noise_differential`` False: on holonomic robots only).
     ``drive_fit`` (adapt/drive_fit.py, on ``batch``): the differential robots' drive gain fitted
     from their headings (DriveFit.carry: from a posterior); the odometry drives at it, the commands
-    go out scaled (DriveFit.compensate); ``reference: latent``: z_e takes its drive (slot_levels).
+    go out scaled (DriveFit.compensate); ``reference: latent``: z_e takes its drive (``levels``).
     ``odometry``: what the position readings are read against, on ``batch`` and started here
     (adapt/shadow_odometry.py's ShadowOdometry, with ``drive_fit``'s shadows where given); None:
     the command odometry (at the drive fit's gain where given).
     ``anchor``, ``anchor_margin``: which z_e each slot acts with for its estimate and which part of
     the estimate ``calibrate`` takes off (estimator.ActingLatent: the map's in-range, or a profile's)."""
     T, B = batch.episode_length, batch.n
-    acting = ActingLatent(to_latent, batch.profiles, anchor, anchor_margin)
+    acting, levels = ActingLatent(to_latent, batch.profiles, anchor, anchor_margin), drive_fit is not None and drive_fit.latent
     if odometry is None:
         odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
     posterior = prior.clone()
@@ -130,7 +130,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
         residual = _read(batch, odometry, estimator, posterior, prior, features, t)
         if noise is not None:
             noise.add(residual)
-        estimate[t], outside[:] = acting(posterior.mean, drive_fit and torch.from_numpy(drive_fit.slot_levels(B)))
+        estimate[t], outside[:] = acting(posterior.mean, torch.from_numpy(drive_fit.slot_levels(B)) if levels else None)
 
     absorb(0)
     info: dict = {}
