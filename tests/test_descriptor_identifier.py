@@ -161,7 +161,7 @@ def test_the_descriptors_settings_are_config_fields_hashed_only_where_it_runs():
                                                  "drive": DriveFitConfig(), "shadow_odometry": False,
                                                  "shadow_turn_std": 0.0, "shadow_speed_std": 0.0,
                                                  "shadow_speed_same_prior": 0.0, "anchor": "hull",
-                                                 "anchor_margin": 0.0}
+                                                 "anchor_margin": 0.0, "body_fitted": False}
     assert OnlineIdentifier().modes(cfg) == {"calibrate": False}  # mixed's adapter is the paper's p_rho
     # Unused, the settings are not part of the experiment: every earlier config keeps its hash.
     assert "descriptor" not in cfg.to_dict()["identification"]
@@ -177,10 +177,21 @@ def test_the_descriptors_settings_are_config_fields_hashed_only_where_it_runs():
     assert anchored.to_dict()["identification"]["descriptor"]["anchor_margin"] == 0.0
     assert anchored.hash() != used.hash()
     assert DescriptorIdentifier().modes(anchored)["anchor"] == "profile"
-    # A bad value names the key and the range.
+    # The body is left out while ``declared``; ``fitted`` enters the hash and needs the drive fit.
+    assert "body" not in used.to_dict()["identification"]["descriptor"]
+    fitted = with_overrides(used, {"identification.descriptor.drive.gains": [0.7, 1.0],
+                                   "identification.descriptor.body": "fitted"})
+    assert fitted.to_dict()["identification"]["descriptor"]["body"] == "fitted"
+    assert fitted.hash() != with_overrides(fitted, {"identification.descriptor.body": "declared"}).hash()
+    assert DescriptorIdentifier().modes(fitted)["body_fitted"] is True
+    # A bad value names the key and the range (or what it needs).
     from bullet_transfer.config import ConfigError
     with pytest.raises(ConfigError, match=r"identification\.descriptor\.stand_steps.*10"):
         with_overrides(cfg, {"identification.descriptor.stand_steps": 11})
+    with pytest.raises(ConfigError, match=r"identification\.descriptor\.body.*drive\.gains"):
+        with_overrides(used, {"identification.descriptor.body": "fitted"})
+    with pytest.raises(ConfigError, match=r"identification\.descriptor\.body.*declared"):
+        with_overrides(used, {"identification.descriptor.body": "guessed"})
 
 
 def test_a_holonomic_robot_is_identified_exactly_as_by_online():

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 
 from bullet_transfer.config import Config
 from bullet_transfer.config.identification import DescriptorConfig
-from bullet_transfer.adapt.drive_fit import DriveFit, fit_settings
+from bullet_transfer.adapt.drive_fit import DriveFit, fit_settings, pretrained_bodies
 from bullet_transfer.adapt.heading_fit import PathHeading
 from bullet_transfer.adapt.shadow_odometry import ShadowOdometry
 from bullet_transfer.envs.nav_batch import NavBatch
@@ -25,18 +25,20 @@ def descriptor_helpers(batch: NavBatch, cfg: Config, modes: dict) -> Iterator[di
     (``heading_z`` and ``noise_prior_weight`` its settings; the shadow odometry's spec-sheet
     shadows serve it too, where it has them), read anew in every episode. ``drive_fit`` given as a
     callable (batch -> DriveFit: a subclass with another posterior over the gains, say) is built on
-    ``batch`` in place of ``drive``'s."""
+    ``batch`` in place of ``drive``'s. ``body_fitted`` True: the drive fit's candidates are every
+    pretrained body of the drive at every gain (the body read, not declared)."""
     modes = dict(modes)
     drive, path = modes.pop("drive", None), modes.pop("heading_path", False)
     build_fit = modes.pop("drive_fit") if callable(modes.get("drive_fit")) else None
-    shadow = modes.pop("shadow_odometry", False)
+    shadow, bodies = modes.pop("shadow_odometry", False), modes.pop("body_fitted", False)
     corrections = {"turn_std": modes.pop("shadow_turn_std", 0.0), "speed_std": modes.pop("shadow_speed_std", 0.0),
                    "speed_same_prior": modes.pop("shadow_speed_same_prior", 0.0)}
     try:
         if build_fit is not None:
             modes["drive_fit"] = build_fit(batch)
         elif drive is not None and drive.gains:
-            modes["drive_fit"] = DriveFit(batch, *fit_settings(drive, cfg.pretrain_profiles))
+            modes["drive_fit"] = DriveFit(batch, *fit_settings(drive, cfg.pretrain_profiles),
+                                          bodies=pretrained_bodies(cfg.pretrain_profiles) if bodies else None)
         if shadow:
             modes["odometry"] = ShadowOdometry(batch, cfg.estimator.diff_accel_limit, modes.get("drive_fit"),
                                                **corrections)

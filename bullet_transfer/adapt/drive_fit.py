@@ -36,6 +36,13 @@ of random commands). The posterior over the candidates gives
   The fit takes about 10 steps to find a weak drive (gain 0.7), most of the first turn; with
   ``carry_over`` the carried-over episode starts from the first one's posterior.
 
+With ``bodies`` (``identification.descriptor.body: fitted``) the body is fitted too, as a class
+among the pretrained bodies of the robot's drive: the candidates are every (body, gain) pair, a
+shadow each (the robot's spec sheet, the body swapped), under one prior over the gains and equal
+odds over the bodies, so that nothing the fit, the shadow odometry, the path heading or the
+compensation reads is the declared body (its reference drive is the most likely body's), and the
+acting z_e takes each body's intercept by its posterior (adapt/estimator.py's ActingLatent).
+
 Holonomic robots are not fitted: their command odometry (exact for a known drive) still reads
 the configured gain.
 """
@@ -98,6 +105,17 @@ def pretrained_scale(pretrained: Sequence[HardwareProfile], profile: HardwarePro
                     for p in same], axis=0)
 
 
+def pretrained_bodies(pretrained: Sequence[HardwareProfile], drive: str = "differential") -> list:
+    """The bodies of the pretrained robots of ``drive``, in the grid's order: the classes a fitted
+    body is read among (``identification.descriptor.body: fitted``)."""
+    return list(dict.fromkeys(p.body for p in pretrained if p.drive == drive))
+
+
+def body_label(body) -> str:
+    """A body as the identification's details name it: its URDF, or ``default`` (the shipped body)."""
+    return "default" if body is None else body.urdf
+
+
 def fit_settings(drive: DriveFitConfig, pretrained: Sequence[HardwareProfile]) -> tuple:
     """:class:`DriveFit`'s arguments after the batch for a config's drive settings (``drive``)
     on the grid of ``pretrained``: the candidate gains, the pretrained heading noise, the rest."""
@@ -114,11 +132,14 @@ class DriveFit:
                  prior_std: float = DriveFitConfig.prior_std,
                  compensation_quantile: float = DriveFitConfig.compensation_quantile,
                  reference: str = DriveFitConfig.reference, compensate_up: bool = DriveFitConfig.compensate_up,
-                 carry_over: bool = DriveFitConfig.carry_over):
+                 carry_over: bool = DriveFitConfig.carry_over, bodies: Sequence | None = None):
         if reference not in ("spec", "episode_mean", "latent"):
             raise ValueError(f"reference must be 'spec', 'episode_mean' or 'latent', got {reference!r}")
         self.slots = np.flatnonzero(~batch.holonomic)
-        self.gains = np.asarray(sorted(set(float(g) for g in gains)), dtype=float)
+        # Candidate k is body k // G at gain k % G (one body, the declared one, without ``bodies``).
+        self.bodies = None if bodies is None else list(bodies)
+        self.G = len(set(float(g) for g in gains))
+        self.gains = np.tile(np.asarray(sorted(set(float(g) for g in gains)), dtype=float), len(self.bodies or [None]))
         self.K = len(self.gains)
         self.sigma = max(float(heading_std), 0.01)  # a noiseless heading still leaves the physics' own spread
         self.log_prior = -0.5 * (np.log(self.gains) / prior_std) ** 2
@@ -131,14 +152,19 @@ class DriveFit:
         pretrained = batch.cfg.pretrain_profiles
         self.reference = np.array([pretrained_scale(pretrained, p, reference != "spec")
                                    for p in profiles]).reshape(-1, 2)
+        if self.bodies is not None:  # (bodies, n, 2): each candidate body's reference drive
+            self.body_reference = np.array([[pretrained_scale(pretrained, dataclasses.replace(p, body=b),
+                                                              reference != "spec") for p in profiles]
+                                            for b in self.bodies]).reshape(len(self.bodies), -1, 2)
         self.spec = np.array([spec_scale(p) for p in profiles]).reshape(-1, 2)
         # ``latent``: the top speeds z_e carries (drive_level's range over the pretrained robots of
-        # the drive) and the pretrained turn rate per unit of top speed, per slot.
+        # the drive); the reference's turn rate per unit of top speed is the pretrained one at it.
         self.latent = reference == "latent"
         levels = [drive_level(p) for p in pretrained if p.drive == "differential"] or [0.0]
         self.speed_range = (float(np.exp(min(levels))), float(np.exp(max(levels))))
-        self.turn_per_speed = self.reference[:, 1] / self.reference[:, 0]
-        self.shadow = NavBatch(batch.cfg, [shadow_profile(p, g) for p in profiles for g in self.gains],
+        bodied = [[p] if self.bodies is None else [dataclasses.replace(p, body=b) for b in self.bodies]
+                  for p in profiles]
+        self.shadow = NavBatch(batch.cfg, [shadow_profile(c, g) for own in bodied for c in own for g in self.gains[:self.G]],
                                tasks=batch.tasks, rng=np.random.default_rng(0)) if len(self.slots) else None
         n = len(self.slots)
         self.sum_e, self.sum_e2, self.count = np.zeros((n, self.K)), np.zeros((n, self.K)), 0
@@ -175,6 +201,11 @@ class DriveFit:
         """(n,) the posterior-mean gain of each differential slot."""
         return self.posterior() @ self.gains
 
+    def body_posterior(self) -> np.ndarray:
+        """(n, bodies) each differential slot's posterior over the candidate bodies (``bodies``;
+        one column, the declared body, without them)."""
+        return self.posterior().reshape(len(self.slots), -1, self.G).sum(2)
+
     def compensation(self) -> np.ndarray:
         """(n, 2) factor on each differential slot's action: the pretrained drive over the drive
         at the posterior's ``compensation_quantile`` gain, where that is below 1 (any, with
@@ -184,16 +215,20 @@ class DriveFit:
     def compensation_for(self, gain: np.ndarray) -> np.ndarray:
         """(n, 2) the compensation of each differential slot were its drive gain ``gain`` (n,)."""
         drive = self.spec * np.asarray(gain, dtype=float)[:, None]
+        reference = self.reference if self.bodies is None else \
+            self.body_reference[np.argmax(self.body_posterior(), 1), np.arange(len(self.slots))]
         if self.latent:  # to the drive z_e stands for: its top speed in range, the pretrained turn at it
             speed = np.clip(drive[:, 0], *self.speed_range)
-            factor = np.stack([speed, speed * self.turn_per_speed], 1) / drive
+            factor = np.stack([speed, speed * (reference[:, 1] / reference[:, 0])], 1) / drive
         else:
-            factor = self.reference / drive
+            factor = reference / drive
         return factor if self.up else np.minimum(1.0, factor)
 
     def acting_gain(self) -> np.ndarray:
-        """(n,) the gain the compensation acts on: the posterior's ``compensation_quantile``."""
-        at = np.argmax(np.cumsum(self.posterior(), 1) >= self.quantile - 1e-12, axis=1)
+        """(n,) the gain the compensation acts on: the ``compensation_quantile`` of the posterior
+        over the gains (the bodies summed out)."""
+        marginal = self.posterior().reshape(len(self.slots), -1, self.G).sum(1)
+        at = np.argmax(np.cumsum(marginal, 1) >= self.quantile - 1e-12, axis=1)
         return self.gains[at]
 
     def slot_levels(self, n: int) -> np.ndarray:

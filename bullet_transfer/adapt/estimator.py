@@ -238,13 +238,18 @@ class ActingLatent:
     the estimate's nearest in-range point and the rest; ``profile``: the z_e mean of a pretrained
     profile of the slot's drive (and body) and the estimate's offset from that profile's bias, the
     profile kept until another is nearer by more than ``margin`` (:meth:`BiasToLatent.nearest_profile`).
-    Holds the anchors of one episode: a new one per rollout."""
+    Holds the anchors of one episode: a new one per rollout. ``drive_fit`` with candidate
+    ``bodies`` (adapt/drive_fit.py): its slots read no declared body; each acts with every
+    candidate body's z_e weighted by its posterior (the profile anchor: the most likely body's)."""
 
     def __init__(self, to_latent: BiasToLatent, profiles: Sequence[HardwareProfile], anchor: str = "hull",
-                 margin: float = 0.0):
+                 margin: float = 0.0, drive_fit: Any = None):
+        self.body_fit = drive_fit if drive_fit is not None and drive_fit.bodies and len(drive_fit.slots) else None
+        fitted = set() if self.body_fit is None else set(self.body_fit.slots.tolist())
         kinds = [(p.drive, p.body) for p in profiles]
         # The slots of each (drive, body): z_e = W bias + b_body per group.
-        self.groups = {k: torch.tensor([i for i, x in enumerate(kinds) if x == k]) for k in dict.fromkeys(kinds)}
+        groups = {k: [i for i, x in enumerate(kinds) if x == k and i not in fitted] for k in dict.fromkeys(kinds)}
+        self.groups = {k: torch.tensor(v) for k, v in groups.items() if v}
         self.to_latent, self.anchor, self.margin = to_latent, anchor, margin
         self.anchored = torch.full((len(profiles),), -1, dtype=torch.long)
 
@@ -260,7 +265,27 @@ class ActingLatent:
             else:
                 point[idx] = self.to_latent.clip(mean[idx], drive)
                 z[idx] = self.to_latent(mean[idx], drive, body, None if level is None else level[idx])
+        if self.body_fit is not None:
+            self._fitted_bodies(mean, level, z, point)
         return z, mean - point
+
+    def _fitted_bodies(self, mean: torch.Tensor, level: torch.Tensor | None, z: torch.Tensor,
+                       point: torch.Tensor) -> None:
+        """In place: the drive fit's slots' z_e and in-range point, from its posterior over the bodies."""
+        fit = self.body_fit
+        idx = torch.from_numpy(fit.slots)
+        weight = torch.from_numpy(fit.body_posterior())  # (n, bodies)
+        if self.anchor == "profile":
+            best = weight.argmax(1)
+            for k, body in enumerate(fit.bodies):
+                sel = idx[best == k]
+                point[sel], z[sel], self.anchored[sel] = self.to_latent.nearest_profile(
+                    mean[sel], "differential", body, self.anchored[sel], self.margin)
+            return
+        point[idx] = self.to_latent.clip(mean[idx], "differential")
+        lv = None if level is None else level[idx]
+        z[idx] = sum(weight[:, k:k + 1] * self.to_latent(mean[idx], "differential", body, lv).double()
+                     for k, body in enumerate(fit.bodies)).float()
 
 
 @dataclass

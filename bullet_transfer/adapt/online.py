@@ -21,7 +21,7 @@ from bullet_transfer.core import seeds
 from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
 from bullet_transfer.adapt.estimator import (ActingLatent, BiasToLatent, GaussianPosterior, HardwareEstimator,
                                              centroid_prior, jittered, new_estimator, posterior_nll)
-from bullet_transfer.adapt.drive_fit import DriveFit, FittedOdometry
+from bullet_transfer.adapt.drive_fit import DriveFit, FittedOdometry, body_label
 from bullet_transfer.adapt.descriptor_helpers import descriptor_helpers
 from bullet_transfer.adapt.heading_fit import PathHeading, heading_reader
 from bullet_transfer.adapt.sensor_fit import RunningNoise, pretrained_covariance
@@ -110,7 +110,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     ``anchor``, ``anchor_margin``: which z_e each slot acts with for its estimate and which part of
     the estimate ``calibrate`` takes off (estimator.ActingLatent: the map's in-range, or a profile's)."""
     T, B = batch.episode_length, batch.n
-    acting, levels = ActingLatent(to_latent, batch.profiles, anchor, anchor_margin), drive_fit is not None and drive_fit.latent
+    acting, levels = ActingLatent(to_latent, batch.profiles, anchor, anchor_margin, drive_fit), bool(drive_fit and drive_fit.latent)
     if odometry is None:
         odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
     posterior = prior.clone()
@@ -228,6 +228,9 @@ class OnlineResult:
     carried_env_steps: int
     warm_estimate: torch.Tensor | None = None  # (episodes, z_hw_dim): z_e after the carry-over's first episode
     drive_gain: np.ndarray | None = None       # (T, episodes): the drive fit's gain after each first episode
+    # ``body: fitted``: the candidate bodies, and each first episode's posterior over them at its end.
+    bodies: list | None = None
+    body_posterior: np.ndarray | None = None   # (T, episodes, bodies)
 
 
 def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator, profile: HardwareProfile,
@@ -249,6 +252,7 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
     batch = NavBatch(cfg, [profile] * episodes, rng=np.random.default_rng(seeds.online_rollouts(seed)))
     first, carried = np.zeros((len(tasks), episodes), bool), np.zeros((len(tasks), episodes), bool)
     gains: list[np.ndarray] = []
+    body_posterior: list[np.ndarray] = []
     try:
         with descriptor_helpers(batch, cfg, modes) as modes:
             warm = run_online(model, batch, np.full(episodes, cfg.transfer.task),
@@ -263,6 +267,8 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
                 first[i] = ro.success
                 if ro.drive_gain is not None:
                     gains.append(ro.drive_gain)
+                if fit is not None and fit.bodies:
+                    body_posterior.append(fit.body_posterior())
                 if warm is not None:
                     if warm_drive is not None:
                         fit.carry(warm_drive)  # its next start: from the warm episode's posterior
@@ -272,7 +278,8 @@ def evaluate_online(model: SkillModel, cfg: Config, estimator: HardwareEstimator
         batch.close()
     T = cfg.episode_length
     final = None if warm is None else warm.estimate[-1]
-    return OnlineResult(tasks, first, carried, T, 2 * T, final, np.stack(gains) if gains else None)
+    return OnlineResult(tasks, first, carried, T, 2 * T, final, np.stack(gains) if gains else None,
+                        fit.bodies if body_posterior else None, np.stack(body_posterior) if body_posterior else None)
 
 
 def shortcut_r2(model: SkillModel, cfg: Config, estimator: HardwareEstimator, episodes: int,
@@ -327,6 +334,9 @@ class OnlineIdentifier:
         if res.drive_gain is not None and np.isfinite(res.drive_gain).all():  # a differential robot's drive fit
             details["drive_gain"] = {"mean": round(float(res.drive_gain.mean()), 4),
                                      "std": round(float(res.drive_gain.std()), 4)}
+        if res.body_posterior is not None:  # the share of first episodes that read each body as the most likely
+            best = res.body_posterior.argmax(-1).ravel()
+            details["body"] = {body_label(b): round(float((best == k).mean()), 4) for k, b in enumerate(res.bodies)}
         curve = [{"env_steps": res.first_env_steps, "success": float(res.first.mean())},
                  {"env_steps": res.carried_env_steps, "success": float(res.carried.mean())}]
         estimates = [] if res.warm_estimate is None else [
@@ -350,7 +360,9 @@ class DescriptorIdentifier(OnlineIdentifier):
     - with ``odometry: shadow``, a differential robot's position readings are read against a
       shadow of its body sent the same commands (adapt/shadow_odometry.py);
     - with ``anchor: profile``, the robot acts with a pretrained profile's own z_e, the rest of its
-      bias estimate taken off its readings (adapt/estimator.py's ActingLatent)."""
+      bias estimate taken off its readings (adapt/estimator.py's ActingLatent);
+    - with ``body: fitted``, a differential robot's body is read with its drive gain, as a class
+      among the pretrained bodies, instead of taken from its config (adapt/drive_fit.py)."""
 
     label = "descriptor"
 
@@ -362,4 +374,4 @@ class DescriptorIdentifier(OnlineIdentifier):
                 "noise_differential": dc.match_differential_noise, "drive": dc.drive,
                 "shadow_odometry": dc.odometry == "shadow", "shadow_turn_std": dc.shadow_turn_std,
                 "shadow_speed_std": dc.shadow_speed_std, "shadow_speed_same_prior": dc.shadow_speed_same_prior,
-                "anchor": dc.anchor, "anchor_margin": dc.anchor_margin}
+                "anchor": dc.anchor, "anchor_margin": dc.anchor_margin, "body_fitted": dc.body == "fitted"}

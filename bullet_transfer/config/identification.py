@@ -116,6 +116,12 @@ class DescriptorConfig:
     than the one a robot is anchored at before it is re-anchored there. A bias about as near to
     two profiles (the middle of the triangle) otherwise switches the policy's z_e and view between
     them from one step to the next. Left out of the config's dict and hash while ``hull``."""
+    body: str = field(default="declared", metadata={"choices": ("declared", "fitted")})
+    """A differential robot's body: ``declared``, its config's; or ``fitted``, read in the first
+    episode as a class among the pretrained bodies of its drive, with its drive gain: the drive
+    fit's candidates are every (body, gain) pair (adapt/drive_fit.py; needs ``drive.gains``), and
+    the acting z_e takes each body's intercept by its posterior. Left out of the config's dict and
+    hash while ``declared``."""
 
 
 @dataclass(frozen=True)
@@ -219,8 +225,8 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
     """Leave settings a config does not use out of ``d`` (``ident`` as a dict, for the hash):
     the descriptor's where it is not run, its drive fit's while it has no gains, its heading's while
     it reads it standing, its odometry's while it is the command odometry, the shadow odometry's
-    corrections while 0, its anchor while ``hull``, the drive fit's reference, upward
-    compensation and carry-over while ``spec``, off and off. The hash of every config written before them stays."""
+    corrections while 0, its anchor while ``hull``, its body while ``declared``, the drive fit's
+    reference, upward compensation and carry-over while ``spec``, off and off. The hash of every config written before them stays."""
     if "descriptor" not in (*ident.methods, *ident.comparisons):
         d.pop("descriptor")
         return
@@ -246,3 +252,5 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
     if dc.anchor == "hull":
         d["descriptor"].pop("anchor")
         d["descriptor"].pop("anchor_margin")
+    if dc.body == "declared":
+        d["descriptor"].pop("body")

@@ -32,7 +32,6 @@ def _config_dir() -> Path:
     if repo.is_dir():
         return repo
     from importlib.util import find_spec
-
     # A data-only folder is a namespace package: take its one location on disk.
     spec = find_spec("bullet_transfer.configs")
     if spec is None or not spec.submodule_search_locations:
@@ -186,6 +185,8 @@ def _check_methods(cfg: Config, src: str) -> None:
             _fail(src, where, f"not one of identification.methods or .comparisons {list(named)}")
         if methods.is_builtin("identifier", name):
             _fail(src, where, f"the built-in identifier {name!r} takes no options (its settings are identification.* fields)")
+    if cfg.identification.descriptor.body == "fitted" and not cfg.identification.descriptor.drive.gains:
+        _fail(src, "identification.descriptor.body", "'fitted' reads the body with the drive fit: set drive.gains")
     for key, names in (("methods", cfg.identification.methods), ("comparisons", cfg.identification.comparisons)):
         if len(set(names)) != len(names):
             _fail(src, f"identification.{key}", "each identifier at most once")
@@ -246,8 +247,7 @@ def _check_semantics(cfg: Config) -> None:
         if h in cfg.pretrain.hardware:
             _fail(src, k, "a transfer profile must not be in the pretraining grid")
     for k, t in [("transfer.task", cfg.transfer.task)] + [
-        (f"transfer.zero_shot_tasks[{j}]", t) for j, t in enumerate(cfg.transfer.zero_shot_tasks)
-    ]:
+            (f"transfer.zero_shot_tasks[{j}]", t) for j, t in enumerate(cfg.transfer.zero_shot_tasks)]:
         if t not in cfg.pretrain.tasks:
             _fail(src, k, f"task {t} must be one of the pretrained tasks {list(cfg.pretrain.tasks)}")
     if cfg.transfer_map.low > cfg.transfer_map.high:
