@@ -3,19 +3,18 @@ the pretrained bodies of its drive (issue 29's descriptor), from the same eviden
 reads its gain from.
 
 The descriptor's drive fit (adapt/drive_fit.py) scores shadows of the robot's DECLARED body, one
-per candidate gain, against its heading readings. Here, beside it, every pretrained body of the
-robot's drive gets such a set of shadows (its spec sheet the robot's own, the body swapped), and
-each body's evidence is the fit's likelihood summed over its gains (the same gain prior, the same
-heading noise, a constant heading offset fitted per shadow). The robot runs as the descriptor runs
-it on the seed folder's policy (first episode per task, nothing trained, no reward); the side
-shadows only watch. Printed per robot and step: the share of robots whose most likely body is
-their own (strictly: a tie is not), and the mean posterior on it (bodies equally likely a priori).
+per candidate gain, against its heading readings. Here, beside it, a second fit with every
+candidate body (``DriveFit(bodies=...)``, the package's ``identification.descriptor.body: fitted``:
+a shadow per (body, gain) pair, the spec sheet the robot's own, one gain prior, equal odds over
+the bodies) watches the same commands. The robot runs as the descriptor runs it on the seed
+folder's policy (first episode per task, nothing trained, no reward); the watching fit only
+reads. Printed per robot and step: the share of robots whose most likely body is their own
+(strictly: a tie is not), and the mean posterior on it.
 
-With ``--success`` the body is fitted instead of declared (:class:`BodyDriveFit`: the drive fit's
-candidates are every (body, gain) pair, so the shadow odometry, the path heading and the command
-compensation read no declared body; the acting latent's intercept still reads it), and the first
-and carried-over episodes' success is printed beside the descriptor's as configured, on the same
-robots (evaluate_online's).
+With ``--success`` the first and carried-over episodes' success of the descriptor as configured
+and with ``body: fitted`` (the body read, not declared: the drive fit, the shadow odometry, the
+path heading, the compensation and the acting z_e's intercept) are printed side by side, on the
+same robots (evaluate_online's).
 
     python benchmarks/body_fit.py CONFIG RUN/seed_0 ROBOT [ROBOT ...] [--episodes 100] [--steps 1,3,6,10,20,40]
         [--success] [--derive NAME=BASE:key=val,...]
@@ -24,111 +23,46 @@ robots (evaluate_online's).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
-import types
 
 import numpy as np
 
 import derived_robots
 from seed_grid import robots_of, seed_on_grid
-from bullet_transfer.adapt.drive_fit import DriveFit, fit_settings, pretrained_scale, shadow_profile
+from bullet_transfer.adapt.drive_fit import DriveFit, body_label, fit_settings, pretrained_bodies
 from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online
-from bullet_transfer.config import load_config
-from bullet_transfer.envs.nav_batch import NavBatch
+from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.sim.client import quiet_c_output
 
 
-def body_name(body) -> str:
-    return "default" if body is None else body.urdf
-
-
-def log_evidence(fit: DriveFit) -> np.ndarray:
-    """(n,) log of the fit's heading likelihood summed over its candidate gains under its prior
-    (not normalised: every body has the same gains and prior)."""
-    logp = fit.log_weights()
-    top = logp.max(1, keepdims=True)
-    return (top + np.log(np.exp(logp - top).sum(1, keepdims=True)))[:, 0]
-
-
 class BodyWatch(DriveFit):
-    """The configured drive fit, with one side fit per other candidate body (``bodies``; the
-    batch's own body is this fit) stepped beside it; ``trace`` per episode: (step, (n, bodies)
-    posterior over the bodies)."""
+    """The configured drive fit, with a fit over every candidate body (``bodies``) stepped beside
+    it; ``trace`` per episode: (step, (n, bodies) posterior over the bodies)."""
 
     def __init__(self, batch, cfg, bodies: list):
         settings = fit_settings(cfg.identification.descriptor.drive, cfg.pretrain_profiles)
         super().__init__(batch, *settings)
-        self.fits: list[DriveFit] = []  # one per body, in ``bodies``' order
-        for body in bodies:
-            if all(p.body == body for p in batch.profiles):
-                self.fits.append(self)
-                continue
-            view = types.SimpleNamespace(holonomic=batch.holonomic, cfg=batch.cfg, tasks=batch.tasks,
-                                         profiles=[dataclasses.replace(p, body=body) for p in batch.profiles])
-            self.fits.append(DriveFit(view, *settings))
-        self.side = [fit for fit in self.fits if fit is not self]
+        self.side = DriveFit(batch, *settings, bodies=bodies)
         self.trace: list[list[tuple[int, np.ndarray]]] = []
 
     def start(self, batch) -> None:
         super().start(batch)
-        for fit in self.side:
-            fit.start(batch)
+        self.side.start(batch)
         self.trace.append([])
 
     def step(self, sent, batch) -> None:
         super().step(sent, batch)
-        for fit in self.side:
-            fit.step(sent, batch)
-        logs = np.stack([log_evidence(fit) for fit in self.fits], 1)
-        w = np.exp(logs - logs.max(1, keepdims=True))
-        self.trace[-1].append((self.count, w / w.sum(1, keepdims=True)))
+        self.side.step(sent, batch)
+        self.trace[-1].append((self.count, self.side.body_posterior()))
 
     def close(self) -> None:
         super().close()
-        for fit in self.side:
-            fit.close()
-
-
-class BodyDriveFit(DriveFit):
-    """The drive fit over (body, gain) pairs: shadows of every candidate body at every candidate
-    gain, so that the shadow odometry, the path heading and the compensation (its pretrained
-    reference drive the candidate body's) read no declared body. The posterior is over the pairs;
-    the compensation takes the gain at its quantile of the gains' marginal, with that pair's body."""
-
-    def __init__(self, batch, cfg, bodies: list):
-        drive = cfg.identification.descriptor.drive
-        super().__init__(batch, *fit_settings(drive, cfg.pretrain_profiles))
-        if self.shadow is None:
-            return
-        self.shadow.close()
-        episode_mean = drive.reference == "episode_mean"
-        profiles = [batch.profiles[s] for s in self.slots]
-        G = self.K
-        self.body_reference = np.array([[pretrained_scale(cfg.pretrain_profiles, dataclasses.replace(p, body=b), episode_mean)
-                                         for p in profiles] for b in bodies])  # (bodies, n, 2)
-        self.gains = np.tile(self.gains, len(bodies))  # candidate k: body k // G, gain gains[k % G]
-        self.K = len(self.gains)
-        self.log_prior = self.episode_log_prior = np.tile(self.log_prior, len(bodies))
-        self.sum_e, self.sum_e2 = np.zeros((len(profiles), self.K)), np.zeros((len(profiles), self.K))
-        self.shadow = NavBatch(batch.cfg, [shadow_profile(dataclasses.replace(p, body=b), g)
-                                           for p in profiles for b in bodies for g in self.gains[:G]],
-                               tasks=batch.tasks, rng=np.random.default_rng(0))
-        self.G = G
-
-    def compensation(self) -> np.ndarray:
-        post = self.posterior()
-        order = np.argsort(self.gains, kind="stable")
-        idx = np.argmax(np.cumsum(post[:, order], 1) >= self.quantile - 1e-12, axis=1)
-        at = order[idx]
-        reference = self.body_reference[at // self.G, np.arange(len(self.slots))]
-        factor = reference / (self.spec * self.gains[at][:, None])
-        return factor if self.up else np.minimum(1.0, factor)
+        self.side.close()
 
 
 def candidates(cfg, profile) -> list:
     """The pretrained bodies of ``profile``'s drive, and its own where none of them is."""
-    bodies = list(dict.fromkeys(p.body for p in cfg.pretrain_profiles if p.drive == profile.drive))
+    bodies = pretrained_bodies(cfg.pretrain_profiles, profile.drive)
     return bodies if profile.body in bodies else [*bodies, profile.body]
 
 
@@ -149,18 +83,17 @@ def classification(model, cfg, estimator, profile, seed: int, episodes: int, ste
         post = np.concatenate([dict(ep)[t] for ep in watches[0].trace])  # every first episode, pooled
         hit = post[:, own] > np.delete(post, own, 1).max(1)  # a tie is not a hit
         cells.append(f"{hit.mean():.3f} ({post[:, own].mean():.3f})")
-    return f"| {profile.name} | {body_name(profile.body)} | {', '.join(map(body_name, bodies))} | {' / '.join(cells)} |"
+    return f"| {profile.name} | {body_label(profile.body)} | {', '.join(map(body_label, bodies))} | {' / '.join(cells)} |"
 
 
 def success(model, cfg, estimator, profile, seed: int, episodes: int) -> list[str]:
     """Rows of the success table: the descriptor as configured, then with the body fitted."""
-    def build(batch):
-        with quiet_c_output():
-            return BodyDriveFit(batch, cfg, candidates(cfg, profile))
+    fitted = with_overrides(cfg, {"identification.descriptor.body": "fitted"})
     rows = []
-    for label, extra in (("descriptor (declared body)", {}), ("descriptor, body fitted", {"drive_fit": build})):
-        res = evaluate_online(model, cfg, estimator, profile, episodes, seed, carry=True,
-                              **{**DescriptorIdentifier().modes(cfg), **extra})
+    for label, c in (("descriptor (declared body)", cfg), ("descriptor, body fitted", fitted)):
+        with quiet_c_output():  # the other bodies' first URDF loads would print the importer's warnings
+            res = evaluate_online(model, c, estimator, profile, episodes, seed, carry=True,
+                                  **DescriptorIdentifier().modes(c))
         rows.append(f"| {profile.name} | {label} | {' / '.join(f'{r.mean():.3f}' for r in res.first)} | "
                     f"{' / '.join(f'{r.mean():.3f}' for r in res.carried)} |")
     return rows

@@ -7,8 +7,10 @@ import dataclasses
 import types
 
 import numpy as np
+import pytest
 import torch
 
+from bullet_transfer.adapt.base import AdaptContext
 from bullet_transfer.adapt.drive_fit import DriveFit, pretrained_bodies
 from bullet_transfer.adapt.estimator import ActingLatent, BiasToLatent, new_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online
@@ -103,17 +105,22 @@ def test_the_acting_z_e_takes_each_bodys_intercept_by_its_posterior():
     torch.testing.assert_close(ActingLatent(to_latent, robots, "profile", drive_fit=fit)(mean)[0], swapped)
 
 
-def test_a_descriptor_with_the_body_fitted_reports_its_bodies_and_trains_nothing():
+def test_a_descriptor_with_the_body_fitted_records_the_bodies_it_read_and_trains_nothing():
     cfg = with_overrides(load_config("husky_grid"), {"identification.methods": ["online", "descriptor"],
-                                                     "identification.descriptor.body": "fitted"})
+                                                     "identification.descriptor.body": "fitted",
+                                                     "identification.descriptor.drive.gains": [0.7, 1.0],
+                                                     "identification.online_episodes": 3})
     torch.manual_seed(0)
     model = pretraining_model(cfg)
     estimator = new_estimator(cfg.estimator, model.spec.position_scale)
     before = [v.clone() for v in [*model.state_dict().values(), *estimator.state_dict().values()]]
-    res = evaluate_online(model, cfg, estimator, cfg.profile("husky_new"), 3, seed=0,
-                          **DescriptorIdentifier().modes(cfg))
+    ctx = AdaptContext(model, cfg, cfg.profile("husky_new"), cfg.transfer.task, 0, estimator_loader=lambda: estimator)
+    # What the run's identification file records: the share of first episodes reading each body.
+    shares = DescriptorIdentifier().identify(ctx).details["body"]
+    assert set(shares) == {"default", "husky/husky.urdf"} and sum(shares.values()) == pytest.approx(1.0)
     after = [*model.state_dict().values(), *estimator.state_dict().values()]
     assert all(torch.equal(a, b) for a, b in zip(before, after))
-    assert res.bodies == pretrained_bodies(cfg.pretrain_profiles)
-    assert res.body_posterior.shape == (len(cfg.pretrain.tasks), 3, 2)
-    np.testing.assert_allclose(res.body_posterior.sum(-1), 1.0)
+    declared = with_overrides(cfg, {"identification.descriptor.body": "declared"})
+    res = evaluate_online(model, declared, estimator, cfg.profile("husky_new"), 1, seed=0, carry=False,
+                          **DescriptorIdentifier().modes(declared))
+    assert res.bodies is None and res.body_posterior is None and res.drive_gain is not None
