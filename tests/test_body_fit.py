@@ -77,6 +77,8 @@ def test_with_the_declared_body_its_one_candidate_the_fit_is_the_plain_fit_bit_f
         np.testing.assert_array_equal(plain.compensation(), one.compensation())
         np.testing.assert_array_equal(plain.gain(), one.gain())
         np.testing.assert_allclose(one.body_posterior(), 1.0)
+        with pytest.raises(ValueError, match="at least one candidate body"):
+            DriveFit(batch, GAINS, 0.05, bodies=[])
     finally:
         plain.close()
         one.close()

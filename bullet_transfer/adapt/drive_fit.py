@@ -135,6 +135,8 @@ class DriveFit:
                  carry_over: bool = DriveFitConfig.carry_over, bodies: Sequence | None = None):
         if reference not in ("spec", "episode_mean", "latent"):
             raise ValueError(f"reference must be 'spec', 'episode_mean' or 'latent', got {reference!r}")
+        if bodies is not None and not len(bodies):
+            raise ValueError("bodies: at least one candidate body (None: the declared body)")
         self.slots = np.flatnonzero(~batch.holonomic)
         # Candidate k is body k // G at gain k % G (one body, the declared one, without ``bodies``).
         self.bodies = None if bodies is None else list(bodies)
