@@ -1,15 +1,15 @@
 # configs/husky_grid.yaml with the shipped differential robot's drive given as hardware profiles
-# instead of drawn at random: diff0-2 at gain 1.0 and diffw0-2 at gain 0.65, the same three
-# biases, each episode weakened by only 0-10 % per axis (husky_grid: one gain, 0-35 %). The
-# Husky robots, the new robots (husky_new, diff_weak at gain 0.7, diff_slow at 1.8 m/s) and the
-# descriptor's settings are husky_grid's; 36 cells, so 576 episodes per iteration (16 per cell)
-# and a 9M env-step budget; z_e has 4 dimensions (bias, body, drive).
-# Measured, not the shipped grid: its pretraining solved seeds 0 and 2 (4.4M, 6.2M env steps) and
-# ran seed 1 to the budget (every cell but the weak drive's task 0 at >= 0.88 training success);
-# with husky_grid's descriptor settings diff_weak passes the online acceptance (3 seeds x
-# 500 robots; on husky_grid it does not) and husky_new still does, while diff_slow falls 0.1 point
-# short of it carried over (task 3 0.969) where husky_grid passes it
-# (benchmarks/RESULTS.md, "Identification", "Drives as hardware profiles").
+# instead of drawn at random: diff0-2 at gain 1.0 and diffw0-2 at gain 0.75, the same three
+# biases, each episode weakened by only 0-10 % per axis (husky_grid: one gain, 0-35 %), so that
+# diff_weak's 0.7 lies inside the weak profile's drives (0.675-0.75). The Husky robots and the
+# new robots (husky_new, diff_weak at gain 0.7, diff_slow at 1.8 m/s) are husky_grid's; 36 cells,
+# so 576 episodes per iteration (16 per cell) and a 9M env-step budget; z_e has 4 dimensions
+# (bias, body, drive). The descriptor acts with z_e at each robot's fitted drive (reference: latent).
+# Measured, not the shipped grid: every seed's pretraining solves (2.3M-4.6M env steps; at gain
+# 0.65 seed 1 ran to the budget), and with the descriptor settings below diff_weak and diff_slow
+# pass the online acceptance over 3 seeds x 500 robots (on husky_grid diff_weak does not;
+# husky_new at this setting is not measured yet)
+# (benchmarks/RESULTS.md, "Identification", "husky_grid_gains with its weak drive at gain 0.75").
 #   bullet-transfer pretrain configs/husky_grid_gains.yaml --seed S --out DIR/seed_S
 #   python benchmarks/descriptor_robots.py configs/husky_grid_gains.yaml DIR/seed_S --episodes 500 \
 #       --no-online --robots diff_weak,diff_slow,husky_new
@@ -23,11 +23,11 @@ tasks:
   - {name: "task 3", goal: [3.5, -3.5], success_radius: 0.5, episode_length: 40}
 hardware:
   - {name: diff0, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, speed_jitter: 0.1, turn_jitter: 0.1}}
-  - {name: diffw0, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.65, speed_jitter: 0.1, turn_jitter: 0.1}}
+  - {name: diffw0, drive: differential, sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.75, speed_jitter: 0.1, turn_jitter: 0.1}}
   - {name: diff1, drive: differential, sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, speed_jitter: 0.1, turn_jitter: 0.1}}
-  - {name: diffw1, drive: differential, sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.65, speed_jitter: 0.1, turn_jitter: 0.1}}
+  - {name: diffw1, drive: differential, sensor: {bias: [1.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.75, speed_jitter: 0.1, turn_jitter: 0.1}}
   - {name: diff2, drive: differential, sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, speed_jitter: 0.1, turn_jitter: 0.1}}
-  - {name: diffw2, drive: differential, sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.65, speed_jitter: 0.1, turn_jitter: 0.1}}
+  - {name: diffw2, drive: differential, sensor: {bias: [0.0, 1.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}, actuator: {max_speed: 2.5, gain: 0.75, speed_jitter: 0.1, turn_jitter: 0.1}}
   - name: husky0
     drive: differential
     sensor: {bias: [0.0, 0.0], covariance: [[0.5, 0.0], [0.0, 0.5]], heading_bias: 0.0, heading_std: 0.05}
@@ -98,18 +98,19 @@ identification:
   # robot's position readings are read against shadows of its body (adapt/shadow_odometry.py),
   # one per candidate drive gain, so that diff_weak's drive, off its spec sheet, is fitted; the
   # heading bias is read along the path. benchmarks/RESULTS.md, "Identification", has the numbers.
-  # husky_grid's settings, unchanged.
+  # husky_grid's settings but the drive fit's reference.
   descriptor:
     heading: path
     odometry: shadow
     shadow_turn_std: 0.3
     drive:
       gains: [0.5, 0.6, 0.7, 0.85, 1.0, 1.2, 1.4, 1.7, 2.0]
-      # Commands scaled to the mean drive of the pretrained robots of the body: here the mean of
-      # diff0-2's (gain 1.0) and diffw0-2's (gain 0.65), each times its mean draw (0.95). With
-      # `reference: latent` (z_e carries the fitted drive; the map's drive column) diff_weak did
-      # worse on seed 1 (benchmarks/RESULTS.md, "Drives as hardware profiles").
-      reference: episode_mean
+      # z_e carries the fitted drive (the bias map's drive column: z_e = W bias + w level + b_body,
+      # the level the log of the mean top speed, within the pretrained ones), and commands are
+      # scaled only to the drive that z_e stands for. With the map's z_e between the two gains and
+      # commands scaled to their mean drive (reference: episode_mean) seed 0's task 1 scored 0.42
+      # (diff_weak) and 0.76 (diff_slow); at gain 0.65 that setting was the better one.
+      reference: latent
       compensate_up: true
       # The carried-over episode starts from the first one's gain, not from the prior again.
       carry_over: true

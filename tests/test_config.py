@@ -52,17 +52,20 @@ def test_husky_grid_heading_is_husky_grid_with_two_heading_biased_robots():
 
 def test_husky_grid_gains_is_husky_grid_with_the_drive_as_two_profiles_per_sensor():
     """Only the pretrained differential robots differ from husky_grid: each of its three sensors at
-    gain 1.0 and at 0.65, drawn per episode by only 0-10 %; the Huskies, the new robots, the tasks
-    and the descriptor's settings are husky_grid's."""
+    gain 1.0 and at 0.75, drawn per episode by only 0-10 %; the Huskies, the new robots, the tasks
+    and the descriptor's settings but its drive reference are husky_grid's."""
     base, gains = load_config("husky_grid"), load_config("husky_grid_gains")
-    assert gains.tasks == base.tasks and gains.identification == base.identification
+    assert gains.identification.descriptor.drive.reference == "latent"
+    assert gains.tasks == base.tasks and gains.identification == dataclasses.replace(
+        base.identification, descriptor=dataclasses.replace(base.identification.descriptor, drive=dataclasses.replace(
+            base.identification.descriptor.drive, reference="latent")))
     assert gains.transfer == base.transfer
     diff = [p for p in gains.pretrain_profiles if p.body is None]
     assert [p.name for p in diff] == ["diff0", "diffw0", "diff1", "diffw1", "diff2", "diffw2"]
     for p in diff:
         old = base.profile(p.name.replace("w", ""))
         assert p.sensor == old.sensor and p.body is None
-        assert p.actuator == dataclasses.replace(old.actuator, gain=0.65 if "w" in p.name else 1.0,
+        assert p.actuator == dataclasses.replace(old.actuator, gain=0.75 if "w" in p.name else 1.0,
                                                  speed_jitter=0.1, turn_jitter=0.1)
     assert [p for p in gains.pretrain_profiles if p.body is not None] == [p for p in base.pretrain_profiles if p.body is not None]
     assert [p for p in gains.hardware if p.name not in {q.name for q in gains.pretrain_profiles}] == \
