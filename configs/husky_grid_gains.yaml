@@ -7,8 +7,8 @@
 # (bias, body, drive). The descriptor acts with z_e at each robot's fitted drive (reference: latent).
 # Measured, not the shipped grid: every seed's pretraining solves (2.3M-4.6M env steps; at gain
 # 0.65 seed 1 ran to the budget), and with the descriptor settings below diff_weak and diff_slow
-# pass the online acceptance over 3 seeds x 500 robots (on husky_grid diff_weak does not;
-# husky_new at this setting is not measured yet)
+# pass the online acceptance over 3 seeds x 500 robots (on husky_grid diff_weak does not), and
+# husky_new misses it by 0.5 point carried over on task 3 (0.965; on husky_grid it passes)
 # (benchmarks/RESULTS.md, "Identification", "husky_grid_gains with its weak drive at gain 0.75").
 #   bullet-transfer pretrain configs/husky_grid_gains.yaml --seed S --out DIR/seed_S
 #   python benchmarks/descriptor_robots.py configs/husky_grid_gains.yaml DIR/seed_S --episodes 500 \
