@@ -140,8 +140,9 @@ class DriveFit:
         self.slots = np.flatnonzero(~batch.holonomic)
         # Candidate k is body k // G at gain k % G (one body, the declared one, without ``bodies``).
         self.bodies = None if bodies is None else list(bodies)
-        self.G = len(set(float(g) for g in gains))
-        self.gains = np.tile(np.asarray(sorted(set(float(g) for g in gains)), dtype=float), len(self.bodies or [None]))
+        unique = np.asarray(sorted(set(float(g) for g in gains)), dtype=float)
+        self.G = len(unique)
+        self.gains = np.tile(unique, len(self.bodies or [None]))
         self.K = len(self.gains)
         self.sigma = max(float(heading_std), 0.01)  # a noiseless heading still leaves the physics' own spread
         self.log_prior = -0.5 * (np.log(self.gains) / prior_std) ** 2
@@ -164,9 +165,8 @@ class DriveFit:
         self.latent = reference == "latent"
         levels = [drive_level(p) for p in pretrained if p.drive == "differential"] or [0.0]
         self.speed_range = (float(np.exp(min(levels))), float(np.exp(max(levels))))
-        bodied = [[p] if self.bodies is None else [dataclasses.replace(p, body=b) for b in self.bodies]
-                  for p in profiles]
-        self.shadow = NavBatch(batch.cfg, [shadow_profile(c, g) for own in bodied for c in own for g in self.gains[:self.G]],
+        self.shadow = NavBatch(batch.cfg, [shadow_profile(dataclasses.replace(p, body=b), g) for p in profiles
+                                           for b in (self.bodies or [p.body]) for g in unique],
                                tasks=batch.tasks, rng=np.random.default_rng(0)) if len(self.slots) else None
         n = len(self.slots)
         self.sum_e, self.sum_e2, self.count = np.zeros((n, self.K)), np.zeros((n, self.K)), 0
@@ -203,22 +203,32 @@ class DriveFit:
         """(n,) the posterior-mean gain of each differential slot."""
         return self.posterior() @ self.gains
 
+    def _by_body(self) -> np.ndarray:
+        """(n, bodies, G) the posterior over the candidates, one row of gains per candidate body."""
+        return self.posterior().reshape(len(self.slots), -1, self.G)
+
     def body_posterior(self) -> np.ndarray:
         """(n, bodies) each differential slot's posterior over the candidate bodies (``bodies``;
         one column, the declared body, without them)."""
-        return self.posterior().reshape(len(self.slots), -1, self.G).sum(2)
+        return self._by_body().sum(2)
 
     def compensation(self) -> np.ndarray:
         """(n, 2) factor on each differential slot's action: the pretrained drive over the drive
         at the posterior's ``compensation_quantile`` gain, where that is below 1 (any, with
         ``compensate_up``)."""
-        return self.compensation_for(self.acting_gain())
+        by_body = self._by_body()  # once per step: the gain's quantile and the body both read it
+        return self._factor(self._quantile_gain(by_body.sum(1)), by_body.sum(2))
 
     def compensation_for(self, gain: np.ndarray) -> np.ndarray:
         """(n, 2) the compensation of each differential slot were its drive gain ``gain`` (n,)."""
+        return self._factor(gain, None if self.bodies is None else self.body_posterior())
+
+    def _factor(self, gain: np.ndarray, body_posterior: np.ndarray | None) -> np.ndarray:
+        """The compensation at ``gain`` (n,), to the pretrained drive of the declared body, or with
+        ``bodies`` of the most likely one under ``body_posterior`` (n, bodies)."""
         drive = self.spec * np.asarray(gain, dtype=float)[:, None]
         reference = self.reference if self.bodies is None else \
-            self.body_reference[np.argmax(self.body_posterior(), 1), np.arange(len(self.slots))]
+            self.body_reference[np.argmax(body_posterior, 1), np.arange(len(self.slots))]
         if self.latent:  # to the drive z_e stands for: its top speed in range, the pretrained turn at it
             speed = np.clip(drive[:, 0], *self.speed_range)
             factor = np.stack([speed, speed * (reference[:, 1] / reference[:, 0])], 1) / drive
@@ -229,7 +239,10 @@ class DriveFit:
     def acting_gain(self) -> np.ndarray:
         """(n,) the gain the compensation acts on: the ``compensation_quantile`` of the posterior
         over the gains (the bodies summed out)."""
-        marginal = self.posterior().reshape(len(self.slots), -1, self.G).sum(1)
+        return self._quantile_gain(self._by_body().sum(1))
+
+    def _quantile_gain(self, marginal: np.ndarray) -> np.ndarray:
+        """(n,) the gain at ``compensation_quantile`` of each slot's posterior over the gains (n, G)."""
         at = np.argmax(np.cumsum(marginal, 1) >= self.quantile - 1e-12, axis=1)
         return self.gains[at]
 
