@@ -19,6 +19,12 @@ which pretrain the same grid); the check is that the pretrained profiles match.
 Seeds run as separate invocations (one per core) are pooled from their printed lines:
 
     python benchmarks/descriptor_robots.py --pool LOG [LOG ...] [--episodes 500]
+
+A finished run whose config lists the episode-measured identifiers (``identification.methods``,
+e.g. ``[online, descriptor]``) gives the same table from its identification files, every new
+robot and seed, nothing re-run:
+
+    python benchmarks/descriptor_robots.py --run RUN_DIR
 """
 
 from __future__ import annotations
@@ -33,8 +39,9 @@ from bullet_transfer.adapt.online import DescriptorIdentifier, OnlineIdentifier,
 from bullet_transfer.core.stats import wilson_interval
 from bullet_transfer.cli import parse_overrides
 from bullet_transfer.config import load_config, with_overrides
-from bullet_transfer.pipeline.artifacts import load_seed
+from bullet_transfer.pipeline.artifacts import load_seed, seed_folders
 from bullet_transfer.pipeline.layout import SeedFolder
+from bullet_transfer.pipeline.validate import Expect, read_identification
 from derived_robots import add_derive_argument, with_derived
 
 
@@ -65,6 +72,31 @@ def pooled_from_logs(paths: list[str], episodes: int) -> tuple[list, dict, dict]
     return list(names), methods, counts
 
 
+def counts_from_run(path: str) -> tuple[list, dict, dict, int]:
+    """(robots, methods, counts, episodes per seed) from a run folder's identification files: the
+    first and carried-over successes of every identifier that measured its own episodes."""
+    names: dict = {}
+    methods: dict = {}
+    counts: dict = {}
+    episodes: set = set()
+    for folder in seed_folders(path):
+        _, cfg, seed = load_seed(folder)
+        for name in cfg.new_hardware:
+            doc = read_identification(folder, name, Expect(cfg, seed))
+            for m in cfg.identification.methods:
+                own = doc.get(m)
+                if not (isinstance(own, dict) and "first_successes" in own):
+                    continue  # scored at its estimate, not in its own episodes
+                names[name], methods[m] = None, None
+                slot = counts.setdefault(name, {}).setdefault(m, ([], []))
+                slot[0].append(np.array(own["first_successes"]))
+                slot[1].append(np.array(own["carried_successes"]))
+                episodes.add(int(own["episodes"]))
+    if len(episodes) != 1:
+        raise SystemExit(f"{path}: {'no identification files' if not episodes else 'seeds scored different episode counts'}")
+    return list(names), methods, counts, episodes.pop()
+
+
 def print_table(names, methods, counts: dict, n: int) -> None:
     """The pooled table with the acceptance (first >= 0.95 pooled and >= 0.9 per seed-task cell,
     carried over >= 0.97 pooled), rows for the (robot, method) pairs measured."""
@@ -91,6 +123,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("config", nargs="?")
     ap.add_argument("seed_dirs", nargs="*")
     ap.add_argument("--pool", nargs="+", metavar="LOG", help="pool the per-seed lines of these outputs instead")
+    ap.add_argument("--run", metavar="RUN_DIR", help="the table of a finished run's identification files instead")
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--robots", default="", help="comma-separated names (default: every new robot)")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value")
@@ -102,6 +135,9 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     if args.pool:
         print_table(*pooled_from_logs(args.pool, args.episodes), args.episodes)
+        return
+    if args.run:
+        print_table(*counts_from_run(args.run))
         return
     if not args.config or not args.seed_dirs:
         ap.error("a config and at least one seed folder (or --pool LOG ...)")
