@@ -3,16 +3,16 @@
 # biases, each episode weakened by only 0-10 % per axis (husky_grid: one gain, 0-35 %), so that
 # diff_weak's 0.7 lies inside the weak profile's drives (0.675-0.75). The Husky robots and the
 # new robots (husky_new, diff_weak at gain 0.7, diff_slow at 1.8 m/s) are husky_grid's; 36 cells,
-# so 576 episodes per iteration (16 per cell) and a 9M env-step budget; z_e has 4 dimensions
-# (bias, body, drive). The descriptor acts with z_e at each robot's fitted drive (reference: latent).
-# Measured, not the shipped grid: every seed's pretraining solves (2.3M-4.6M env steps; at gain
-# 0.65 seed 1 ran to the budget), and with the descriptor settings below diff_weak and diff_slow
-# pass the online acceptance over 3 seeds x 500 robots (on husky_grid diff_weak does not), and
-# husky_new misses it by 0.5 point carried over on task 3 (0.965; on husky_grid it passes)
-# (benchmarks/RESULTS.md, "Identification", "husky_grid_gains with its weak drive at gain 0.75").
-#   bullet-transfer pretrain configs/husky_grid_gains.yaml --seed S --out DIR/seed_S
-#   python benchmarks/descriptor_robots.py configs/husky_grid_gains.yaml DIR/seed_S --episodes 500 \
-#       --no-online --robots diff_weak,diff_slow,husky_new
+# so 576 episodes per iteration (16 per cell); every cell trained to 0.95 (husky_grid: 0.9); z_e
+# has 4 dimensions (bias, body, drive). The descriptor runs beside online identification and acts
+# with z_e at each robot's fitted drive (reference: latent).
+# Measured (3 seeds, AMD EPYC): every seed solves (4.6M-5.3M env steps), 47 of 64 claims pass,
+# every one but today's online identifier's; the descriptor passes the online acceptance on all
+# three new robots over 3 seeds x 500 robots (first episode >= 0.957 pooled, worst seed-task cell
+# 0.926, carried over >= 0.985), which on husky_grid diff_weak does not (benchmarks/RESULTS.md,
+# "Identification", "husky_grid_gains trained to 0.95").
+#   bullet-transfer run configs/husky_grid_gains.yaml --seeds 0-2 --out DIR
+#   python benchmarks/descriptor_robots.py --run DIR
 name: husky_grid_gains
 seeds: [0, 1, 2]
 observation_window: 5
@@ -70,7 +70,10 @@ transfer:
   # z_e off the identified point and cost Husky 0.975 -> 0.725 on task 1 (200 episodes).
   min_iterations: 1
 learner:
-  success_target: 0.9
+  # Every cell at 0.95 (the schema's default target and margin: a cell passes at 0.97 on its
+  # screen, or at 0.96 pooled over 500 episodes). At husky_grid's 0.9 and margin 0.06 the policy
+  # with husky_new's true bias scored 0.954 on task 3 (seed 0), so no z_e carried it over at 0.97.
+  success_target: 0.95
   # husky_grid's learner, with one z_e dimension more for the drive (bias, body, drive: 4).
   z_hw_dim: 4
   hidden: [128, 128]
@@ -86,19 +89,20 @@ learner:
   alpha3: 0.01
   # 16 episodes per cell and iteration, as the paper grid has (36 cells here).
   episodes_per_iter: 576
-  # husky_grid's stopping rule (screens every 10 iterations near the target, margin 0.06); the
-  # budget 1.5 x husky_grid's, as the grid has 1.5 x its cells.
+  # Screens every 10 iterations once training success is at 0.9; the budget 2 x husky_grid's 6M,
+  # for 1.5 x its cells and the stricter target.
   eval_every: 10
-  eval_min_train_success: 0.85
-  eval_margin: 0.06
-  max_env_steps: 9000000
+  eval_min_train_success: 0.9
+  eval_margin: 0.02
+  max_env_steps: 12000000
 identification:
-  # The descriptor's settings for these robots; they take effect (and enter the hash) only where
-  # the descriptor runs: --set 'identification.methods=[online, descriptor]'. Each differential
-  # robot's position readings are read against shadows of its body (adapt/shadow_odometry.py),
-  # one per candidate drive gain, so that diff_weak's drive, off its spec sheet, is fitted; the
-  # heading bias is read along the path. benchmarks/RESULTS.md, "Identification", has the numbers.
-  # husky_grid's settings but the drive fit's reference.
+  # The descriptor beside today's online identification, on every new robot of every seed (the
+  # report's identification table and claims).
+  methods: [online, descriptor]
+  # Each differential robot's position readings are read against shadows of its body
+  # (adapt/shadow_odometry.py), one per candidate drive gain, so that diff_weak's drive, off its
+  # spec sheet, is fitted; the heading bias is read along the path. husky_grid's settings but the
+  # drive fit's reference; benchmarks/RESULTS.md, "Identification", has the numbers.
   descriptor:
     heading: path
     odometry: shadow

@@ -53,12 +53,14 @@ def test_husky_grid_heading_is_husky_grid_with_two_heading_biased_robots():
 def test_husky_grid_gains_is_husky_grid_with_the_drive_as_two_profiles_per_sensor():
     """Only the pretrained differential robots differ from husky_grid: each of its three sensors at
     gain 1.0 and at 0.75, drawn per episode by only 0-10 %; the Huskies, the new robots, the tasks
-    and the descriptor's settings but its drive reference are husky_grid's."""
+    and the descriptor's settings but its drive reference are husky_grid's. It runs the descriptor
+    beside online identification, and its stopping rule is the schema's (0.95, margin 0.02)."""
     base, gains = load_config("husky_grid"), load_config("husky_grid_gains")
     assert gains.identification.descriptor.drive.reference == "latent"
     assert gains.tasks == base.tasks and gains.identification == dataclasses.replace(
-        base.identification, descriptor=dataclasses.replace(base.identification.descriptor, drive=dataclasses.replace(
-            base.identification.descriptor.drive, reference="latent")))
+        base.identification, methods=("online", "descriptor"), descriptor=dataclasses.replace(
+            base.identification.descriptor, drive=dataclasses.replace(base.identification.descriptor.drive,
+                                                                      reference="latent")))
     assert gains.transfer == base.transfer
     diff = [p for p in gains.pretrain_profiles if p.body is None]
     assert [p.name for p in diff] == ["diff0", "diffw0", "diff1", "diffw1", "diff2", "diffw2"]
@@ -71,8 +73,10 @@ def test_husky_grid_gains_is_husky_grid_with_the_drive_as_two_profiles_per_senso
     assert [p for p in gains.hardware if p.name not in {q.name for q in gains.pretrain_profiles}] == \
         [p for p in base.hardware if p.name not in {q.name for q in base.pretrain_profiles}]
     L = gains.learner
-    assert (L.episodes_per_iter, L.z_hw_dim, L.max_env_steps) == (16 * 36, 4, 9_000_000)
-    assert dataclasses.replace(L, episodes_per_iter=384, z_hw_dim=3, max_env_steps=6_000_000) == base.learner
+    assert (L.episodes_per_iter, L.z_hw_dim, L.max_env_steps) == (16 * 36, 4, 12_000_000)
+    assert (L.success_target, L.eval_margin, L.eval_min_train_success) == (0.95, 0.02, 0.9)
+    assert dataclasses.replace(L, episodes_per_iter=384, z_hw_dim=3, max_env_steps=6_000_000, success_target=0.9,
+                               eval_margin=0.06, eval_min_train_success=0.85) == base.learner
 
 
 def test_mixed_drive_range_is_mixed_extended_with_drawn_drives_and_the_benchs_actuator_robots():
