@@ -9,8 +9,8 @@
 # Measured (3 seeds, AMD EPYC): every seed solves (4.6M-5.3M env steps), 47 of 64 claims pass,
 # every one but today's online identifier's; the descriptor passes the online acceptance on all
 # three new robots over 3 seeds x 500 robots (first episode >= 0.957 pooled, worst seed-task cell
-# 0.926, carried over >= 0.985), which on husky_grid diff_weak does not (benchmarks/RESULTS.md,
-# "Identification", "husky_grid_gains trained to 0.95").
+# 0.926, carried over >= 0.985). husky_grid at its 0.9 target fails diff_weak; trained to 0.95 it
+# passes too (benchmarks/RESULTS.md, "Identification", its first two sections).
 #   bullet-transfer run configs/husky_grid_gains.yaml --seeds 0-2 --out DIR
 #   python benchmarks/descriptor_robots.py --run DIR
 name: husky_grid_gains
