@@ -49,6 +49,13 @@ from derived_robots import add_derive_argument, with_derived
 LINE = re.compile(r"seed (\d+) (\S+)\s+(.*?)\s+first \[(.*?)\] carried \[(.*?)\]\s*$")
 
 
+def add_counts(counts: dict, name: str, method: str, first: np.ndarray, carried: np.ndarray) -> None:
+    """One seed's successes per task, first and carried-over episode, into counts[robot][method]."""
+    slot = counts.setdefault(name, {}).setdefault(method, ([], []))
+    slot[0].append(first)
+    slot[1].append(carried)
+
+
 def pooled_from_logs(paths: list[str], episodes: int) -> tuple[list, dict, dict]:
     """(robots, methods, counts) from the per-seed lines of earlier invocations' output: each
     fraction times ``episodes`` is its count (exact: the lines print 3 decimals of k / 500)."""
@@ -66,9 +73,8 @@ def pooled_from_logs(paths: list[str], episodes: int) -> tuple[list, dict, dict]
                 raise SystemExit(f"{path}: seed {seed}, {name}, {method} is in the logs twice")
             seen.add((seed, name, method))
             names[name], methods[method] = None, None
-            slot = counts.setdefault(name, {}).setdefault(method, ([], []))
-            for i, text in enumerate((first, carried)):
-                slot[i].append(np.rint(np.array(text.split(), dtype=float) * episodes).astype(int))
+            add_counts(counts, name, method, *(np.rint(np.array(text.split(), dtype=float) * episodes).astype(int)
+                                               for text in (first, carried)))
     return list(names), methods, counts
 
 
@@ -88,9 +94,7 @@ def counts_from_run(path: str) -> tuple[list, dict, dict, int]:
                 if not (isinstance(own, dict) and "first_successes" in own):
                     continue  # scored at its estimate, not in its own episodes
                 names[name], methods[m] = None, None
-                slot = counts.setdefault(name, {}).setdefault(m, ([], []))
-                slot[0].append(np.array(own["first_successes"]))
-                slot[1].append(np.array(own["carried_successes"]))
+                add_counts(counts, name, m, np.array(own["first_successes"]), np.array(own["carried_successes"]))
                 episodes.add(int(own["episodes"]))
     if len(episodes) != 1:
         raise SystemExit(f"{path}: {'no identification files' if not episodes else 'seeds scored different episode counts'}")
@@ -151,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
     for v in args.variant:
         methods[f"descriptor, {v}"] = (DescriptorIdentifier(), with_overrides(cfg, parse_overrides(v.split(";"))))
     # counts[robot][method] = (first (seeds, tasks), carried (seeds, tasks))
-    counts: dict = {n: {m: ([], []) for m in methods} for n in names}
+    counts: dict = {}
     for d in args.seed_dirs:
         folder = SeedFolder(d)
         model, grid_cfg, seed = load_seed(folder)
@@ -163,8 +167,7 @@ def main(argv: list[str] | None = None) -> None:
             for m, (ident, method_cfg) in methods.items():
                 res = evaluate_online(model, method_cfg, estimator, cfg.profile(name), args.episodes, seed,
                                       **ident.modes(method_cfg))
-                counts[name][m][0].append(res.first.sum(1))
-                counts[name][m][1].append(res.carried.sum(1))
+                add_counts(counts, name, m, res.first.sum(1), res.carried.sum(1))
                 print(f"seed {seed} {name:14s} {m:10s} first {np.round(res.first.mean(1), 3)} "
                       f"carried {np.round(res.carried.mean(1), 3)}", flush=True)
     print_table(names, methods, counts, args.episodes)
