@@ -3,13 +3,13 @@
 # biases, each episode weakened by only 0-10 % per axis (husky_grid: one gain, 0-35 %), so that
 # diff_weak's 0.7 lies inside the weak profile's drives (0.675-0.75). The Husky robots and the
 # new robots (husky_new, diff_weak at gain 0.7, diff_slow at 1.8 m/s) are husky_grid's; 36 cells,
-# so 576 episodes per iteration (16 per cell); every cell trained to 0.95 (husky_grid: 0.9); z_e
-# has 4 dimensions (bias, body, drive). The descriptor runs beside online identification and acts
+# so 576 episodes per iteration (16 per cell); every cell trained to 0.95, as husky_grid is, but
+# the claims judged at 0.95 too (husky_grid: 0.9); z_e has 4 dimensions (bias, body, drive). The descriptor runs beside online identification and acts
 # with z_e at each robot's fitted drive (reference: latent).
 # Measured (3 seeds, AMD EPYC): every seed solves (4.6M-5.3M env steps), 47 of 64 claims pass,
 # every one but today's online identifier's; the descriptor passes the online acceptance on all
 # three new robots over 3 seeds x 500 robots (first episode >= 0.957 pooled, worst seed-task cell
-# 0.926, carried over >= 0.985). husky_grid at its 0.9 target fails diff_weak; trained to 0.95 it
+# 0.926, carried over >= 0.985). husky_grid trained to 0.9 failed diff_weak; trained to 0.95 it
 # passes too (benchmarks/RESULTS.md, "Identification", its first two sections).
 #   bullet-transfer run configs/husky_grid_gains.yaml --seeds 0-2 --out DIR
 #   python benchmarks/descriptor_robots.py --run DIR
@@ -71,8 +71,8 @@ transfer:
   min_iterations: 1
 learner:
   # Every cell at 0.95 (the schema's default target and margin: a cell passes at 0.97 on its
-  # screen, or at 0.96 pooled over 500 episodes). At husky_grid's 0.9 and margin 0.06 the policy
-  # with husky_new's true bias scored 0.954 on task 3 (seed 0), so no z_e carried it over at 0.97.
+  # screen, or at 0.96 pooled over 500 episodes). Trained to 0.9 with margin 0.06, husky_grid's
+  # policy with husky_new's true bias scored 0.954 on task 3 (seed 0): no z_e carried it over at 0.97.
   success_target: 0.95
   # husky_grid's learner, with one z_e dimension more for the drive (bias, body, drive: 4).
   z_hw_dim: 4
@@ -89,8 +89,8 @@ learner:
   alpha3: 0.01
   # 16 episodes per cell and iteration, as the paper grid has (36 cells here).
   episodes_per_iter: 576
-  # Screens every 10 iterations once training success is at 0.9; the budget 2 x husky_grid's 6M,
-  # for 1.5 x its cells and the stricter target.
+  # Screens every 10 iterations once training success is at 0.9; husky_grid's 12M budget (the
+  # 3 seeds solved in 4.6M-5.3M env steps).
   eval_every: 10
   eval_min_train_success: 0.9
   eval_margin: 0.02

@@ -83,7 +83,12 @@ transfer:
   # z_e off the identified point and cost Husky 0.975 -> 0.725 on task 1 (200 episodes).
   min_iterations: 1
 learner:
-  success_target: 0.9
+  # Trained to every cell at 0.95 (the schema's target and margin: a cell passes at 0.97 on its
+  # screen, or at 0.96 pooled over 500 episodes); the claims keep the bar 0.9 (evaluation below).
+  # At 0.9 and margin 0.06 the policy acting with husky_new's true bias scored 0.954 on task 3
+  # (seed 0): no identifier could carry that task over at 0.97. At 0.95 the descriptor carries
+  # every new robot over at 0.977-0.991 (3 seeds; benchmarks/RESULTS.md, "Identification").
+  success_target: 0.95
   # configs/mixed_extended.yaml's learner (tuned there, benchmarks/RESULTS.md, mixed drives).
   # The hardware latent carries the drive type as well as the bias: 3 dimensions, not 2.
   z_hw_dim: 3
@@ -100,12 +105,14 @@ learner:
   alpha3: 0.01
   # 16 episodes per cell and iteration, as the paper grid has (24 cells here).
   episodes_per_iter: 384
-  # An evaluation of all 24 cells costs 96k env steps (6 iterations): screen only when training
-  # success is near the target, and every 10 iterations. Margin 0.06: pass at 0.96 on the
-  # screen or 0.93 pooled over 500 episodes. At 0.04 (0.92 pooled) mixed_extended's seed 0 stopped 0.6M steps
-  # earlier and its embedding carried holo_new to only 0.70 on task 2 (0.935 after the
-  # longer training, with transfer.min_iterations 3).
+  # An evaluation of all 24 cells costs 96k env steps (6 iterations): screen only once training
+  # success is at 0.9, and every 10 iterations. The 3 seeds solved in 3.2-3.8M env steps; the
+  # budget leaves room for a slower seed.
   eval_every: 10
-  eval_min_train_success: 0.85
-  eval_margin: 0.06
-  max_env_steps: 6000000
+  eval_min_train_success: 0.9
+  eval_margin: 0.02
+  max_env_steps: 12000000
+evaluation:
+  # The claims' bar, below the stopping target: the calibration transfer's husky_new task 3
+  # zero-shot is 0.940 on a grid trained to 0.95 (it was 0.9 on a grid trained to 0.9).
+  claim_target: 0.9

@@ -48,17 +48,18 @@ def test_husky_grid_heading_is_husky_grid_with_two_heading_biased_robots():
     assert extra["diff_weak_heading"].actuator == base.profile("diff_weak").actuator
     assert [p for p in heading.hardware if p.name not in extra] == list(base.hardware)
     assert heading.pretrain == base.pretrain and heading.learner == base.learner
+    assert heading.evaluation == base.evaluation
 
 
 def test_husky_grid_gains_is_husky_grid_with_the_drive_as_two_profiles_per_sensor():
     """Only the pretrained differential robots differ from husky_grid: each of its three sensors at
     gain 1.0 and at 0.75, drawn per episode by only 0-10 %; the Huskies, the new robots, the tasks
-    and the descriptor's settings but its drive reference are husky_grid's. It runs the descriptor
-    beside online identification, and its stopping rule is the schema's (0.95, margin 0.02)."""
+    and the descriptor's settings but its drive reference are husky_grid's, and so is its stopping
+    rule (0.95, margin 0.02); its claims are judged at that target, husky_grid's at 0.9."""
     base, gains = load_config("husky_grid"), load_config("husky_grid_gains")
     assert gains.identification.descriptor.drive.reference == "latent"
     assert gains.tasks == base.tasks and gains.identification == dataclasses.replace(
-        base.identification, methods=("online", "descriptor"), descriptor=dataclasses.replace(
+        base.identification, descriptor=dataclasses.replace(
             base.identification.descriptor, drive=dataclasses.replace(base.identification.descriptor.drive,
                                                                       reference="latent")))
     assert gains.transfer == base.transfer
@@ -75,8 +76,8 @@ def test_husky_grid_gains_is_husky_grid_with_the_drive_as_two_profiles_per_senso
     L = gains.learner
     assert (L.episodes_per_iter, L.z_hw_dim, L.max_env_steps) == (16 * 36, 4, 12_000_000)
     assert (L.success_target, L.eval_margin, L.eval_min_train_success) == (0.95, 0.02, 0.9)
-    assert dataclasses.replace(L, episodes_per_iter=384, z_hw_dim=3, max_env_steps=6_000_000, success_target=0.9,
-                               eval_margin=0.06, eval_min_train_success=0.85) == base.learner
+    assert dataclasses.replace(L, episodes_per_iter=384, z_hw_dim=3) == base.learner
+    assert gains.claim_target == 0.95 and base.claim_target == 0.9  # its claims at its stopping target
 
 
 def test_mixed_drive_range_is_mixed_extended_with_drawn_drives_and_the_benchs_actuator_robots():
@@ -254,6 +255,7 @@ def test_every_schema_field_has_a_docstring():
     ("learner.value_coef", -1.0, "learner.value_coef"),
     ("learner.position_scale", 0.0, "learner.position_scale"),
     ("evaluation.max_batch", 0, "evaluation.max_batch"),
+    ("evaluation.claim_target", 1.5, "allowed [0, 1]"),
 ])
 def test_knobs_that_change_results_are_validated(key, value, expected):
     with pytest.raises(ConfigError, match=re.escape(expected)):
@@ -263,8 +265,21 @@ def test_knobs_that_change_results_are_validated(key, value, expected):
 def test_knobs_that_change_results_are_in_the_hash():
     base = load_config("smoke")
     for key, value in {"identification.cem_iterations": 3, "transfer.embedding_epochs": 2,
-                       "learner.value_coef": 0.25, "evaluation.max_batch": 64}.items():
+                       "learner.value_coef": 0.25, "evaluation.max_batch": 64,
+                       "evaluation.claim_target": 0.9}.items():
         assert with_overrides(base, {key: value}).hash() != base.hash(), key
+
+
+def test_claims_follow_the_stopping_target_unless_they_have_their_own():
+    """Unset, the claims' bar is learner.success_target and the hash is that of every config
+    before the field; husky_grid trains to 0.95 and keeps its claims at 0.9."""
+    base = load_config("smoke")
+    assert base.evaluation.claim_target is None and base.claim_target == base.learner.success_target
+    assert "claim_target" not in base.to_dict()["evaluation"]
+    assert with_overrides(base, {"evaluation.claim_target": None}).hash() == base.hash()
+    assert with_overrides(base, {"evaluation.claim_target": 0.8}).claim_target == 0.8
+    grid = load_config("husky_grid")
+    assert (grid.learner.success_target, grid.claim_target) == (0.95, 0.9)
 
 
 def test_unknown_adapter_is_one_clear_line_and_exit_2(tmp_path):

@@ -374,3 +374,26 @@ def test_summary_has_every_new_profile_equal_to_its_claims(tmp_path):
             assert r["transfer_env_steps"] is None and r["nearest_pretrained"] is None
     from bullet_transfer.report.schema import validate_summary
     validate_summary(summary)
+
+
+def test_success_claims_are_judged_at_the_claim_target():
+    """evaluation.claim_target moves the bar of every success claim (pretraining, transfer,
+    online identification) and of nothing else; unset, the bar is learner.success_target."""
+    from bullet_transfer.analysis.claims import pretrain_claim, transfer_claims
+    from bullet_transfer.analysis.identification import IdentificationResult, identification_claims
+    from bullet_transfer.analysis.results import CellMatrix, TransferSection
+
+    section = TransferSection(hardware="new", trained_task=0, success=CellMatrix([[0.97], [0.92]], [[0.95], [0.9]],
+                                                                                   [[0.98], [0.94]]),
+                              per_seed=[[0.97, 0.92]], final_distance_mean=[0.2, 0.3], env_steps=[1000],
+                              distance_to_pretrained=[{"clean": 0.1}], nearest=["clean"])
+    ident = IdentificationResult(method="online", hardware="new", tasks=[0, 1], success=[0.96, 0.93],
+                                 low=[0.94, 0.91], high=[0.97, 0.95], episodes=100, env_steps=[40],
+                                 episode_measured=True, carried=False)
+    for target, zero_shot_passes in ((None, True), (0.95, False), (0.9, True)):
+        cfg = with_overrides(load_config("smoke"), {"learner.success_target": 0.9, "evaluation.claim_target": target})
+        by_task = {c.claim.split(" solved")[0]: c.passed for c in transfer_claims(cfg, section) if " solved" in c.claim}
+        assert by_task == {"task 0": True, "task 1": zero_shot_passes}
+        assert [c.passed for c in identification_claims(cfg, [ident], None)] == [True, zero_shot_passes]
+        cells = CellMatrix([[0.93]], [[0.9]], [[0.95]])
+        assert pretrain_claim(cells, ["t"], ["h"], cfg.claim_target).passed is zero_shot_passes

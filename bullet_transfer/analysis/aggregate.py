@@ -87,7 +87,7 @@ def aggregate_run(run_dir: Path, episodes: int | None = None) -> RunResults:
     loaded = [load_seed(sd) for sd in seed_dirs]  # each checkpoint read once
     models, cfg, seeds = [m for m, _, _ in loaded], loaded[0][1], [s for _, _, s in loaded]
     rng = np.random.default_rng(seed_streams.BOOTSTRAP_SEED)
-    target = cfg.learner.success_target
+    target = cfg.claim_target
     cells = [read_cells(sd.evaluation_for(episodes, cfg.evaluation.episodes_per_cell)[0], Expect(cfg, s), episodes)
              for sd, s in zip(seed_dirs, seeds)]
     tasks = [cfg.tasks[t].name for t in cfg.pretrain.tasks]

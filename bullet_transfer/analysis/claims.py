@@ -105,7 +105,7 @@ def separation_claims(margins: Sequence[EmbeddingSeparation]) -> list[Claim]:
 def transfer_claims(cfg: Config, section: TransferSection) -> list[Claim]:
     """Under one new profile: the trained task is solved, z_e lands where the biases predict
     (when they predict one profile), and the other tasks are solved zero-shot."""
-    target = cfg.learner.success_target
+    target = cfg.claim_target
     hw, n_seeds = section.hardware, len(section.nearest)
     tasks = list(cfg.pretrain.tasks)
     rate, low, high = section.success.cell(tasks.index(cfg.transfer.task), 0)

@@ -88,7 +88,7 @@ def identification_claims(cfg: Config, results: Sequence[IdentificationResult],
                           r2: list[list[float]] | None) -> list[Claim]:
     """Online identification solves every task under each new profile in the first episode,
     and with the estimate carried over; the estimate follows the robot, not the acted z_e."""
-    target, out = cfg.learner.success_target, []
+    target, out = cfg.claim_target, []
     for res in results:
         if not res.episode_measured:
             continue

@@ -281,6 +281,9 @@ class EvaluationConfig:
     """Trajectories kept per cell for the figures."""
     max_batch: int = field(default=512, metadata=_rng(1, 100_000))
     """Episodes stepped together in one evaluation batch (sets how the noise is drawn)."""
+    claim_target: float | None = field(default=None, metadata=_rng(0.0, 1.0))
+    """Success every success claim must reach (None: learner.success_target). Set it to train a
+    grid past the bar its claims keep: a policy whose own cap leaves the first episode no room."""
 
 
 @dataclass(frozen=True)
@@ -340,6 +343,12 @@ class Config:
         return (self.transfer.hardware, *self.transfer.also_hardware)
 
     @property
+    def claim_target(self) -> float:
+        """The success the claims compare with: evaluation.claim_target, else the stopping target."""
+        t = self.evaluation.claim_target
+        return self.learner.success_target if t is None else t
+
+    @property
     def episode_length(self) -> int:
         return self.tasks[0].episode_length
 
@@ -357,6 +366,8 @@ class Config:
             d["learner"].pop("policy_lag")  # the on-policy loop: the hash of every config before the field
         if not complete and self.learner.hw_embedding_min_std == 0.0:
             d["learner"].pop("hw_embedding_min_std")  # no floor: likewise
+        if not complete and self.evaluation.claim_target is None:
+            d["evaluation"].pop("claim_target")  # claims at the stopping target: likewise
         for hw in d["hardware"]:  # the shipped body is left out: the hash of such a config is unchanged
             if hw.get("body") is None:
                 hw.pop("body", None)

@@ -321,7 +321,7 @@ def _identification(data: ReportData) -> FigureSpec | None:
             panels[hw] = curves
     if not panels:
         return None
-    target = data.cfg.learner.success_target
+    target = data.cfg.claim_target
     inputs = {"panels": panels, "target": target}
 
     def draw():
