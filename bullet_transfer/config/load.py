@@ -10,6 +10,7 @@ hints and checks each field's ``range`` / ``choices`` metadata.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import reprlib
 import types
@@ -56,8 +57,7 @@ MAX_NAME_LENGTH = 64
 """Characters of any string of a config (names, choices)."""
 MAX_NAME_BYTES = 200
 """UTF-8 bytes of a hardware name: a file name (identification/<name>.json) holds 255."""
-
-
+_type_hints = functools.lru_cache(maxsize=None)(typing.get_type_hints)  # per class: most of a load's cost
 
 
 def _fail(src: str, key: str, msg: str) -> typing.NoReturn:
@@ -102,7 +102,7 @@ def _build(tp: Any, value: Any, src: str, key: str, meta: dict[str, Any]) -> Any
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             _fail(src, key, f"expected a mapping, got {type(value).__name__}")
-        hints = typing.get_type_hints(tp)
+        hints = _type_hints(tp)
         fields = {f.name: f for f in dataclasses.fields(tp) if f.name != "source"}
         unknown = sorted({k if isinstance(k, str) and k.isprintable() else _show(k) for k in value}
                          - set(fields))

@@ -10,6 +10,7 @@ config hash); code modules hold no tuning constants of their own.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -375,10 +376,15 @@ class Config:
                 hw["body"].pop("mass_scale")
         return d
 
+    @functools.cached_property
+    def _hashed_values(self) -> dict[str, Any]:
+        # Once per (frozen) config: hash() runs for every artifact a stage checks. Never handed out.
+        return self.to_dict()
+
     def hash(self) -> str:
         """Stable hash of the experiment (the file path is not part of it), with the version of
         every plug-in method it names: a new release of a plug-in is a new experiment."""
-        data = self.to_dict()
+        data = dict(self._hashed_values)
         plugins = plugin_versions(self)
         if plugins:  # built-in methods only: the hash of every config written before plug-ins
             data["plugin_versions"] = plugins

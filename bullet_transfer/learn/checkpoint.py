@@ -6,7 +6,10 @@ whose pickle would run code is refused instead of executed.
 
 from __future__ import annotations
 
+import hashlib
+import io
 import pickle
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -56,8 +59,13 @@ def load_torch_file(path: str | Path, what: str, fmt: str) -> dict[str, Any]:
         raise CheckpointError(f"{path}: is not a file")
     if not path.is_file():
         raise CheckpointError(f"{path}: {what} not found")
+    data = path.read_bytes()
+    key = (what, fmt, hashlib.sha256(data).hexdigest())
+    if key in _READ:
+        _READ.move_to_end(key)
+        return _fresh(_READ[key])
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unpickling refused"
         raise CheckpointError(f"{path}: refused to load: the file contains objects other than "
@@ -75,7 +83,32 @@ def load_torch_file(path: str | Path, what: str, fmt: str) -> dict[str, Any]:
         raise NonFiniteCheckpointError(f"{path}: {what} parameter '{bad}' is not finite (NaN or inf): the "
                                        f"training that wrote it diverged or the file was altered; "
                                        f"re-run it into a new folder")
-    return payload
+    _READ[key] = payload
+    if len(_READ) > _READ_MAX:
+        _READ.popitem(last=False)
+    return _fresh(payload)
+
+
+# Payloads already read and checked, by their bytes' digest: a stage reads the same checkpoint
+# several times, and the weights-only unpickler costs 10-20 ms a file. Keyed by content, so a
+# file rewritten in place is read anew; only files that passed every check are kept.
+_READ: OrderedDict[tuple[str, str, str], dict[str, Any]] = OrderedDict()
+_READ_MAX = 32
+
+
+def _fresh(value: Any) -> Any:
+    """A copy of a cached payload its caller may change: containers rebuilt (their type and a
+    state dict's ``_metadata`` kept), tensors cloned; strings and numbers are immutable."""
+    if isinstance(value, torch.Tensor):
+        return value.clone()
+    if isinstance(value, dict):
+        out = type(value)((k, _fresh(v)) for k, v in value.items())
+        if hasattr(value, "_metadata"):
+            out._metadata = _fresh(value._metadata)
+        return out
+    if isinstance(value, (list, tuple)):
+        return type(value)(_fresh(v) for v in value)
+    return value
 
 
 def _non_finite_tensor(payload: Any) -> str | None:
