@@ -25,7 +25,7 @@ import torch
 
 from bullet_transfer.cli import main
 from bullet_transfer.config import config_from_dict
-from bullet_transfer.pipeline.validate import image_decodes
+from bullet_transfer.pipeline.validate import image_intact
 
 # The smoke config made cheaper still: every stage takes well under a second, so that a case
 # whose rebuild starts at pretraining costs a few seconds.
@@ -302,7 +302,7 @@ def test_damaged_or_foreign_artifact(case, command, reference, other_run, tmp_pa
         if case.moved:
             assert "rebuilding seed_0/" in err or "rebuilding run record" in err, err
     if command in ("run", "report"):
-        assert all(image_decodes(p) for p in (run / "figures").glob("*.png"))
+        assert all(image_intact(p) for p in (run / "figures").glob("*.png"))
         assert _summary(run) == _summary(reference)
 
 

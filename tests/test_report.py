@@ -397,3 +397,34 @@ def test_success_claims_are_judged_at_the_claim_target():
         assert [c.passed for c in identification_claims(cfg, [ident], None)] == [True, zero_shot_passes]
         cells = CellMatrix([[0.93]], [[0.9]], [[0.95]])
         assert pretrain_claim(cells, ["t"], ["h"], cfg.claim_target).passed is zero_shot_passes
+
+
+def test_a_figure_is_intact_only_whole_and_unaltered(tmp_path):
+    """What the report checks before it keeps a figure: a PNG cut anywhere (its end chunk too), a
+    flipped bit or another file fails; a whole one and a whole GIF pass."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+    from PIL import Image
+
+    from bullet_transfer.pipeline.validate import image_intact
+
+    fig = Figure(figsize=(2, 2))
+    fig.subplots().plot([0, 1], [1, 0])
+    good = tmp_path / "good.png"
+    fig.savefig(good)
+    data = good.read_bytes()
+    mid = len(data) // 2
+    cases = {"half": data[:mid], "no-end": data[:-12], "flipped": data[:mid] + bytes([data[mid] ^ 1]) + data[mid + 1:],
+             "text": b"not an image"}
+    assert image_intact(good)
+    for name, damaged in cases.items():
+        (tmp_path / f"{name}.png").write_bytes(damaged)
+        assert not image_intact(tmp_path / f"{name}.png"), name
+    gif = tmp_path / "anim.gif"
+    frames = [Image.new("P", (8, 8), c) for c in (0, 1)]
+    frames[0].save(gif, save_all=True, append_images=frames[1:])
+    assert image_intact(gif)
+    gif.write_bytes(gif.read_bytes()[: len(gif.read_bytes()) // 2])
+    assert not image_intact(gif)

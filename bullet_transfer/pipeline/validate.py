@@ -382,14 +382,19 @@ def read_identification(folder: SeedFolder, hw: str, ex: Expect, comparisons: bo
 
 
 # ----------------------------------------------------------------------------- figures
-def image_decodes(path: Path) -> bool:
-    """The PNG (or every frame of the GIF) at ``path`` decodes completely (a truncated one does not)."""
+def image_intact(path: Path) -> bool:
+    """The image at ``path`` is whole: a PNG has every chunk up to its end with its checksum right
+    (PIL's verify: a truncated or altered file fails, and nothing is decompressed, about 0.1 ms
+    where a full decode of a figure takes 40), every frame of a GIF decodes."""
     from PIL import Image, ImageSequence
 
     try:
         with Image.open(path) as im:
-            for frame in ImageSequence.Iterator(im):
-                frame.load()
+            if im.format == "PNG":
+                im.verify()
+            else:
+                for frame in ImageSequence.Iterator(im):
+                    frame.load()
         return True
     except Exception:  # noqa: BLE001 - any decoder failure means: redraw it
         return False

@@ -31,7 +31,7 @@ from bullet_transfer.core.io import atomic_write, write_json, write_text
 from bullet_transfer.core.processes import running_helper
 from bullet_transfer.pipeline.layout import RunFolder
 from bullet_transfer.pipeline.provenance import git_commit, package_versions
-from bullet_transfer.pipeline.validate import image_decodes
+from bullet_transfer.pipeline.validate import image_intact
 from bullet_transfer.report import figures as F
 from bullet_transfer.report.collect import ReportData, collect, read_json
 from bullet_transfer.report.figure_cache import FigureCache
@@ -61,7 +61,7 @@ def render_figures(run_dir: Path, data: ReportData, reuse_from: Sequence[Path] =
     for name, spec in specs.items():
         h = new[name] = input_hash(spec.inputs)
         target = run.figures_dir / name
-        if old.get(name) != h or not target.is_file() or not image_decodes(target):
+        if old.get(name) != h or not target.is_file() or not image_intact(target):
             if others is None:
                 others = [(other, _figure_hashes(other)) for other in map(RunFolder, reuse_from)]
             src = next((o.figures_dir / name for o, hashes in others

@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from bullet_transfer.core.io import atomic_write
-from bullet_transfer.pipeline.validate import image_decodes
+from bullet_transfer.pipeline.validate import image_intact
 
 __all__ = ["ENV", "FigureCache"]
 
@@ -48,7 +48,7 @@ class FigureCache:
             return None
         entry = self._entry(name, input_hash)
         try:
-            if entry.is_file() and image_decodes(entry):
+            if entry.is_file() and image_intact(entry):
                 return entry.read_bytes()
         except OSError as exc:
             self._warn(exc)
