@@ -14,6 +14,10 @@
 # and mapped to z_e = W bias + b_body, one intercept per body (learn/estimator.BiasToLatent), then
 # probed. With Husky at only (0, 0) and (1, 0) and husky_new at (0, 1), 3 seeds reached Husky
 # task 3 0.821 only (docs/history.md, "what carries new drives").
+# Every cell is trained to 0.95, the claims are judged at 0.9 (learner, evaluation below), and the
+# descriptor runs beside online identification. Measured (3 seeds, AMD EPYC, 55 min): 63 of 66
+# claims pass; the descriptor passes the first-episode acceptance on all three new robots
+# (benchmarks/RESULTS.md, "Identification").
 #   bullet-transfer run configs/husky_grid.yaml --seeds 0-2 --out reports/husky_grid
 name: husky_grid
 seeds: [0, 1, 2]

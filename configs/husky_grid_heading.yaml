@@ -1,8 +1,9 @@
 # configs/husky_grid.yaml with two more new robots, each with a heading bias of 0.15 rad the
 # pretraining never had: husky_heading (husky_new's Husky and sensor) and diff_weak_heading
 # (diff_weak's gain-0.7 drive). Everything else, the grid and its pretraining included, is
-# husky_grid.yaml's. For the descriptor's heading readers on Husky bodies and on a drive off its
-# spec sheet (benchmarks/RESULTS.md, "Identification"):
+# husky_grid.yaml's, but for the identification section (the schema's defaults here). For the descriptor's heading readers on Husky bodies and on a drive off its
+# spec sheet (benchmarks/RESULTS.md, "Identification"; measured while husky_grid trained to 0.9,
+# before its learner moved to 0.95):
 #   python benchmarks/descriptor_robots.py configs/husky_grid_heading.yaml DIR/seed_0 --episodes 500 \
 #       --robots husky_heading,diff_weak_heading --variant identification.descriptor.heading=path
 #
