@@ -1,7 +1,7 @@
 # configs/husky_grid.yaml with two more new robots, each with a heading bias of 0.15 rad the
 # pretraining never had: husky_heading (husky_new's Husky and sensor) and diff_weak_heading
 # (diff_weak's gain-0.7 drive). Everything else, the grid and its pretraining included, is
-# husky_grid.yaml's, but for the identification section (the schema's defaults here). For the descriptor's heading readers on Husky bodies and on a drive off its
+# husky_grid.yaml's, the descriptor's settings included. For the descriptor's heading readers on Husky bodies and on a drive off its
 # spec sheet (benchmarks/RESULTS.md, "Identification"; measured while husky_grid trained to 0.9,
 # before its learner moved to 0.95):
 #   python benchmarks/descriptor_robots.py configs/husky_grid_heading.yaml DIR/seed_0 --episodes 500 \
@@ -117,3 +117,29 @@ evaluation:
   # The claims' bar, below the stopping target: the calibration transfer's husky_new task 3
   # zero-shot is 0.940 on a grid trained to 0.95 (it was 0.9 on a grid trained to 0.9).
   claim_target: 0.9
+identification:
+  # The descriptor beside today's online identification, on every new robot of every seed (the
+  # report's identification table and claims).
+  methods: [online, descriptor]
+  # The descriptor's settings for these robots. Each differential robot's position readings are
+  # read against shadows of its body (adapt/shadow_odometry.py), one per candidate drive gain, so
+  # that diff_weak's drive, off its spec sheet, is fitted; the heading bias is read along the path. benchmarks/RESULTS.md, "Identification", has the numbers.
+  # On a drive that varies per episode (diff0-2's jitter) the shadows' single gain does not fit it:
+  # the no-shortcut R^2 of the bias there is 0.32-0.36 (command odometry 0.78). The turn correction
+  # (shadow_turn_std) takes it to 0.41-0.44 at no cost to the new robots; the speed ratio
+  # (shadow_speed_std: 0.15, shadow_speed_same_prior: 0.8) to 0.82-0.83, at 0.2-4 points of their
+  # first episode, so it is left off here.
+  descriptor:
+    heading: path
+    odometry: shadow
+    shadow_turn_std: 0.3
+    drive:
+      gains: [0.5, 0.6, 0.7, 0.85, 1.0, 1.2, 1.4, 1.7, 2.0]
+      # Commands scaled to the drive the policy was trained on: diff0-2's spec sheet times 0.825,
+      # the mean of their per-episode draws, up as well as down (clipped at the policy's limit).
+      # At the spec sheet's own turn rate diff_slow stops short of task 2's goal: 0.744 on seed 2
+      # without, 0.954 with (3 seeds x 500 robots: benchmarks/RESULTS.md, "Identification").
+      reference: episode_mean
+      compensate_up: true
+      # The carried-over episode starts from the first one's gain, not from the prior again.
+      carry_over: true

@@ -48,7 +48,7 @@ def test_husky_grid_heading_is_husky_grid_with_two_heading_biased_robots():
     assert extra["diff_weak_heading"].actuator == base.profile("diff_weak").actuator
     assert [p for p in heading.hardware if p.name not in extra] == list(base.hardware)
     assert heading.pretrain == base.pretrain and heading.learner == base.learner
-    assert heading.evaluation == base.evaluation
+    assert heading.evaluation == base.evaluation and heading.identification == base.identification
 
 
 def test_husky_grid_gains_is_husky_grid_with_the_drive_as_two_profiles_per_sensor():
