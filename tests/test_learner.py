@@ -229,6 +229,27 @@ def test_checkpoint_roundtrip_and_refuses_code(tmp_path, smoke):
         load_model(tmp_path / "missing.pt")
 
 
+def test_a_checkpoint_read_again_is_a_fresh_copy_of_what_the_file_holds_now(tmp_path, smoke):
+    """Reads are cached by the file's content: a copy handed out may be changed without touching the
+    next read, and a file rewritten in place (same path, same size) is read anew."""
+    from bullet_transfer.learn.checkpoint import load_payload
+
+    model = SkillModel(model_spec(smoke))
+    path = save_checkpoint(tmp_path / "c.pt", model, {"seed": 1})
+    first = load_payload(path)
+    name = next(iter(first["model"]))
+    first["model"][name].add_(1.0)
+    first["spec"]["edited"] = True
+    first.pop("seed")
+    second = load_payload(path)
+    assert second["seed"] == 1 and "edited" not in second["spec"]
+    assert torch.equal(second["model"][name], model.state_dict()[name])
+    assert type(second["model"]) is type(torch.load(path, weights_only=True)["model"])
+    size = path.stat().st_size
+    save_checkpoint(path, model, {"seed": 2})
+    assert path.stat().st_size == size and load_payload(path)["seed"] == 2
+
+
 def test_evaluation_is_deterministic_for_a_seed(smoke):
     model = SkillModel(model_spec(smoke))
     args = (model, smoke, [0, 1], list(smoke.pretrain_profiles), cell_latents(model, 2), 8)

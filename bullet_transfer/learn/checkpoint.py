@@ -63,7 +63,7 @@ def load_torch_file(path: str | Path, what: str, fmt: str) -> dict[str, Any]:
     key = (what, fmt, hashlib.sha256(data).hexdigest())
     if key in _READ:
         _READ.move_to_end(key)
-        return _fresh(_READ[key])
+        return _fresh(_READ[key][0])
     try:
         payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
@@ -83,17 +83,18 @@ def load_torch_file(path: str | Path, what: str, fmt: str) -> dict[str, Any]:
         raise NonFiniteCheckpointError(f"{path}: {what} parameter '{bad}' is not finite (NaN or inf): the "
                                        f"training that wrote it diverged or the file was altered; "
                                        f"re-run it into a new folder")
-    _READ[key] = payload
-    if len(_READ) > _READ_MAX:
+    _READ[key] = (payload, len(data))
+    while sum(n for _, n in _READ.values()) > _READ_MAX_BYTES:
         _READ.popitem(last=False)
     return _fresh(payload)
 
 
 # Payloads already read and checked, by their bytes' digest: a stage reads the same checkpoint
 # several times, and the weights-only unpickler costs 10-20 ms a file. Keyed by content, so a
-# file rewritten in place is read anew; only files that passed every check are kept.
-_READ: OrderedDict[tuple[str, str, str], dict[str, Any]] = OrderedDict()
-_READ_MAX = 32
+# file rewritten in place is read anew; only files that passed every check are kept, the most
+# recently read up to 64 MB of files (a smoke checkpoint is 0.1 MB, husky_grid's 0.8 MB).
+_READ: OrderedDict[tuple[str, str, str], tuple[dict[str, Any], int]] = OrderedDict()
+_READ_MAX_BYTES = 64 * 2**20
 
 
 def _fresh(value: Any) -> Any:
