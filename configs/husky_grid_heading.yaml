@@ -1,11 +1,12 @@
 # configs/husky_grid.yaml with two more new robots, each with a heading bias of 0.15 rad the
 # pretraining never had: husky_heading (husky_new's Husky and sensor) and diff_weak_heading
 # (diff_weak's gain-0.7 drive). Everything else, the grid and its pretraining included, is
-# husky_grid.yaml's, the descriptor's settings included. For the descriptor's heading readers on Husky bodies and on a drive off its
-# spec sheet (benchmarks/RESULTS.md, "Identification"; measured while husky_grid trained to 0.9,
-# before its learner moved to 0.95):
+# husky_grid.yaml's, the descriptor's settings included, so a husky_grid run's seed folders serve:
 #   python benchmarks/descriptor_robots.py configs/husky_grid_heading.yaml DIR/seed_0 --episodes 500 \
-#       --robots husky_heading,diff_weak_heading --variant identification.descriptor.heading=path
+#       --robots husky_heading,diff_weak_heading
+# Measured (3 seeds x 500 robots, AMD EPYC; benchmarks/RESULTS.md, "Identification"): the descriptor
+# passes the first-episode acceptance on husky_heading (worst seed-task cell 0.962) but not on
+# diff_weak_heading (task 1 0.929 pooled, worst cell 0.908; carried over >= 0.975); online: <= 0.35.
 #
 # What carries new drives. configs/husky.yaml showed that a grid which never varied
 # the drive does not: after the paper's transfer on task 0, Husky 0.00 zero-shot on tasks 2-3 and
