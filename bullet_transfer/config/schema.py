@@ -283,8 +283,7 @@ class EvaluationConfig:
     max_batch: int = field(default=512, metadata=_rng(1, 100_000))
     """Episodes stepped together in one evaluation batch (sets how the noise is drawn)."""
     claim_target: float | None = field(default=None, metadata=_rng(0.0, 1.0))
-    """Success every success claim must reach (None: learner.success_target). Set it to train a
-    grid past the bar its claims keep: a policy whose own cap leaves the first episode no room."""
+    """Success every success claim must reach (None: learner.success_target); a grid may train past it."""
 
 
 @dataclass(frozen=True)
@@ -363,12 +362,9 @@ class Config:
         d["identification"]["method_options"] = {m: options_dict(o) for m, o in self.identification.method_options}
         if not complete:
             prune_unused_identification(d["identification"], self.identification)
-        if not complete and self.learner.policy_lag == 0:
-            d["learner"].pop("policy_lag")  # the on-policy loop: the hash of every config before the field
-        if not complete and self.learner.hw_embedding_min_std == 0.0:
-            d["learner"].pop("hw_embedding_min_std")  # no floor: likewise
-        if not complete and self.evaluation.claim_target is None:
-            d["evaluation"].pop("claim_target")  # claims at the stopping target: likewise
+        for section, key in () if complete else _ADDED_FIELDS:  # at their default: as before the field
+            if d[section][key] == getattr(type(getattr(self, section)), key):
+                d[section].pop(key)
         for hw in d["hardware"]:  # the shipped body is left out: the hash of such a config is unchanged
             if hw.get("body") is None:
                 hw.pop("body", None)
@@ -393,6 +389,10 @@ class Config:
             data["body_files"] = bodies
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# Added after configs were hashed: left out of to_dict() at their default, so those hashes stay.
+_ADDED_FIELDS = (("learner", "policy_lag"), ("learner", "hw_embedding_min_std"), ("evaluation", "claim_target"))
 
 
 def options_dict(items: tuple[tuple[str, Any], ...]) -> dict[str, Any]:
