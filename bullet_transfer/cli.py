@@ -196,6 +196,8 @@ def _bench(args: argparse.Namespace) -> int:
     from bullet_transfer.bench.suite import load_suite, parse_method
 
     suite = load_suite(args.suite)  # before torch: a bad suite is a quick error
+    if args.scenarios is not None:
+        suite = suite.with_scenarios([s.strip() for s in args.scenarios.split(",") if s.strip()])
     from bullet_transfer.bench.runner import BenchRunner
     from bullet_transfer.run.runner import parse_seeds
     from bullet_transfer.run.sweep import RayNotInstalled
@@ -300,6 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--out", required=True, help="bench folder (created; a re-run resumes it)")
     bn.add_argument("--seeds", default=None, help="e.g. 0-2 (default: 0)")
     bn.add_argument("--methods", default=None, help="comma-separated: only these methods of the suite")
+    bn.add_argument("--scenarios", default=None, help="comma-separated: only these scenarios of the suite "
+                    "(the folder keeps the suite's digest: a later run can add the others)")
     bn.add_argument("--add-method", action="append", metavar="KIND:NAME",
                     help="also run a registered method, e.g. adapter:nearest or identifier:nearest (a plug-in)")
     bn.add_argument("--backend", choices=("local", "ray"), default="local",

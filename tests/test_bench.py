@@ -182,11 +182,26 @@ def test_cli_method_selection_errors_are_one_line(tmp_path, capsys):
     for args, message in ((["--methods", "p_rho,nope"], "--methods nope: not a method of suite smoke"),
                           (["--add-method", "adapterr:nearest"], "expected adapter:NAME or identifier:NAME"),
                           (["--add-method", "adapter:nopenope"], "unknown adapter 'nopenope'"),
-                          (["--workers", "0"], "--workers 0: must be at least 1")):
+                          (["--workers", "0"], "--workers 0: must be at least 1"),
+                          (["--scenarios", "bias_in,nope"], "--scenarios nope: not a scenario of suite smoke"),
+                          (["--scenarios", ","], "--scenarios (none): not a scenario of suite smoke")):
         assert main(["bench", "smoke", "--out", str(tmp_path / "o"), *args]) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "o").exists()
+
+
+def test_some_scenarios_plan_the_full_suites_jobs_for_them_and_keep_its_digest(tmp_path):
+    """--scenarios runs a part of a suite: the same job keys (a later run of the whole suite in the
+    folder reuses them) and the same digest (the folder is the suite's)."""
+    suite = load_suite("smoke")
+    part = suite.with_scenarios(["late_1", "bias_in"])
+    assert [sc.name for sc in part.scenarios] == ["bias_in", "late_1"] and part.digest == suite.digest
+    methods = list(suite.methods[:3])
+    full = BenchRunner(suite, tmp_path / "b", [0, 1], methods, progress=False).plan()
+    some = BenchRunner(part, tmp_path / "b", [0, 1], methods, progress=False).plan()
+    assert some[1] and set(some[1]) == {j for j in full[1] if j.split("/")[0] in ("bias_in", "late_1")}
+    assert all(some[1][j] == full[1][j] for j in some[1]) and some[0] == full[0]
 
 
 def test_the_sb3_column_without_stable_baselines3_is_one_line_before_anything_runs(tmp_path, monkeypatch, capsys):

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -154,21 +155,36 @@ def figure_name(reference) -> str:
     return pngs[0]
 
 
+@pytest.fixture(scope="module")
+def killed_at_every_point(tmp_path_factory, figure_name) -> tuple[Path, dict[str, tuple[str, list[str]]], Any]:
+    """One folder SIGKILLed at each kill point in stage order, each kill in a rerun of what the
+    previous kill left (the first in a fresh run), with stray temporary files planted before
+    every rerun, then rerun to the end. Every kill is of a real run at its stage, and the last
+    rerun must still end with the numbers of an uninterrupted run: one chain of runs serves
+    every point (a run from scratch per point repeated the stages before it, 5 times).
+    Returns (folder, {point: (trigger, the files the kill left)}, the last rerun)."""
+    out = tmp_path_factory.mktemp("killed") / "run"
+    left = {}
+    for point, (trigger, _stage) in KILL_POINTS.items():
+        if point == "report":
+            trigger = f"figures/{figure_name}"
+        assert not (out / trigger).exists(), f"{trigger} was there before the run killed at {point}"
+        _kill_when(out, trigger)
+        left[point] = (trigger, _check_folder(out))
+        # Stray temporary files (as a kill mid-write leaves them) must never be read on the rerun.
+        for victim in ("seed_0/checkpoint.pt", trigger):
+            p = out / victim
+            (p.parent / f".{p.name}.deadbeef.tmp").write_bytes(b"\x00garbage, half a file")
+    last = subprocess.run(_run_cmd(out), capture_output=True, text=True, timeout=300)
+    return out, left, last
+
+
 @pytest.mark.parametrize("point", list(KILL_POINTS))
-def test_sigkill_then_rerun_matches_uninterrupted_run(tmp_path, reference, figure_name, point):
-    trigger, _stage = KILL_POINTS[point]
-    if point == "report":
-        trigger = f"figures/{figure_name}"
-    out = tmp_path / "run"
-    _kill_when(out, trigger)
-    left = _check_folder(out)
-    assert trigger in left
-    # Stray temporary files (as a kill mid-write leaves them) must never be read on the rerun.
-    for victim in ("seed_0/checkpoint.pt", trigger):
-        p = out / victim
-        (p.parent / f".{p.name}.deadbeef.tmp").write_bytes(b"\x00garbage, half a file")
-    proc = subprocess.run(_run_cmd(out), capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+def test_sigkill_then_rerun_matches_uninterrupted_run(reference, killed_at_every_point, point):
+    out, left, last = killed_at_every_point
+    trigger, files = left[point]
+    assert trigger in files  # the kill came after its stage wrote the trigger, and left it whole
+    assert last.returncode == 0, last.stderr
     _check_folder(out)
     assert _metrics(out) == _metrics(reference)
     assert _results(out) == _results(reference)

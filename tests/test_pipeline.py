@@ -216,26 +216,41 @@ def uninterrupted_pretraining(tmp_path_factory) -> Path:
     return out
 
 
-@pytest.mark.parametrize("kill_after_rows", [1, 4])
-def test_sigkill_mid_pretraining_then_resume_gives_identical_metrics(tmp_path, kill_after_rows,
-                                                                     uninterrupted_pretraining):
+KILL_AFTER_ROWS = (1, 4)
+
+
+@pytest.fixture(scope="module")
+def killed_and_resumed(tmp_path_factory) -> tuple[Path, dict[int, int]]:
+    """One pretraining SIGKILLed once it has written each of KILL_AFTER_ROWS metrics rows, the
+    second kill in the ``--resume`` of what the first left, then resumed to the end. Returns
+    (its folder, {kill point: the rows it had when killed})."""
     import signal
     import time
 
-    run = tmp_path / "killed"
-    proc = subprocess.Popen(_pretrain_cmd(run), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    metrics = run / "metrics.csv"
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        if metrics.exists() and len(metrics.read_text().splitlines()) > kill_after_rows:
-            break
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    killed_rows = len(_metrics_without_timing(metrics))
-    assert killed_rows >= kill_after_rows
+    run = tmp_path_factory.mktemp("killed") / "run"
+    metrics, rows_at_kill = run / "metrics.csv", {}
+    for i, kill_after_rows in enumerate(KILL_AFTER_ROWS):
+        proc = subprocess.Popen(_pretrain_cmd(run, *(["--resume"] if i else [])), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None:
+            if metrics.exists() and len(metrics.read_text().splitlines()) > kill_after_rows:
+                break
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait() == -signal.SIGKILL, "the pretraining ended before the kill: the test proves nothing"
+        rows_at_kill[kill_after_rows] = len(_metrics_without_timing(metrics))
     subprocess.run(_pretrain_cmd(run, "--resume"), check=True, capture_output=True, timeout=300)
-    assert _metrics_without_timing(metrics) == _metrics_without_timing(uninterrupted_pretraining / "metrics.csv")
+    return run, rows_at_kill
+
+
+@pytest.mark.parametrize("kill_after_rows", KILL_AFTER_ROWS)
+def test_sigkill_mid_pretraining_then_resume_gives_identical_metrics(kill_after_rows, killed_and_resumed,
+                                                                     uninterrupted_pretraining):
+    run, rows_at_kill = killed_and_resumed
+    assert rows_at_kill[kill_after_rows] >= kill_after_rows
+    assert _metrics_without_timing(run / "metrics.csv") == _metrics_without_timing(
+        uninterrupted_pretraining / "metrics.csv")
 
 
 def test_drive_type_cluster_measures():

@@ -25,7 +25,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +93,16 @@ class Suite:
 
     def method(self, name: str) -> BenchMethod:
         return next(m for m in self.methods if m.name == name)
+
+    def with_scenarios(self, names: list[str]) -> "Suite":
+        """Only the scenarios named, in the suite's order. The digest stays the suite's, so a
+        bench folder run for some scenarios can be completed later with the others."""
+        known = [sc.name for sc in self.scenarios]
+        unknown = [n for n in names if n not in known]
+        if unknown or not names:
+            raise ConfigError(f"--scenarios {','.join(unknown) or '(none)'}: not a scenario of suite {self.name}; "
+                              f"its scenarios: {known}")
+        return replace(self, scenarios=tuple(sc for sc in self.scenarios if sc.name in names))
 
 
 def _fail(src: str, key: str, msg: str):
