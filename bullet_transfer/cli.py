@@ -193,9 +193,11 @@ def _sweep(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     out = _out(args.out)
+    from bullet_transfer.bench.reuse import parse_reuse
     from bullet_transfer.bench.suite import load_suite, parse_method
 
     suite = load_suite(args.suite)  # before torch: a bad suite is a quick error
+    reuse = parse_reuse(args.reuse_grid or [], suite.grids)
     if args.scenarios is not None:
         suite = suite.with_scenarios([s.strip() for s in args.scenarios.split(",") if s.strip()])
     from bullet_transfer.bench.runner import BenchRunner
@@ -228,7 +230,7 @@ def _bench(args: argparse.Namespace) -> int:
         raise ConfigError(f"--workers {args.workers}: must be at least 1")
     try:
         res = BenchRunner(suite, out, seeds, methods, backend=args.backend, workers=args.workers,
-                          progress=not args.quiet).run()
+                          progress=not args.quiet, reuse_grids=reuse).run()
     except RayNotInstalled as exc:
         print(f"bullet-transfer: error: {exc}", file=sys.stderr)
         return 2
@@ -306,6 +308,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "(the folder keeps the suite's digest: a later run can add the others)")
     bn.add_argument("--add-method", action="append", metavar="KIND:NAME",
                     help="also run a registered method, e.g. adapter:nearest or identifier:nearest (a plug-in)")
+    bn.add_argument("--reuse-grid", action="append", metavar="GRID=RUN_DIR",
+                    help="a finished run of the grid's config stands in for its pretraining (docs/bench.md)")
     bn.add_argument("--backend", choices=("local", "ray"), default="local",
                     help="local process pool (default) or Ray (pip install 'bullet-transfer[ray]')")
     bn.add_argument("--workers", type=int, default=None, help="parallel jobs (default: CPU count)")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -14,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from bullet_transfer.bench.jobs import scenario_config
 from bullet_transfer.bench.report import validate_bench_summary
@@ -202,6 +204,37 @@ def test_some_scenarios_plan_the_full_suites_jobs_for_them_and_keep_its_digest(t
     some = BenchRunner(part, tmp_path / "b", [0, 1], methods, progress=False).plan()
     assert some[1] and set(some[1]) == {j for j in full[1] if j.split("/")[0] in ("bias_in", "late_1")}
     assert all(some[1][j] == full[1][j] for j in some[1]) and some[0] == full[0]
+
+
+def test_a_finished_run_of_the_grid_stands_in_for_its_pretraining(reference, tmp_path, capsys):
+    """--reuse-grid: the reference bench's grid folder is a run folder of the smoke config (seed_0
+    below it); a second bench copies it, trains nothing, and gives the same rows."""
+    source = reference / "grids" / "smoke" / "separate"
+    out = tmp_path / "reused"
+    few = ["smoke", "--methods", "online", "--quiet", "--workers", "2", "--out", str(out)]
+    assert main(["bench", *few, "--reuse-grid", f"smoke={source}"]) == 0
+    seed = out / "grids" / "smoke" / "separate" / "seed_0"
+    for name in ("checkpoint.pt", "metrics.csv", "estimator.pt"):
+        assert (seed / name).read_bytes() == (source / "seed_0" / name).read_bytes(), name
+    record = json.loads((out / "bench.json").read_text())
+    assert record["reused_grids"] == {"smoke": str(source)}
+    assert _numbers(out) == [row for row in _numbers(reference) if row[1] == "online"]
+    assert main(["bench", *few]) == 0  # a rerun without the option keeps the record of where it came from
+    assert json.loads((out / "bench.json").read_text())["reused_grids"] == {"smoke": str(source)}
+    capsys.readouterr()
+    # Refused, nothing written: another config's run, an unknown grid, a folder without the seed.
+    other = tmp_path / "other"
+    shutil.copytree(source, other)
+    payload = torch.load(other / "seed_0" / "checkpoint.pt", weights_only=True)
+    payload["provenance"]["config_hash"] = "0" * 16
+    torch.save(payload, other / "seed_0" / "checkpoint.pt")
+    for spec, message in ((f"smoke={other}", "is of config 0000000000000000 seed 0"),
+                          (f"paper={source}", "expected GRID=RUN_DIR with GRID one of ['smoke']"),
+                          (f"smoke={tmp_path}", "has no checkpoint.pt and metrics.csv")):
+        assert main(["bench", *few[:-1], str(tmp_path / "refused"), "--reuse-grid", spec]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / "refused").exists()
 
 
 def test_the_sb3_column_without_stable_baselines3_is_one_line_before_anything_runs(tmp_path, monkeypatch, capsys):

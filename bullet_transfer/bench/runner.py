@@ -84,8 +84,9 @@ class BenchRunner:
 
     def __init__(self, suite: Suite, out: str | Path, seeds: Sequence[int], methods: Sequence[BenchMethod],
                  backend: str = "local", workers: int | None = None, ray_address: str | None = None,
-                 progress: bool = True):
+                 progress: bool = True, reuse_grids: dict[str, Path] | None = None):
         self.suite, self.out, self.seeds, self.methods = suite, Path(out), tuple(seeds), tuple(methods)
+        self.reuse_grids, self.reused = dict(reuse_grids or {}), {}
         self.backend_name, self.ray_address, self.progress = backend, ray_address, progress
         self.workers = workers or available_cpus()
         self.status: dict[str, str] = {}
@@ -99,6 +100,8 @@ class BenchRunner:
         """Refuse a folder that holds another suite (or another version of this one)."""
         path = self.record_path()
         found = read_record(path, kind="bench")
+        before = found.get("reused_grids") if found is not None else None
+        self.reused = dict(before) if isinstance(before, dict) else {}
         if found is not None:
             if found.get("suite_digest") != self.suite.digest:
                 raise ConfigError(f"{self.out} holds a bench of another suite (digest {found.get('suite_digest')}, "
@@ -111,7 +114,8 @@ class BenchRunner:
             "format": BENCH_FORMAT, "suite": self.suite.name, "version": self.suite.version,
             "suite_digest": self.suite.digest, "seeds": list(self.seeds), "methods": [m.name for m in self.methods],
             "backend": self.backend_name, "workers": self.workers, "finished": finished,
-            "seconds": round(seconds, 2), "jobs": self.status, "errors": self.errors})
+            "seconds": round(seconds, 2), "jobs": self.status, "errors": self.errors,
+            **({"reused_grids": self.reused} if self.reused else {})})
 
     # ------------------------------------------------------------------ the jobs
     def grid_folder(self, grid: str, variant: str, seed: int) -> Path:
@@ -216,9 +220,14 @@ class BenchRunner:
         from bullet_transfer.bench.report import write_bench_report
         from bullet_transfer.pipeline.lock import RunLock
 
+        from bullet_transfer.bench.reuse import adopt_grid_folders, check_reused
+
         t0 = time.perf_counter()
+        reused = check_reused(self.reuse_grids, self.suite.grids, self.seeds)  # before anything is written
         with RunLock(self.out, holder="bench"):
             self.claim()
+            adopt_grid_folders(reused, lambda grid, seed: self.grid_folder(grid, "separate", seed))
+            self.reused.update({grid: str(path) for grid, path in self.reuse_grids.items()})
             grids, scenarios = self.plan()
             self.write_record(False, 0.0)
             self.execute(grids, scenarios)
