@@ -7,11 +7,13 @@ step, on one seed folder.
 - ``--compensation-gain G``: commands are scaled as for gain G (the compensation without it);
 - ``--probe N:SPEED:TURN``: for the first N steps the robot is sent (SPEED sign(a0), TURN sign(a1))
   of the policy's action a instead of the compensated action: a manoeuvre that shows the gain early;
+- ``--exact-heading``: the path heading reader returns the robot's true heading bias from the
+  first step (the heading read without its transient);
 - ``--trace``: per step, the fitted gain (mean and quartiles over the robots), the mean |sent
   command| per axis and the mean |heading|.
 
     python benchmarks/drive_fit_trace.py configs/husky_grid.yaml DIR/seed_1 diff_weak --tasks 2 --episodes 200
-        [--path-gain 0.7] [--compensation-gain 0.7] [--probe 2:0:1] [--trace]
+        [--path-gain 0.7] [--compensation-gain 0.7] [--probe 2:0:1] [--exact-heading] [--trace]
     python benchmarks/drive_fit_trace.py configs/mixed_extended.yaml DIR/seed_0 dn_g14
         --derive 'dn_g14=diff_new:actuator.gain=1.4' --compensation-gain 1.4
 
@@ -88,6 +90,7 @@ def main() -> None:
     ap.add_argument("--path-gain", type=float)
     ap.add_argument("--compensation-gain", type=float)
     ap.add_argument("--probe", metavar="N:SPEED:TURN")
+    ap.add_argument("--exact-heading", action="store_true")
     ap.add_argument("--trace", action="store_true")
     args = ap.parse_args()
     cfg = with_overrides(with_derived(load_config(args.config), args.derive), parse_overrides(args.set))
@@ -109,6 +112,10 @@ def main() -> None:
         try:
             with descriptor_helpers(batch, cfg, DescriptorIdentifier().modes(cfg)) as helpers:
                 exact_halves(helpers, args.path_gain, args.compensation_gain, probe, trace)
+                if args.exact_heading:
+                    if helpers.get("path_heading") is None:
+                        raise SystemExit("--exact-heading: the config's descriptor reads no path heading")
+                    helpers["path_heading"].bias = lambda: np.full(n, robot.sensor.heading_bias)
                 ro = run_online(model, batch, np.full(n, task), task_latent(model, cfg, task, n), estimator,
                                 BiasToLatent(model, pretrained), centroid_prior(pretrained, [robot.drive] * n,
                                                                                 ec.prior_std_scale),
@@ -120,7 +127,7 @@ def main() -> None:
             print(f"  task {task} step {t + 1:2d}: gain {values[0]:.3f} [{values[1]:.3f}, {values[2]:.3f}], "
                   f"|speed| {values[3]:.3f}, |turn| {values[4]:.3f}, |heading| {values[5]:.3f}")
     print(f"seed {seed} {args.robot} path gain {args.path_gain} compensation gain {args.compensation_gain} "
-          f"probe {args.probe}: first episode " + " / ".join(f"{v:.3f}" for v in row) + f" ({n} robots)", flush=True)
+          f"probe {args.probe} exact heading {args.exact_heading}: first episode " + " / ".join(f"{v:.3f}" for v in row) + f" ({n} robots)", flush=True)
 
 
 if __name__ == "__main__":
