@@ -155,3 +155,40 @@ def test_a_robot_that_does_not_turn_as_its_spec_sheet_falls_back_to_its_readings
     assert np.all(err[:n][caught] < 4 * 0.05 / np.sqrt(path.still_n[:n][caught])), (err, path.still_n)
     assert np.all(err[:n][~caught] < 0.05), err
     assert np.all(err[n:] < 4 * 0.05 / np.sqrt(41)), err
+
+
+def test_the_refit_reads_every_offset_against_the_gain_the_fit_leads_with_now():
+    """drive.heading_refit: a gain-0.7 robot's first steps lead with a wrong gain (the prior is
+    the pretrained 1.0). Summed as they come, those steps' offsets stay in the estimate; refitted,
+    the estimate is the one of every reading against the shadow of the gain leading now."""
+    cfg = load_config("mixed")
+    n, bias = 24, 0.2
+    errors = {}
+    for refit in (False, True):
+        batch = NavBatch(cfg, [_diff(cfg, bias, gain=0.7)] * n, rng=np.random.default_rng(4))
+        fit = DriveFit(batch, (0.5, 0.7, 1.0, 1.4), heading_std=0.05)
+        path = PathHeading(batch, heading_std=0.05, z=2.0, prior_weight=10.0, drive_fit=fit, refit=refit)
+        try:
+            batch.reset(np.zeros(n, dtype=int))
+            fit.start(batch)
+            path.start(batch, 0.0)
+            estimates = _drive(batch, path, 12, fit)
+            if refit:  # the last estimate: every reading's offset against the leading candidate's shadow
+                lead = np.argmax(fit.posterior(), 1)
+                e = np.stack(path.offsets)[:, np.arange(n), lead]
+                assert len(e) == 13 and np.allclose(estimates[-1][0], e.mean(0), atol=1e-9)
+        finally:
+            path.close()
+            fit.close()
+            batch.close()
+        errors[refit] = np.mean([np.abs(mean - bias).mean() for mean, _ in estimates[3:]])
+    assert errors[True] < errors[False], errors
+
+
+def test_the_heading_refit_is_hashed_only_when_on():
+    cfg = load_config("husky_grid")
+    assert cfg.hash() == "2cc0100eb594e136"  # off: the shipped hash, as before the setting
+    assert "heading_refit" not in cfg.to_dict()["identification"]["descriptor"]["drive"]
+    on = with_overrides(cfg, {"identification.descriptor.drive.heading_refit": True})
+    assert on.to_dict()["identification"]["descriptor"]["drive"]["heading_refit"] is True
+    assert on.hash() != cfg.hash()  # husky_grid runs the descriptor: its settings are in the hash

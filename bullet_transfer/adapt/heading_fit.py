@@ -83,11 +83,14 @@ class PathHeading:
 
     def __init__(self, batch: NavBatch, heading_std: float, z: float, prior_weight: float,
                  lost_z: float = DescriptorConfig.path_lost_z, drive_fit: DriveFit | None = None,
-                 stepped_shadow: NavBatch | None = None):
+                 stepped_shadow: NavBatch | None = None, refit: bool = False):
         self.slots = np.flatnonzero(~batch.holonomic)
         self.sigma0 = max(float(heading_std), 0.01)  # a noiseless heading still leaves the physics' own spread
         self.z, self.weight, self.lost_z = float(z), float(prior_weight), float(lost_z)
         self.drive_fit = drive_fit
+        # ``refit`` (drive.heading_refit): every candidate gain's offsets kept, the estimate read
+        # against the gain the fit leads with now (_refit_estimate)
+        self.refit = bool(refit) and drive_fit is not None
         # ``stepped_shadow``: the same spec-sheet shadows, reset and stepped by another helper before
         # this one reads them (the shadow odometry's): not built, stepped or closed twice.
         self.stepped_shadow = stepped_shadow
@@ -102,7 +105,8 @@ class PathHeading:
                     drive_fit: DriveFit | None = None, stepped_shadow: NavBatch | None = None) -> "PathHeading":
         """The reader of ``batch`` with ``cfg``'s pretrained heading noise and drive check."""
         return cls(batch, pretrained_heading_std(cfg.pretrain_profiles), z, prior_weight,
-                   cfg.identification.descriptor.path_lost_z, drive_fit, stepped_shadow)
+                   cfg.identification.descriptor.path_lost_z, drive_fit, stepped_shadow,
+                   cfg.identification.descriptor.drive.heading_refit)
 
     def _reset_sums(self) -> None:
         k = len(self.slots)
@@ -113,6 +117,7 @@ class PathHeading:
         # the drive check: the offsets regressed on how far the shadow has turned (u, unwrapped)
         self.turn, self.sum_u, self.sum_u2, self.sum_ud = np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k)
         self.last: np.ndarray | None = None  # the shadow's heading at the previous reading
+        self.offsets: list[np.ndarray] = []  # refit: (k, K) each reading's offset against every candidate
         self.lost, self.turned_away = np.zeros(k, dtype=bool), np.zeros(k, dtype=bool)
 
     def start(self, batch: NavBatch, base) -> None:
@@ -122,6 +127,12 @@ class PathHeading:
         if self.shadow is not None:
             self.shadow.reset(batch.task_ids[self.slots])
         self._add(batch, np.zeros(len(self.slots)))
+        if self.refit:
+            self._keep(batch, np.zeros((len(self.slots), self.drive_fit.K)))
+
+    def _keep(self, batch: NavBatch, poses: np.ndarray) -> None:
+        reading = batch.reading[self.slots, 2] - self.base[self.slots]
+        self.offsets.append(wrap_angle(reading[:, None] - poses))
 
     def step(self, t: int, sent: np.ndarray, batch: NavBatch) -> None:
         """After ``batch.step(sent)``: the shadows take the same commands; the new reading is added."""
@@ -131,6 +142,8 @@ class PathHeading:
             fit = self.drive_fit
             poses = fit.shadow.true_pose[:, 2].reshape(-1, fit.K)
             predicted = poses[np.arange(len(self.slots)), np.argmax(fit.posterior(), 1)]
+            if self.refit:
+                self._keep(batch, poses)
         elif self.stepped_shadow is not None:  # stepped already (ShadowOdometry.step)
             predicted = self.stepped_shadow.true_pose[:, 2]
         else:
@@ -187,8 +200,21 @@ class PathHeading:
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """(k,) mean heading offset of each differential slot so far and its standard error."""
+        if self.refit and self.offsets:
+            return self._refit_estimate()
         mean, sigma, n = self._moments()
         return wrap_angle(self.ref + mean), sigma / np.sqrt(n)
+
+    def _refit_estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`estimate` over every reading so far against the shadow of the gain the drive
+        fit leads with now, the noise std pooled with the pretrained one as in :meth:`_moments`."""
+        lead = np.argmax(self.drive_fit.posterior(), 1)
+        e = np.stack(self.offsets)[:, np.arange(len(self.slots)), lead]  # (readings, k)
+        d, n = wrap_angle(e - e[0]), len(e)
+        mean = d.mean(0)
+        spread = np.clip((d * d).sum(0) - n * mean ** 2, 0.0, None)
+        sigma = np.sqrt((self.weight * self.sigma0 ** 2 + spread) / (self.weight + n - 1))
+        return wrap_angle(e[0] + mean), sigma / np.sqrt(n)
 
     def hold(self, t: int, action: np.ndarray) -> np.ndarray:
         """No robot stands: ``action`` unchanged."""

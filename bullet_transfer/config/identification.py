@@ -47,6 +47,11 @@ class DriveFitConfig:
     """A weaker drive than the reference is sent scaled-up commands too, clipped at the policy's
     limit (+-1): they change only the commands below it (the turns and the approach). Off: commands
     are only ever scaled down. Left out of the config's dict and hash while off."""
+    heading_refit: bool = False
+    """``heading: path``: the heading bias is read at every step over every reading so far against
+    the shadow of the gain the fit now puts most weight on (off: each reading's offset is added to
+    running sums against the gain that led at that step, so the first steps' wrong gains stay in
+    the estimate). Left out of the config's dict and hash while off."""
 
 
 @dataclass(frozen=True)
@@ -226,7 +231,7 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
     the descriptor's where it is not run, its drive fit's while it has no gains, its heading's while
     it reads it standing, its odometry's while it is the command odometry, the shadow odometry's
     corrections while 0, its anchor while ``hull``, its body while ``declared``, the drive fit's
-    reference, upward compensation and carry-over while ``spec``, off and off. The hash of every config written before them stays."""
+    reference, upward compensation, carry-over and heading refit while ``spec``, off, off and off. The hash of every config written before them stays."""
     if "descriptor" not in (*ident.methods, *ident.comparisons):
         d.pop("descriptor")
         return
@@ -235,7 +240,8 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
     else:
         for key, off in {"reference": ident.descriptor.drive.reference == "spec",
                          "compensate_up": not ident.descriptor.drive.compensate_up,
-                         "carry_over": not ident.descriptor.drive.carry_over}.items():
+                         "carry_over": not ident.descriptor.drive.carry_over,
+                         "heading_refit": not ident.descriptor.drive.heading_refit}.items():
             if off:
                 d["descriptor"]["drive"].pop(key)
     if ident.descriptor.heading == "standing":
