@@ -51,7 +51,8 @@ class DriveFitConfig:
     """``heading: path``: the heading bias is read at every step over every reading so far against
     the shadow of the gain the fit now puts most weight on (off: each reading's offset is added to
     running sums against the gain that led at that step, so the first steps' wrong gains stay in
-    the estimate). Left out of the config's dict and hash while off."""
+    the estimate). The drive check (``path_lost_z``) is not applied with it: the leading shadow is
+    the fitted drive. Left out of the config's dict and hash while off."""
 
 
 @dataclass(frozen=True)
