@@ -196,7 +196,12 @@ class PathHeading:
         n = np.maximum(np.where(self.lost, self.still_n, self.count), 1)
         mean = np.where(self.lost, self.still_d, self.sum_d) / n
         spread = np.where(self.lost, 0.0, np.clip(self.sum_d2 - n * mean ** 2, 0.0, None))
-        return mean, np.sqrt((self.weight * self.sigma0 ** 2 + spread) / (self.weight + n - 1)), n
+        return mean, self._pooled_std(spread, n), n
+
+    def _pooled_std(self, spread: np.ndarray, n) -> np.ndarray:
+        """The noise std from ``spread`` (sum of squares about the mean of ``n`` readings) pooled
+        with ``prior_weight`` pseudo-readings of the pretrained heading noise."""
+        return np.sqrt((self.weight * self.sigma0 ** 2 + spread) / (self.weight + n - 1))
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """(k,) mean heading offset of each differential slot so far and its standard error."""
@@ -213,8 +218,7 @@ class PathHeading:
         d, n = wrap_angle(e - e[0]), len(e)
         mean = d.mean(0)
         spread = np.clip((d * d).sum(0) - n * mean ** 2, 0.0, None)
-        sigma = np.sqrt((self.weight * self.sigma0 ** 2 + spread) / (self.weight + n - 1))
-        return wrap_angle(e[0] + mean), sigma / np.sqrt(n)
+        return wrap_angle(e[0] + mean), self._pooled_std(spread, n) / np.sqrt(n)
 
     def hold(self, t: int, action: np.ndarray) -> np.ndarray:
         """No robot stands: ``action`` unchanged."""

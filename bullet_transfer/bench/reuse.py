@@ -20,8 +20,6 @@ from bullet_transfer.config import Config, ConfigError
 from bullet_transfer.core.io import atomic_write
 from bullet_transfer.pipeline.layout import SeedFolder
 
-FILES = ("checkpoint.pt", "metrics.csv", "estimator.pt")
-
 
 def parse_reuse(specs: Sequence[str], grids: dict[str, Config]) -> dict[str, Path]:
     """``GRID=RUN_DIR`` specs -> {grid: run folder}; a grid the suite does not name is an error."""
@@ -54,7 +52,7 @@ def _checked(run_dir: Path, cfg: Config, seed: int) -> list[Path]:
         if not finished:
             raise ConfigError(f"--reuse-grid: {path} is an unfinished pretraining; finish it with `bullet-transfer "
                               f"run` (or `pretrain --resume`) first")
-    return [folder.path / name for name in FILES if (folder.path / name).is_file()]
+    return [p for p in (folder.checkpoint, folder.metrics, folder.estimator) if p.is_file()]
 
 
 def _copy(src: Path, dest: Path) -> None:
