@@ -132,3 +132,8 @@ identification:
       compensate_up: true
       # The carried-over episode starts from the first one's gain, not from the prior again.
       carry_over: true
+      # The path heading read over every reading so far against the gain the fit leads with now,
+      # not summed against whichever gain led at each step: a gain-0.7 robot's first steps lead
+      # with the prior's 1.0. diff_weak_heading's task 1 (husky_grid_heading.yaml) 0.929 -> 0.966
+      # pooled, the other robots within 0.006 (benchmarks/RESULTS.md, "Identification").
+      heading_refit: true
