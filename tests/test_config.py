@@ -54,14 +54,15 @@ def test_husky_grid_heading_is_husky_grid_with_two_heading_biased_robots():
 def test_husky_grid_gains_is_husky_grid_with_the_drive_as_two_profiles_per_sensor():
     """Only the pretrained differential robots differ from husky_grid: each of its three sensors at
     gain 1.0 and at 0.75, drawn per episode by only 0-10 %; the Huskies, the new robots, the tasks
-    and the descriptor's settings but its drive reference are husky_grid's, and so is its stopping
-    rule (0.95, margin 0.02); its claims are judged at that target, husky_grid's at 0.9."""
+    and the descriptor's settings but its drive reference and the heading refit (off here, as when
+    its numbers were measured) are husky_grid's, and so is its stopping rule (0.95, margin 0.02);
+    its claims are judged at that target, husky_grid's at 0.9."""
     base, gains = load_config("husky_grid"), load_config("husky_grid_gains")
     assert gains.identification.descriptor.drive.reference == "latent"
     assert gains.tasks == base.tasks and gains.identification == dataclasses.replace(
         base.identification, descriptor=dataclasses.replace(
             base.identification.descriptor, drive=dataclasses.replace(base.identification.descriptor.drive,
-                                                                      reference="latent")))
+                                                                      reference="latent", heading_refit=False)))
     assert gains.transfer == base.transfer
     diff = [p for p in gains.pretrain_profiles if p.body is None]
     assert [p.name for p in diff] == ["diff0", "diffw0", "diff1", "diffw1", "diff2", "diffw2"]

@@ -186,9 +186,9 @@ def test_the_refit_reads_every_offset_against_the_gain_the_fit_leads_with_now():
 
 
 def test_the_heading_refit_is_hashed_only_when_on():
-    cfg = load_config("husky_grid")
-    assert cfg.hash() == "2cc0100eb594e136"  # off: the shipped hash, as before the setting
-    assert "heading_refit" not in cfg.to_dict()["identification"]["descriptor"]["drive"]
-    on = with_overrides(cfg, {"identification.descriptor.drive.heading_refit": True})
+    on = load_config("husky_grid")  # ships with the refit on
     assert on.to_dict()["identification"]["descriptor"]["drive"]["heading_refit"] is True
-    assert on.hash() != cfg.hash()  # husky_grid runs the descriptor: its settings are in the hash
+    off = with_overrides(on, {"identification.descriptor.drive.heading_refit": False})
+    assert off.hash() == "2cc0100eb594e136"  # off: the hash husky_grid had before the setting
+    assert "heading_refit" not in off.to_dict()["identification"]["descriptor"]["drive"]
+    assert on.hash() != off.hash()  # husky_grid runs the descriptor: its settings are in the hash
