@@ -3,6 +3,7 @@ bench's scenario robots are such: a base profile with a few settings changed).
 
     --derive 'dn_g14=diff_new:actuator.gain=1.4'          diff_new with a drive gain of 1.4
     --derive 'd0_fast=diff0:actuator.max_speed=2.0,sensor.heading_bias=0.15'
+    --derive 'h28=husky_new:sensor.bias=[0.2, 0.8]'            a list value: commas inside [] kept
 """
 
 from __future__ import annotations
@@ -23,6 +24,17 @@ def add_derive_argument(ap: argparse.ArgumentParser) -> None:
                     help="a robot derived from one of the config's profiles (benchmarks/derived_robots.py)")
 
 
+def _split_settings(settings: str) -> list[str]:
+    """``KEY=VALUE,KEY=VALUE`` split at the commas outside brackets, so a YAML list value stays whole."""
+    parts, depth, start = [], 0, 0
+    for i, ch in enumerate(settings):
+        depth += {"[": 1, "{": 1, "]": -1, "}": -1}.get(ch, 0)
+        if ch == "," and depth == 0:
+            parts.append(settings[start:i])
+            start = i + 1
+    return [*parts, settings[start:]]
+
+
 def with_derived(cfg: Config, specs: Sequence[str]) -> Config:
     """``cfg`` with one more hardware profile per ``NAME=BASE:KEY=VALUE,...`` spec: BASE's settings
     with each dotted KEY set to VALUE (read as YAML), named NAME; validated as any config is."""
@@ -38,7 +50,7 @@ def with_derived(cfg: Config, specs: Sequence[str]) -> Config:
             raise SystemExit(f"--derive {spec!r}: NAME=BASE:KEY=VALUE,... with BASE one of {sorted(by)}")
         robot = copy.deepcopy(by[base])
         robot["name"] = name
-        for setting in filter(None, settings.split(",")):
+        for setting in filter(None, _split_settings(settings)):
             key, _, value = setting.partition("=")
             *path, leaf = key.split(".")
             node = robot
