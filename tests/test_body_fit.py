@@ -14,7 +14,7 @@ from bullet_transfer.adapt.base import AdaptContext
 from bullet_transfer.adapt.drive_fit import DriveFit, pretrained_bodies
 from bullet_transfer.adapt.estimator import ActingLatent, BiasToLatent, new_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online
-from bullet_transfer.config import load_config, with_overrides
+from bullet_transfer.config import ConfigError, load_config, with_overrides
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.ppo import pretraining_model
 
@@ -105,6 +105,32 @@ def test_the_acting_z_e_takes_each_bodys_intercept_by_its_posterior():
     weights[:] = [[0.0, 1.0]] * 4 + [[1.0, 0.0]] * 4
     swapped, _ = ActingLatent(to_latent, robots[4:] + robots[:4], "profile")(mean)
     torch.testing.assert_close(ActingLatent(to_latent, robots, "profile", drive_fit=fit)(mean)[0], swapped)
+
+
+def test_body_latent_likeliest_acts_with_the_most_likely_bodys_intercept_alone():
+    cfg = load_config("husky_grid")
+    torch.manual_seed(0)
+    to_latent = BiasToLatent(pretraining_model(cfg), list(cfg.pretrain_profiles))
+    bodies, robots = pretrained_bodies(cfg.pretrain_profiles), _robots(cfg)
+    mean = torch.tensor([[0.5, 0.5]] * len(robots))
+    declared, _ = ActingLatent(to_latent, robots)(mean)
+    swapped, _ = ActingLatent(to_latent, robots[4:] + robots[:4])(mean)
+    # Each robot leans 0.6 to the other body than its own: the likeliest is the other one's, whole.
+    weights = np.array([[0.4, 0.6]] * 4 + [[0.6, 0.4]] * 4)
+    fit = types.SimpleNamespace(bodies=bodies, slots=np.arange(len(robots)), body_posterior=lambda: weights)
+    likeliest, _ = ActingLatent(to_latent, robots, drive_fit=fit, body_latent="likeliest")(mean)
+    torch.testing.assert_close(likeliest, swapped)
+    blended, _ = ActingLatent(to_latent, robots, drive_fit=fit)(mean)
+    torch.testing.assert_close(blended, 0.4 * declared + 0.6 * swapped)
+    with pytest.raises(ValueError, match="body_latent"):
+        ActingLatent(to_latent, robots, body_latent="mean")
+    # In the hash only while on, and only with the body fitted.
+    fitted = with_overrides(cfg, {"identification.descriptor.body": "fitted"})
+    on = with_overrides(fitted, {"identification.descriptor.body_latent": "likeliest"})
+    assert "body_latent" not in fitted.to_dict()["identification"]["descriptor"]
+    assert on.to_dict()["identification"]["descriptor"]["body_latent"] == "likeliest" and on.hash() != fitted.hash()
+    with pytest.raises(ConfigError, match="body_latent': chooses among fitted bodies"):
+        with_overrides(cfg, {"identification.descriptor.body_latent": "likeliest"})  # the body declared
 
 
 def test_a_descriptor_with_the_body_fitted_records_the_bodies_it_read_and_trains_nothing():

@@ -240,10 +240,14 @@ class ActingLatent:
     profile kept until another is nearer by more than ``margin`` (:meth:`BiasToLatent.nearest_profile`).
     Holds the anchors of one episode: a new one per rollout. ``drive_fit`` with candidate
     ``bodies`` (adapt/drive_fit.py): its slots read no declared body; each acts with every
-    candidate body's z_e weighted by its posterior (the profile anchor: the most likely body's)."""
+    candidate body's z_e weighted by its posterior (``body_latent`` ``posterior``), or with the most
+    likely body's (``likeliest``, and always with the profile anchor)."""
 
     def __init__(self, to_latent: BiasToLatent, profiles: Sequence[HardwareProfile], anchor: str = "hull",
-                 margin: float = 0.0, drive_fit: Any = None):
+                 margin: float = 0.0, drive_fit: Any = None, body_latent: str = "posterior"):
+        if body_latent not in ("posterior", "likeliest"):
+            raise ValueError(f"body_latent must be 'posterior' or 'likeliest', got {body_latent!r}")
+        self.body_likeliest = body_latent == "likeliest"
         self.body_fit = drive_fit if drive_fit is not None and drive_fit.bodies and len(drive_fit.slots) else None
         fitted = set() if self.body_fit is None else set(self.body_fit.slots.tolist())
         kinds = [(p.drive, p.body) for p in profiles]
@@ -282,6 +286,8 @@ class ActingLatent:
                 point[sel], z[sel], self.anchored[sel] = self.to_latent.nearest_profile(
                     mean[sel], "differential", body, self.anchored[sel], self.margin)
             return
+        if self.body_likeliest:  # one-hot at the likeliest body: the one the drive compensation acts for
+            weight = torch.nn.functional.one_hot(weight.argmax(1), weight.shape[1]).to(weight.dtype)
         point[idx] = self.to_latent.clip(mean[idx], "differential")
         lv = None if level is None else level[idx]
         z[idx] = sum(weight[:, k:k + 1] * self.to_latent(mean[idx], "differential", body, lv).double()

@@ -86,7 +86,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                noise_prior_weight: float | None = None, stand_z: float = 0.0,
                noise_differential: bool = True, drive_fit: DriveFit | None = None,
                path_heading: PathHeading | None = None, odometry: CommandOdometry | None = None,
-               anchor: str = "hull", anchor_margin: float = 0.0) -> OnlineRollout:
+               anchor: str = "hull", anchor_margin: float = 0.0, body_latent: str = "posterior") -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.
@@ -108,9 +108,11 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     (adapt/shadow_odometry.py's ShadowOdometry, with ``drive_fit``'s shadows where given); None:
     the command odometry (at the drive fit's gain where given).
     ``anchor``, ``anchor_margin``: which z_e each slot acts with for its estimate and which part of
-    the estimate ``calibrate`` takes off (estimator.ActingLatent: the map's in-range, or a profile's)."""
+    the estimate ``calibrate`` takes off (estimator.ActingLatent: the map's in-range, or a profile's);
+    ``body_latent``: with the drive fit's candidate bodies, whose intercept z_e takes (ActingLatent)."""
     T, B = batch.episode_length, batch.n
-    acting, levels = ActingLatent(to_latent, batch.profiles, anchor, anchor_margin, drive_fit), bool(drive_fit and drive_fit.latent)
+    acting, levels = ActingLatent(to_latent, batch.profiles, anchor, anchor_margin, drive_fit,
+                                         body_latent), bool(drive_fit and drive_fit.latent)
     if odometry is None:
         odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
     posterior = prior.clone()
@@ -374,4 +376,5 @@ class DescriptorIdentifier(OnlineIdentifier):
                 "noise_differential": dc.match_differential_noise, "drive": dc.drive,
                 "shadow_odometry": dc.odometry == "shadow", "shadow_turn_std": dc.shadow_turn_std,
                 "shadow_speed_std": dc.shadow_speed_std, "shadow_speed_same_prior": dc.shadow_speed_same_prior,
-                "anchor": dc.anchor, "anchor_margin": dc.anchor_margin, "body_fitted": dc.body == "fitted"}
+                "anchor": dc.anchor, "anchor_margin": dc.anchor_margin, "body_fitted": dc.body == "fitted",
+                "body_latent": dc.body_latent}

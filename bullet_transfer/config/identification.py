@@ -128,6 +128,11 @@ class DescriptorConfig:
     fit's candidates are every (body, gain) pair (adapt/drive_fit.py; needs ``drive.gains``), and
     the acting z_e takes each body's intercept by its posterior. Left out of the config's dict and
     hash while ``declared``."""
+    body_latent: str = field(default="posterior", metadata={"choices": ("posterior", "likeliest")})
+    """``body: fitted``: the acting z_e's body intercept. ``posterior``: every candidate body's,
+    weighted by its posterior (at even odds, halfway between them); ``likeliest``: the most likely
+    body's alone, the body the drive compensation already acts for. Left out of the config's dict
+    and hash while ``posterior`` or while the body is declared."""
 
 
 @dataclass(frozen=True)
@@ -261,3 +266,5 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
         d["descriptor"].pop("anchor_margin")
     if dc.body == "declared":
         d["descriptor"].pop("body")
+    if dc.body == "declared" or dc.body_latent == "posterior":
+        d["descriptor"].pop("body_latent")
