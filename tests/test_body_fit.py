@@ -14,7 +14,7 @@ from bullet_transfer.adapt.base import AdaptContext
 from bullet_transfer.adapt.drive_fit import DriveFit, pretrained_bodies
 from bullet_transfer.adapt.estimator import ActingLatent, BiasToLatent, new_estimator
 from bullet_transfer.adapt.online import DescriptorIdentifier, evaluate_online
-from bullet_transfer.config import ConfigError, load_config, with_overrides
+from bullet_transfer.config import load_config, with_overrides
 from bullet_transfer.envs.nav_batch import NavBatch
 from bullet_transfer.learn.ppo import pretraining_model
 
@@ -129,8 +129,8 @@ def test_body_latent_likeliest_acts_with_the_most_likely_bodys_intercept_alone()
     on = with_overrides(fitted, {"identification.descriptor.body_latent": "likeliest"})
     assert "body_latent" not in fitted.to_dict()["identification"]["descriptor"]
     assert on.to_dict()["identification"]["descriptor"]["body_latent"] == "likeliest" and on.hash() != fitted.hash()
-    with pytest.raises(ConfigError, match="body_latent': chooses among fitted bodies"):
-        with_overrides(cfg, {"identification.descriptor.body_latent": "likeliest"})  # the body declared
+    # With the body declared it has no effect, like anchor_margin under the hull anchor: left out.
+    assert with_overrides(cfg, {"identification.descriptor.body_latent": "likeliest"}).hash() == cfg.hash()
 
 
 def test_a_descriptor_with_the_body_fitted_records_the_bodies_it_read_and_trains_nothing():

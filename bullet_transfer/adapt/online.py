@@ -107,12 +107,10 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
     ``odometry``: what the position readings are read against, on ``batch`` and started here
     (adapt/shadow_odometry.py's ShadowOdometry, with ``drive_fit``'s shadows where given); None:
     the command odometry (at the drive fit's gain where given).
-    ``anchor``, ``anchor_margin``: which z_e each slot acts with for its estimate and which part of
-    the estimate ``calibrate`` takes off (estimator.ActingLatent: the map's in-range, or a profile's);
-    ``body_latent``: with the drive fit's candidate bodies, whose intercept z_e takes (ActingLatent)."""
+    ``anchor``, ``anchor_margin``, ``body_latent``: which z_e each slot acts with for its estimate
+    and which part of it ``calibrate`` takes off (estimator.ActingLatent)."""
     T, B = batch.episode_length, batch.n
-    acting, levels = ActingLatent(to_latent, batch.profiles, anchor, anchor_margin, drive_fit,
-                                         body_latent), bool(drive_fit and drive_fit.latent)
+    acting, levels = ActingLatent(to_latent, batch.profiles, anchor, anchor_margin, drive_fit, body_latent), bool(drive_fit and drive_fit.latent)
     if odometry is None:
         odometry = CommandOdometry(batch, diff_accel_limit) if drive_fit is None else FittedOdometry(batch, diff_accel_limit, drive_fit)
     posterior = prior.clone()

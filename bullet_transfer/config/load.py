@@ -187,8 +187,6 @@ def _check_methods(cfg: Config, src: str) -> None:
             _fail(src, where, f"the built-in identifier {name!r} takes no options (its settings are identification.* fields)")
     if cfg.identification.descriptor.body == "fitted" and not cfg.identification.descriptor.drive.gains:
         _fail(src, "identification.descriptor.body", "'fitted' reads the body with the drive fit: set drive.gains")
-    if cfg.identification.descriptor.body_latent != "posterior" and cfg.identification.descriptor.body != "fitted":
-        _fail(src, "identification.descriptor.body_latent", "chooses among fitted bodies: set body: fitted")
     for key, names in (("methods", cfg.identification.methods), ("comparisons", cfg.identification.comparisons)):
         if len(set(names)) != len(names):
             _fail(src, f"identification.{key}", "each identifier at most once")
