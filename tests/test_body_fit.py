@@ -133,6 +133,33 @@ def test_body_latent_likeliest_acts_with_the_most_likely_bodys_intercept_alone()
     assert with_overrides(cfg, {"identification.descriptor.body_latent": "likeliest"}).hash() == cfg.hash()
 
 
+def test_body_compensation_posterior_scales_to_each_bodys_drive_by_its_posterior():
+    cfg = load_config("husky_grid")
+    bodies = pretrained_bodies(cfg.pretrain_profiles)
+    batch = NavBatch(cfg, [cfg.profile("diff_weak")] * 2, rng=np.random.default_rng(7))
+    likeliest = DriveFit(batch, GAINS, 0.05, compensate_up=True, bodies=bodies)
+    blended = DriveFit(batch, GAINS, 0.05, compensate_up=True, bodies=bodies, body_compensation="posterior")
+    try:
+        gain = np.array([0.7, 1.4])
+        certain = np.array([[1.0, 0.0], [0.0, 1.0]])
+        np.testing.assert_array_equal(blended._factor(gain, certain), likeliest._factor(gain, certain))
+        # At 0.7 : 0.3 the likeliest body's drive alone, or 70 % of it and 30 % of the other's.
+        odds = np.array([[0.7, 0.3], [0.3, 0.7]])
+        own, other = likeliest._factor(gain, certain), likeliest._factor(gain, certain[::-1])
+        np.testing.assert_array_equal(likeliest._factor(gain, odds), own)
+        np.testing.assert_allclose(blended._factor(gain, odds), 0.7 * own + 0.3 * other)
+        with pytest.raises(ValueError, match="body_compensation"):
+            DriveFit(batch, GAINS, 0.05, bodies=bodies, body_compensation="mean")
+    finally:
+        likeliest.close()
+        blended.close()
+        batch.close()
+    fitted = with_overrides(cfg, {"identification.descriptor.body": "fitted"})
+    on = with_overrides(fitted, {"identification.descriptor.body_compensation": "posterior"})
+    assert "body_compensation" not in fitted.to_dict()["identification"]["descriptor"] and on.hash() != fitted.hash()
+    assert with_overrides(cfg, {"identification.descriptor.body_compensation": "posterior"}).hash() == cfg.hash()
+
+
 def test_a_descriptor_with_the_body_fitted_records_the_bodies_it_read_and_trains_nothing():
     cfg = with_overrides(load_config("husky_grid"), {"identification.methods": ["online", "descriptor"],
                                                      "identification.descriptor.body": "fitted",

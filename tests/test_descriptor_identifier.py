@@ -162,7 +162,7 @@ def test_the_descriptors_settings_are_config_fields_hashed_only_where_it_runs():
                                                  "shadow_turn_std": 0.0, "shadow_speed_std": 0.0,
                                                  "shadow_speed_same_prior": 0.0, "anchor": "hull",
                                                  "anchor_margin": 0.0, "body_fitted": False,
-                                                 "body_latent": "posterior"}
+                                                 "body_latent": "posterior", "body_compensation": "likeliest"}
     assert OnlineIdentifier().modes(cfg) == {"calibrate": False}  # mixed's adapter is the paper's p_rho
     # Unused, the settings are not part of the experiment: every earlier config keeps its hash.
     assert "descriptor" not in cfg.to_dict()["identification"]

@@ -26,11 +26,13 @@ def descriptor_helpers(batch: NavBatch, cfg: Config, modes: dict) -> Iterator[di
     shadows serve it too, where it has them), read anew in every episode. ``drive_fit`` given as a
     callable (batch -> DriveFit: a subclass with another posterior over the gains, say) is built on
     ``batch`` in place of ``drive``'s. ``body_fitted`` True: the drive fit's candidates are every
-    pretrained body of the drive at every gain (the body read, not declared)."""
+    pretrained body of the drive at every gain (the body read, not declared; ``body_compensation``
+    which of their drives the commands are scaled to)."""
     modes = dict(modes)
     drive, path = modes.pop("drive", None), modes.pop("heading_path", False)
     build_fit = modes.pop("drive_fit") if callable(modes.get("drive_fit")) else None
     shadow, bodies = modes.pop("shadow_odometry", False), modes.pop("body_fitted", False)
+    body_compensation = modes.pop("body_compensation", "likeliest")
     corrections = {"turn_std": modes.pop("shadow_turn_std", 0.0), "speed_std": modes.pop("shadow_speed_std", 0.0),
                    "speed_same_prior": modes.pop("shadow_speed_same_prior", 0.0)}
     try:
@@ -38,7 +40,8 @@ def descriptor_helpers(batch: NavBatch, cfg: Config, modes: dict) -> Iterator[di
             modes["drive_fit"] = build_fit(batch)
         elif drive is not None and drive.gains:
             modes["drive_fit"] = DriveFit(batch, *fit_settings(drive, cfg.pretrain_profiles),
-                                          bodies=pretrained_bodies(cfg.pretrain_profiles) if bodies else None)
+                                          bodies=pretrained_bodies(cfg.pretrain_profiles) if bodies else None,
+                                          body_compensation=body_compensation)
         if shadow:
             modes["odometry"] = ShadowOdometry(batch, cfg.estimator.diff_accel_limit, modes.get("drive_fit"),
                                                **corrections)

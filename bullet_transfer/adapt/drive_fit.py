@@ -132,11 +132,15 @@ class DriveFit:
                  prior_std: float = DriveFitConfig.prior_std,
                  compensation_quantile: float = DriveFitConfig.compensation_quantile,
                  reference: str = DriveFitConfig.reference, compensate_up: bool = DriveFitConfig.compensate_up,
-                 carry_over: bool = DriveFitConfig.carry_over, bodies: Sequence | None = None):
+                 carry_over: bool = DriveFitConfig.carry_over, bodies: Sequence | None = None,
+                 body_compensation: str = "likeliest"):
         if reference not in ("spec", "episode_mean", "latent"):
             raise ValueError(f"reference must be 'spec', 'episode_mean' or 'latent', got {reference!r}")
         if bodies is not None and not len(bodies):
             raise ValueError("bodies: at least one candidate body (None: the declared body)")
+        if body_compensation not in ("likeliest", "posterior"):
+            raise ValueError(f"body_compensation must be 'likeliest' or 'posterior', got {body_compensation!r}")
+        self.blend_bodies = body_compensation == "posterior"
         self.slots = np.flatnonzero(~batch.holonomic)
         # Candidate k is body k // G at gain k % G (one body, the declared one, without ``bodies``).
         self.bodies = None if bodies is None else list(bodies)
@@ -225,10 +229,15 @@ class DriveFit:
 
     def _factor(self, gain: np.ndarray, body_posterior: np.ndarray | None) -> np.ndarray:
         """The compensation at ``gain`` (n,), to the pretrained drive of the declared body, or with
-        ``bodies`` of the most likely one under ``body_posterior`` (n, bodies)."""
+        ``bodies`` of the most likely one under ``body_posterior`` (n, bodies), or (``body_compensation``
+        ``posterior``) to every body's drive weighted by it."""
         drive = self.spec * np.asarray(gain, dtype=float)[:, None]
-        reference = self.reference if self.bodies is None else \
-            self.body_reference[np.argmax(body_posterior, 1), np.arange(len(self.slots))]
+        if self.bodies is None:
+            reference = self.reference
+        elif self.blend_bodies:
+            reference = np.einsum("nb,bnk->nk", body_posterior, self.body_reference)
+        else:
+            reference = self.body_reference[np.argmax(body_posterior, 1), np.arange(len(self.slots))]
         if self.latent:  # to the drive z_e stands for: its top speed in range, the pretrained turn at it
             speed = np.clip(drive[:, 0], *self.speed_range)
             factor = np.stack([speed, speed * (reference[:, 1] / reference[:, 0])], 1) / drive

@@ -375,4 +375,4 @@ class DescriptorIdentifier(OnlineIdentifier):
                 "shadow_odometry": dc.odometry == "shadow", "shadow_turn_std": dc.shadow_turn_std,
                 "shadow_speed_std": dc.shadow_speed_std, "shadow_speed_same_prior": dc.shadow_speed_same_prior,
                 "anchor": dc.anchor, "anchor_margin": dc.anchor_margin, "body_fitted": dc.body == "fitted",
-                "body_latent": dc.body_latent}
+                "body_latent": dc.body_latent, "body_compensation": dc.body_compensation}

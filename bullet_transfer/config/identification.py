@@ -133,6 +133,11 @@ class DescriptorConfig:
     weighted by its posterior (at even odds, halfway between them); ``likeliest``: the most likely
     body's alone, the body the drive compensation already acts for. Left out of the config's dict
     and hash while ``posterior`` or while the body is declared."""
+    body_compensation: str = field(default="likeliest", metadata={"choices": ("likeliest", "posterior")})
+    """``body: fitted``: the pretrained drive the commands are scaled to. ``likeliest``: the most
+    likely body's; ``posterior``: every candidate body's, weighted by its posterior, as the acting
+    z_e's intercept is by default. Left out of the config's dict and hash while ``likeliest`` or
+    while the body is declared."""
 
 
 @dataclass(frozen=True)
@@ -268,3 +273,5 @@ def prune_unused_identification(d: dict[str, Any], ident: IdentificationConfig) 
         d["descriptor"].pop("body")
     if dc.body == "declared" or dc.body_latent == "posterior":
         d["descriptor"].pop("body_latent")
+    if dc.body == "declared" or dc.body_compensation == "likeliest":
+        d["descriptor"].pop("body_compensation")
