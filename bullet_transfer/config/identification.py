@@ -131,12 +131,14 @@ class DescriptorConfig:
     body_latent: str = field(default="posterior", metadata={"choices": ("posterior", "likeliest")})
     """``body: fitted``: the acting z_e's body intercept. ``posterior``: every candidate body's,
     weighted by its posterior (at even odds, halfway between them); ``likeliest``: the most likely
-    body's alone, the body the drive compensation already acts for. Left out of the config's dict
-    and hash while ``posterior`` or while the body is declared."""
+    body's alone, the body the drive compensation already acts for (on husky_grid up to 2 points
+    worse: benchmarks/RESULTS.md, "Identification"). Left out of the config's dict and hash while
+    ``posterior`` or while the body is declared."""
     body_compensation: str = field(default="likeliest", metadata={"choices": ("likeliest", "posterior")})
     """``body: fitted``: the pretrained drive the commands are scaled to. ``likeliest``: the most
     likely body's; ``posterior``: every candidate body's, weighted by its posterior, as the acting
-    z_e's intercept is by default. Left out of the config's dict and hash while ``likeliest`` or
+    z_e's intercept is by default (on husky_grid -1.3 to +0.8 points per task: benchmarks/RESULTS.md,
+    "Identification"). Left out of the config's dict and hash while ``likeliest`` or
     while the body is declared."""
 
 
