@@ -32,7 +32,7 @@ def descriptor_helpers(batch: NavBatch, cfg: Config, modes: dict) -> Iterator[di
     drive, path = modes.pop("drive", None), modes.pop("heading_path", False)
     build_fit = modes.pop("drive_fit") if callable(modes.get("drive_fit")) else None
     shadow, bodies = modes.pop("shadow_odometry", False), modes.pop("body_fitted", False)
-    body_compensation = modes.pop("body_compensation", "likeliest")
+    body_compensation = modes.pop("body_compensation", DescriptorConfig.body_compensation)
     corrections = {"turn_std": modes.pop("shadow_turn_std", 0.0), "speed_std": modes.pop("shadow_speed_std", 0.0),
                    "speed_same_prior": modes.pop("shadow_speed_same_prior", 0.0)}
     try:

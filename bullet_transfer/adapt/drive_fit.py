@@ -56,7 +56,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from bullet_transfer.config import HardwareProfile
-from bullet_transfer.config.identification import DriveFitConfig
+from bullet_transfer.config.identification import BODY_WEIGHTINGS, DescriptorConfig, DriveFitConfig
 from bullet_transfer.adapt.sensor_fit import pretrained_heading_std
 from bullet_transfer.envs.correction import CommandOdometry
 from bullet_transfer.envs.nav_batch import NavBatch
@@ -133,13 +133,13 @@ class DriveFit:
                  compensation_quantile: float = DriveFitConfig.compensation_quantile,
                  reference: str = DriveFitConfig.reference, compensate_up: bool = DriveFitConfig.compensate_up,
                  carry_over: bool = DriveFitConfig.carry_over, bodies: Sequence | None = None,
-                 body_compensation: str = "likeliest"):
+                 body_compensation: str = DescriptorConfig.body_compensation):
         if reference not in ("spec", "episode_mean", "latent"):
             raise ValueError(f"reference must be 'spec', 'episode_mean' or 'latent', got {reference!r}")
         if bodies is not None and not len(bodies):
             raise ValueError("bodies: at least one candidate body (None: the declared body)")
-        if body_compensation not in ("likeliest", "posterior"):
-            raise ValueError(f"body_compensation must be 'likeliest' or 'posterior', got {body_compensation!r}")
+        if body_compensation not in BODY_WEIGHTINGS:
+            raise ValueError(f"body_compensation must be one of {BODY_WEIGHTINGS}, got {body_compensation!r}")
         self.blend_bodies = body_compensation == "posterior"
         self.slots = np.flatnonzero(~batch.holonomic)
         # Candidate k is body k // G at gain k % G (one body, the declared one, without ``bodies``).

@@ -34,6 +34,7 @@ from torch import nn
 
 from bullet_transfer.adapt.drive_fit import drive_level
 from bullet_transfer.config import EstimatorConfig, HardwareProfile
+from bullet_transfer.config.identification import BODY_WEIGHTINGS, DescriptorConfig
 from bullet_transfer.core.errors import CheckpointError
 from bullet_transfer.core.io import atomic_write
 from bullet_transfer.learn.checkpoint import FORMAT, VERSION, load_torch_file
@@ -244,9 +245,9 @@ class ActingLatent:
     likely body's (``likeliest``, and always with the profile anchor)."""
 
     def __init__(self, to_latent: BiasToLatent, profiles: Sequence[HardwareProfile], anchor: str = "hull",
-                 margin: float = 0.0, drive_fit: Any = None, body_latent: str = "posterior"):
-        if body_latent not in ("posterior", "likeliest"):
-            raise ValueError(f"body_latent must be 'posterior' or 'likeliest', got {body_latent!r}")
+                 margin: float = 0.0, drive_fit: Any = None, body_latent: str = DescriptorConfig.body_latent):
+        if body_latent not in BODY_WEIGHTINGS:
+            raise ValueError(f"body_latent must be one of {BODY_WEIGHTINGS}, got {body_latent!r}")
         self.body_likeliest = body_latent == "likeliest"
         self.body_fit = drive_fit if drive_fit is not None and drive_fit.bodies and len(drive_fit.slots) else None
         fitted = set() if self.body_fit is None else set(self.body_fit.slots.tolist())

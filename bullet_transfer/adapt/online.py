@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from bullet_transfer.config import Config, HardwareProfile
+from bullet_transfer.config.identification import DescriptorConfig
 from bullet_transfer.core import seeds
 from bullet_transfer.adapt.base import AdaptContext, Estimate, Identification
 from bullet_transfer.adapt.estimator import (ActingLatent, BiasToLatent, GaussianPosterior, HardwareEstimator,
@@ -86,7 +87,7 @@ def run_online(model: SkillModel, batch: NavBatch, task_ids: np.ndarray, z_task:
                noise_prior_weight: float | None = None, stand_z: float = 0.0,
                noise_differential: bool = True, drive_fit: DriveFit | None = None,
                path_heading: PathHeading | None = None, odometry: CommandOdometry | None = None,
-               anchor: str = "hull", anchor_margin: float = 0.0, body_latent: str = "posterior") -> OnlineRollout:
+               anchor: str = "hull", anchor_margin: float = 0.0, body_latent: str = DescriptorConfig.body_latent) -> OnlineRollout:
     """One episode per slot. The posterior over the sensor bias starts at ``prior`` and takes one
     product update per reading (the first, at the known start, included). The policy acts with
     z_e = to_latent(posterior mean) at every step, or with ``acting_z_e`` when given.

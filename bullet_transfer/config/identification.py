@@ -7,6 +7,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 
+BODY_WEIGHTINGS = ("posterior", "likeliest")
+"""How a setting with the body fitted weighs the candidate bodies: by their posterior, or the
+most likely one alone (DescriptorConfig.body_latent and .body_compensation)."""
+
+
 def _rng(lo: float | None, hi: float | None) -> dict[str, Any]:
     return {"range": (lo, hi)}
 
@@ -128,13 +133,13 @@ class DescriptorConfig:
     fit's candidates are every (body, gain) pair (adapt/drive_fit.py; needs ``drive.gains``), and
     the acting z_e takes each body's intercept by its posterior. Left out of the config's dict and
     hash while ``declared``."""
-    body_latent: str = field(default="posterior", metadata={"choices": ("posterior", "likeliest")})
+    body_latent: str = field(default="posterior", metadata={"choices": BODY_WEIGHTINGS})
     """``body: fitted``: the acting z_e's body intercept. ``posterior``: every candidate body's,
     weighted by its posterior (at even odds, halfway between them); ``likeliest``: the most likely
     body's alone, the body the drive compensation already acts for (on husky_grid up to 2 points
     worse: benchmarks/RESULTS.md, "Identification"). Left out of the config's dict and hash while
     ``posterior`` or while the body is declared."""
-    body_compensation: str = field(default="likeliest", metadata={"choices": ("likeliest", "posterior")})
+    body_compensation: str = field(default="likeliest", metadata={"choices": BODY_WEIGHTINGS})
     """``body: fitted``: the pretrained drive the commands are scaled to. ``likeliest``: the most
     likely body's; ``posterior``: every candidate body's, weighted by its posterior, as the acting
     z_e's intercept is by default (on husky_grid -1.3 to +0.8 points per task: benchmarks/RESULTS.md,
